@@ -1,0 +1,153 @@
+"""Generic candidate-effect engine: fit each candidate, then accept at most one by a fixed rule.
+
+Model-agnostic on purpose: the EMPS rig and the worm-robot identification both describe their
+augmentations as :class:`Candidate` objects whose ``fit`` callable (bind the data with a closure
+or ``functools.partial``) returns a :class:`CandidateFit` with the candidate's validation nrmse
+and its BIC on the fit data. :func:`select` then applies the rule below to those numbers only.
+
+Selection rule (documented contract, used by every report):
+
+1. A candidate is *eligible* when both hold:
+
+   a. it lowers the BIC of the base model by more than ``min_bic_drop`` (default 2, "positive
+      evidence" on the Kass-Raftery scale) - the extra parameters pay for themselves on the fit
+      data;
+   b. it lowers the validation nrmse by at least
+      ``margin = max(rel_margin * (base_nrmse - floor), noise_margin * floor)``, where ``floor``
+      is the nrmse that measurement noise alone would give (noise std / signal std). The first
+      term asks the candidate to remove a real share (default 5 %) of the error that lies above
+      the noise; the second asks the improvement to be larger than the noise itself
+      (default 1x), so nothing is accepted when the base model is already at the noise floor.
+
+2. Among the eligible candidates the one with the lowest BIC is accepted (ties: fewer extra
+   parameters, then lower nrmse). If none is eligible the effect is ``"none"``.
+
+Exactly one candidate is marked ``accepted`` when an effect is chosen, none otherwise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class CandidateFit:
+    """What a candidate's fit returns."""
+
+    nrmse: float  # on the validation data
+    bic: float  # on the fit data
+    params: dict[str, float] = field(default_factory=dict)
+    predictions: Any = None  # whatever the caller wants to plot later (arrays, dicts)
+    extra: dict[str, Any] = field(default_factory=dict)  # other numbers for the report
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One named effect that may be added to the base model."""
+
+    effect: str
+    extra_params: tuple[str, ...]
+    fit: Callable[..., CandidateFit]
+    description: str = ""
+
+
+@dataclass
+class CandidateResult:
+    effect: str
+    nrmse: float
+    bic: float
+    n_extra: int
+    accepted: bool = False
+    eligible: bool = False
+    reason: str = ""
+    fit: CandidateFit | None = None
+
+    def row(self) -> dict:
+        """The DESIGN section 4 entry: effect, nrmse, bic, accepted."""
+        return {"effect": self.effect, "nrmse": self.nrmse, "bic": self.bic, "accepted": self.accepted}
+
+
+@dataclass
+class Selection:
+    effect: str  # the accepted effect or "none"
+    results: list[CandidateResult]
+    base_nrmse: float
+    base_bic: float
+    floor_nrmse: float
+    margin: float
+    reason: str
+
+    @property
+    def accepted(self) -> CandidateResult | None:
+        return next((r for r in self.results if r.accepted), None)
+
+    def rows(self) -> list[dict]:
+        return [r.row() for r in self.results]
+
+
+def fit_candidates(
+    candidates: Sequence[Candidate], *args, progress: bool = True, desc: str = "candidates", **kwargs
+) -> list[tuple[Candidate, CandidateFit]]:
+    """Run every candidate's fit (``fit(*args, **kwargs)``), with a tqdm bar on stderr."""
+    from tqdm.auto import tqdm
+
+    out = []
+    bar = tqdm(candidates, desc=desc, unit="fit", disable=not progress, leave=False)
+    for cand in bar:
+        bar.set_postfix_str(cand.effect)
+        res = cand.fit(*args, **kwargs)
+        if not isinstance(res, CandidateFit):
+            raise TypeError(
+                f"candidate {cand.effect!r}: fit must return CandidateFit, got {type(res).__name__}"
+            )
+        out.append((cand, res))
+    bar.close()
+    return out
+
+
+def select(
+    base_nrmse: float,
+    base_bic: float,
+    fitted: Iterable[tuple[Candidate, CandidateFit]],
+    floor_nrmse: float = 0.0,
+    rel_margin: float = 0.05,
+    noise_margin: float = 1.0,
+    min_bic_drop: float = 2.0,
+) -> Selection:
+    """Apply the module's selection rule; see the module docstring."""
+    for name, v in (("base_nrmse", base_nrmse), ("base_bic", base_bic), ("floor_nrmse", floor_nrmse)):
+        if not np.isfinite(v):
+            raise ValueError(f"{name} must be finite, got {v}")
+    floor = max(float(floor_nrmse), 0.0)
+    margin = max(rel_margin * max(base_nrmse - floor, 0.0), noise_margin * floor)
+    results: list[CandidateResult] = []
+    for cand, f in fitted:
+        res = CandidateResult(cand.effect, float(f.nrmse), float(f.bic), len(cand.extra_params), fit=f)
+        if not (np.isfinite(res.nrmse) and np.isfinite(res.bic)):
+            res.reason = "fit failed (non-finite nrmse or BIC)"
+        elif res.bic >= base_bic - min_bic_drop:
+            res.reason = f"BIC {res.bic:.1f} does not beat base {base_bic:.1f} by {min_bic_drop:g}"
+        elif base_nrmse - res.nrmse < margin:
+            res.reason = (
+                f"validation nrmse {res.nrmse:.4g} does not beat base {base_nrmse:.4g} by margin {margin:.3g}"
+            )
+        else:
+            res.eligible = True
+            res.reason = f"eligible: BIC {res.bic - base_bic:+.1f}, nrmse {res.nrmse - base_nrmse:+.4g}"
+        results.append(res)
+    eligible = [r for r in results if r.eligible]
+    if not eligible:
+        reason = "no candidate lowers BIC and validation nrmse by a margin above the noise floor"
+        return Selection("none", results, base_nrmse, base_bic, floor, margin, reason)
+    best = min(eligible, key=lambda r: (r.bic, r.n_extra, r.nrmse))
+    best.accepted = True
+    reason = (
+        f"{best.effect}: lowest BIC among {len(eligible)} eligible candidate(s) "
+        f"(BIC {best.bic - base_bic:+.1f}, validation nrmse {base_nrmse:.4g} -> {best.nrmse:.4g}, "
+        f"margin {margin:.3g})"
+    )
+    return Selection(best.effect, results, base_nrmse, base_bic, floor, margin, reason)

@@ -1,0 +1,83 @@
+"""The generic selection rule: picks the true effect, 'none' when nothing beats the noise."""
+
+import numpy as np
+import pytest
+
+from sysid import metrics
+from sysid.candidates import Candidate, CandidateFit, fit_candidates, select
+
+
+def _data(quadratic: float, seed: int = 0, n: int = 2000, sigma: float = 0.05):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (2, n))
+    y = 2.0 * x + quadratic * x**2 + sigma * rng.standard_normal((2, n))
+    return x, y, sigma
+
+
+def _ls_fit(cols, x, y):
+    """Fit on run 0, validate on run 1: the contract a candidate's fit must meet."""
+    a_fit, a_val = (np.column_stack([c(x[i]) for c in cols]) for i in (0, 1))
+    th, *_ = np.linalg.lstsq(a_fit, y[0], rcond=None)
+    r = metrics.rss(y[0], a_fit @ th)
+    return CandidateFit(
+        nrmse=metrics.nrmse(y[1], a_val @ th),
+        bic=metrics.bic_gaussian(r, y.shape[1], len(cols)),
+        params={f"c{i}": float(v) for i, v in enumerate(th)},
+    )
+
+
+BASE = [np.ones_like, lambda x: x]
+EXTRA = {"quadratic": lambda x: x**2, "cubic": lambda x: x**3, "sine": lambda x: np.sin(9 * x)}
+
+
+def _study(quadratic: float):
+    x, y, sigma = _data(quadratic)
+    base = _ls_fit(BASE, x, y)
+    cands = [Candidate(name, ("c2",), lambda c=col: _ls_fit([*BASE, c], x, y)) for name, col in EXTRA.items()]
+    fitted = fit_candidates(cands, progress=False)
+    floor = sigma / float(np.std(y[1]))
+    return select(base.nrmse, base.bic, fitted, floor_nrmse=floor)
+
+
+def test_picks_the_true_effect():
+    sel = _study(quadratic=0.5)
+    assert sel.effect == "quadratic"
+    assert [r.effect for r in sel.results if r.accepted] == ["quadratic"]
+    assert sel.accepted.nrmse < sel.base_nrmse
+
+
+def test_picks_none_when_nothing_beats_the_noise():
+    sel = _study(quadratic=0.0)
+    assert sel.effect == "none"
+    assert not any(r.accepted for r in sel.results)
+    assert all(row.keys() == {"effect", "nrmse", "bic", "accepted"} for row in sel.rows())
+
+
+def _fits(*pairs):
+    return [
+        (Candidate(f"e{i}", ("p",), lambda: None), CandidateFit(nrmse=n, bic=b))
+        for i, (n, b) in enumerate(pairs)
+    ]
+
+
+def test_rule_needs_both_bic_and_validation_margin():
+    # e0: better BIC but validation gain below margin; e1: big validation gain, BIC worse;
+    # e2: both; e3: both and lower BIC still -> e3 wins
+    sel = select(
+        0.30, 100.0, _fits((0.299, 50.0), (0.10, 120.0), (0.20, 80.0), (0.22, 60.0)), floor_nrmse=0.01
+    )
+    assert sel.effect == "e3"
+    assert [r.eligible for r in sel.results] == [False, False, True, True]
+
+
+def test_nothing_accepted_when_base_is_at_the_noise_floor():
+    # improvement 0.004 is smaller than the noise floor itself (0.05)
+    sel = select(0.055, 100.0, _fits((0.051, 10.0)), floor_nrmse=0.05)
+    assert sel.effect == "none"
+
+
+def test_fit_must_return_candidatefit():
+    with pytest.raises(TypeError, match="CandidateFit"):
+        fit_candidates([Candidate("bad", (), lambda: 1.0)], progress=False)
+    with pytest.raises(ValueError):
+        select(float("nan"), 1.0, [])

@@ -1,0 +1,78 @@
+"""report.json: exactly the DESIGN section 4 keys, plain JSON, NaN rejected."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sysid.report import REPORT_KEYS, build_report, write_report
+
+
+def _kwargs(**over):
+    kw = dict(
+        dataset="data/x",
+        fit_runs=["a"],
+        validation_runs=["b"],
+        noise_floor_m=np.float64(1e-8),
+        error_before={"rmse_m": np.float32(2e-6), "nrmse": 0.2},
+        error_after={"rmse_m": 1e-6, "nrmse": 0.1},
+        effect="viscous_friction",
+        evidence="residual grows with velocity",
+        candidates=[
+            {"effect": "viscous_friction", "nrmse": 0.1, "bic": np.float64(-5.0), "accepted": np.bool_(True)},
+            {"effect": "incline", "nrmse": 0.19, "bic": 3.0, "accepted": False},
+        ],
+        params_before={"m1": 0.005},
+        params_after={"m1": 0.005, "viscous": np.array(0.3)},
+    )
+    kw.update(over)
+    return kw
+
+
+def test_exact_keys_and_plain_types(tmp_path):
+    rep = build_report(**_kwargs())
+    assert tuple(rep) == REPORT_KEYS
+    jpath, mpath = write_report(tmp_path, rep, plots=[("fit", tmp_path / "fit.png")])
+    back = json.loads(jpath.read_text())
+    assert tuple(back) == REPORT_KEYS
+    assert back["candidates"][0]["accepted"] is True
+    assert isinstance(back["noise_floor_m"], float)
+    md = mpath.read_text()
+    assert "| viscous_friction | 0.1 | -5 | yes |" in md
+    assert "![fit](fit.png)" in md  # relative link
+
+
+def test_extra_keys_allowed_after_required():
+    rep = build_report(
+        **_kwargs(error_after={"rmse_m": 1e-6, "nrmse": 0.1, "relative_force_error": 3.0}),
+        extra_block={"x": 1},
+    )
+    assert tuple(rep)[: len(REPORT_KEYS)] == REPORT_KEYS and list(rep)[-1] == "extra_block"
+    assert rep["error_after"]["relative_force_error"] == 3.0
+
+
+@pytest.mark.parametrize(
+    "over",
+    [
+        {"error_after": {"rmse_m": float("nan"), "nrmse": 0.1}},
+        {"params_after": {"viscous": np.inf}},
+        {"noise_floor_m": np.float64("nan")},
+    ],
+)
+def test_nan_or_inf_rejected(over, tmp_path):
+    with pytest.raises(ValueError, match="finite"):
+        build_report(**_kwargs(**over))
+
+
+@pytest.mark.parametrize(
+    "over, msg",
+    [
+        ({"error_before": {"nrmse": 0.2}}, "rmse_m"),
+        ({"effect": "incline"}, "accepted"),
+        ({"effect": "none"}, "accepted"),
+        ({"candidates": [{"effect": "incline", "nrmse": 0.1, "bic": 1.0}]}, "exactly the keys"),
+    ],
+)
+def test_contract_violations_rejected(over, msg):
+    with pytest.raises(ValueError, match=msg):
+        build_report(**_kwargs(**over))

@@ -1,0 +1,285 @@
+"""Machine configuration: the one owner of the config schema (DESIGN section 2).
+
+A machine YAML is validated and flattened to canonical dotted names (`actuator.stiffness`,
+`bristles.static_fwd`, `front.kinetic_bwd`, `terms.incline.angle_deg`, ...). Every key is checked:
+an unknown or misspelt key, a wrong type, a value outside physical bounds or off by orders of
+magnitude is a `ConfigError` naming the file and the key. There are no silent defaults.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from worm_env.physics.actuator import ACTUATOR_KEYS, ACTUATOR_KINDS
+from worm_env.physics.params import BRISTLE_KEYS, MachineParams, make_params
+
+MACHINE_DIR = Path(__file__).resolve().parent.parent / "configs" / "machine"
+BRISTLE_TYPES = ("round", "rectangular", "double_round")
+DEFAULT_MACHINE = "round"
+
+
+class ConfigError(ValueError):
+    """A machine config that cannot be used; the message names the file and the key."""
+
+
+# Plausible ranges (inclusive) in SI units; a value outside is rejected as a likely unit mistake.
+_RANGES: dict[str, tuple[float, float, str]] = {
+    "m1": (1e-5, 10.0, "kg"),
+    "m2": (1e-5, 10.0, "kg"),
+    "actuator.stiffness": (1e1, 1e10, "N/m"),
+    "actuator.damping": (0.0, 1e4, "N*s/m"),
+    "actuator.gain": (1e-10, 1e-3, "m/V"),
+    "actuator.v_min": (-1e3, 1e3, "V"),
+    "actuator.v_max": (-1e3, 1e3, "V"),
+    "actuator.capacitance": (1e-10, 1e-1, "F"),
+    "actuator.max_current": (1e-5, 1e2, "A"),
+    "actuator.force_constant": (1e-3, 1e3, "N/A"),
+    "actuator.resistance": (1e-2, 1e4, "ohm"),
+    "actuator.max_slew_rate": (1e-1, 1e9, "V/s"),
+    "count": (1, 1000, "bristles"),
+    "static_fwd": (1e-7, 1e2, "N per bristle"),
+    "kinetic_fwd": (1e-7, 1e2, "N per bristle"),
+    "static_bwd": (1e-7, 1e2, "N per bristle"),
+    "kinetic_bwd": (1e-7, 1e2, "N per bristle"),
+    "viscous": (0.0, 1e3, "N*s/m per bristle"),
+    "stribeck_velocity": (1e-8, 1.0, "m/s"),
+    "terms.bristle_compliance.stiffness": (1e-2, 1e9, "N/m per bristle"),
+    "terms.piezo_hysteresis.alpha": (0.0, 0.99, "(dimensionless)"),
+    "terms.piezo_hysteresis.beta": (-1.0, 1.0, "1/V"),
+    "terms.piezo_hysteresis.gamma": (-1.0, 1.0, "1/V"),
+    "terms.incline.angle_deg": (-90.0, 90.0, "deg"),
+    "terms.tether_drag.force": (0.0, 1e2, "N"),
+    "terms.tether_drag.per_metre": (0.0, 1e4, "N/m"),
+}
+
+#: Optional model terms and their parameters (present = switched on). `viscous_friction` is the
+#: bristles' own `viscous` coefficient (the seed's Fig. 5), 0 meaning off.
+TERMS: dict[str, tuple[str, ...]] = {
+    "viscous_friction": ("bristles.viscous",),
+    "bristle_compliance": ("terms.bristle_compliance.stiffness",),
+    "piezo_hysteresis": (
+        "terms.piezo_hysteresis.alpha",
+        "terms.piezo_hysteresis.beta",
+        "terms.piezo_hysteresis.gamma",
+    ),
+    "incline": ("terms.incline.angle_deg",),
+    "tether_drag": ("terms.tether_drag.force", "terms.tether_drag.per_metre"),
+}
+_TOP_KEYS = ("name", "notes", "m1", "m2", "actuator", "bristles", "front", "rear", "terms")
+
+
+def _range_key(name: str) -> str:
+    head, _, tail = name.partition(".")
+    return tail if head in ("bristles", "front", "rear") else name
+
+
+def _number(where: str, name: str, value: Any) -> float:
+    if isinstance(value, bool):
+        raise ConfigError(f"{where}: {name}: expected a number, got {value!r}")
+    if isinstance(value, str):
+        try:  # YAML 1.1 reads 5.0e7 (no exponent sign) as a string; that is still the number meant
+            value = float(value)
+        except ValueError:
+            raise ConfigError(f"{where}: {name}: expected a number, got the string {value!r}") from None
+    if not isinstance(value, int | float) or not math.isfinite(value):
+        raise ConfigError(f"{where}: {name}: expected a finite number, got {value!r}")
+    value = float(value)
+    lo, hi, unit = _RANGES[_range_key(name)]
+    if not lo <= value <= hi:
+        raise ConfigError(
+            f"{where}: {name} = {value:g} is outside the plausible range [{lo:g}, {hi:g}] {unit} "
+            "(wrong units?)"
+        )
+    return value
+
+
+@dataclass(frozen=True)
+class MachineConfig:
+    """A validated machine: actuator kind plus canonical dotted names -> values (SI)."""
+
+    flat: Mapping[str, float]
+    kind: str = "piezo"
+    name: str = "machine"
+    bristle_type: str | None = None
+    source: str = "<dict>"
+    notes: str = field(default="", compare=False)
+
+    def to_params(self, dtype=None) -> MachineParams:
+        import jax.numpy as jnp
+
+        return make_params(self.flat, self.kind, jnp.float32 if dtype is None else dtype)
+
+    @property
+    def terms(self) -> frozenset[str]:
+        """Optional terms that are switched on."""
+        on = {t for t, keys in TERMS.items() if t != "viscous_friction" and keys[0] in self.flat}
+        if any(self.flat.get(f"{b}.viscous", 0.0) > 0 for b in ("bristles", "front", "rear")):
+            on.add("viscous_friction")
+        return frozenset(on)
+
+    def with_values(self, values: Mapping[str, float]) -> MachineConfig:
+        """A copy with some dotted names set (validated like a loaded file)."""
+        merged = dict(self.flat)
+        merged.update({k: float(v) for k, v in values.items()})
+        return from_dict(to_dict(self.replace_flat(merged)), source=self.source)
+
+    def replace_flat(self, flat: Mapping[str, float]) -> MachineConfig:
+        return MachineConfig(dict(flat), self.kind, self.name, self.bristle_type, self.source, self.notes)
+
+    def without_terms(self) -> MachineConfig:
+        """The base model: viscous part 0 and every optional term off."""
+        flat = {k: v for k, v in self.flat.items() if not k.startswith("terms.")}
+        for b in ("bristles", "front", "rear"):
+            if f"{b}.viscous" in flat:
+                flat[f"{b}.viscous"] = 0.0
+        return self.replace_flat(flat)
+
+
+def _validate_bristles(where: str, block: str, raw: Any, need_all: bool) -> dict[str, float]:
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{where}: {block}: expected a mapping of bristle parameters")
+    out: dict[str, float] = {}
+    for key, value in raw.items():
+        if key == "type" and block == "bristles":
+            continue
+        if key not in BRISTLE_KEYS:
+            raise ConfigError(f"{where}: {block}.{key}: unknown key; expected one of {BRISTLE_KEYS}")
+        out[f"{block}.{key}"] = _number(where, f"{block}.{key}", value)
+    if f"{block}.count" in out and out[f"{block}.count"] != int(out[f"{block}.count"]):
+        raise ConfigError(f"{where}: {block}.count: expected a whole number of bristles")
+    if need_all:
+        missing = [k for k in BRISTLE_KEYS if f"{block}.{k}" not in out]
+        if missing:
+            raise ConfigError(f"{where}: {block}: missing {', '.join(missing)}")
+    return out
+
+
+def _preset_bristles(where: str, btype: str) -> dict[str, float]:
+    if btype not in BRISTLE_TYPES:
+        raise ConfigError(f"{where}: bristles.type: unknown type {btype!r}; expected one of {BRISTLE_TYPES}")
+    raw = yaml.safe_load((MACHINE_DIR / f"{btype}.yaml").read_text())["bristles"]
+    return _validate_bristles(str(MACHINE_DIR / f"{btype}.yaml"), "bristles", raw, True)
+
+
+def from_dict(raw: Any, source: str = "<dict>") -> MachineConfig:
+    """Validate a machine mapping (as read from YAML) and flatten it."""
+    where = source
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{where}: expected a mapping at the top level")
+    for key in raw:
+        if key not in _TOP_KEYS:
+            raise ConfigError(f"{where}: {key}: unknown key; expected one of {_TOP_KEYS}")
+    flat: dict[str, float] = {}
+    for m in ("m1", "m2"):
+        if m not in raw:
+            raise ConfigError(f"{where}: {m}: missing (block mass in kg)")
+        flat[m] = _number(where, m, raw[m])
+
+    act = raw.get("actuator")
+    if not isinstance(act, Mapping):
+        raise ConfigError(f"{where}: actuator: missing or not a mapping")
+    kind = act.get("kind", "piezo")
+    if kind not in ACTUATOR_KINDS:
+        raise ConfigError(f"{where}: actuator.kind: unknown kind {kind!r}; expected one of {ACTUATOR_KINDS}")
+    allowed = ACTUATOR_KEYS[kind]
+    for key, value in act.items():
+        if key == "kind":
+            continue
+        if key not in allowed:
+            raise ConfigError(
+                f"{where}: actuator.{key}: unknown key for kind {kind}; expected one of {allowed}"
+            )
+        flat[f"actuator.{key}"] = _number(where, f"actuator.{key}", value)
+    missing = [k for k in allowed if f"actuator.{k}" not in flat]
+    if missing:
+        raise ConfigError(f"{where}: actuator: missing {', '.join(missing)}")
+    if flat["actuator.v_min"] >= flat["actuator.v_max"]:
+        raise ConfigError(
+            f"{where}: actuator.v_min = {flat['actuator.v_min']:g} must be below "
+            f"actuator.v_max = {flat['actuator.v_max']:g}"
+        )
+
+    bristles = raw.get("bristles")
+    if not isinstance(bristles, Mapping):
+        raise ConfigError(f"{where}: bristles: missing or not a mapping")
+    btype = bristles.get("type")
+    shared = _preset_bristles(where, btype) if btype is not None else {}
+    shared.update(_validate_bristles(where, "bristles", bristles, need_all=btype is None))
+    flat.update(shared)
+    for block in ("front", "rear"):
+        if block in raw:
+            flat.update(_validate_bristles(where, block, raw[block], need_all=False))
+    for block in ("bristles", "front", "rear"):
+        for direction in ("fwd", "bwd"):
+            s_key, k_key = f"{block}.static_{direction}", f"{block}.kinetic_{direction}"
+            s = flat.get(s_key, flat[f"bristles.static_{direction}"])
+            k = flat.get(k_key, flat[f"bristles.kinetic_{direction}"])
+            if k > s:
+                raise ConfigError(f"{where}: {k_key} = {k:g} must not exceed {s_key} = {s:g}")
+
+    terms = raw.get("terms") or {}
+    if not isinstance(terms, Mapping):
+        raise ConfigError(f"{where}: terms: expected a mapping of term name to its parameters")
+    for term, tparams in terms.items():
+        if term not in TERMS or term == "viscous_friction":
+            names = [t for t in TERMS if t != "viscous_friction"]
+            hint = " (set bristles.viscous instead)" if term == "viscous_friction" else ""
+            raise ConfigError(f"{where}: terms.{term}: unknown term{hint}; expected one of {names}")
+        if not isinstance(tparams, Mapping):
+            raise ConfigError(f"{where}: terms.{term}: expected a mapping of its parameters")
+        allowed = TERMS[term]
+        for key, value in tparams.items():
+            name = f"terms.{term}.{key}"
+            if name not in allowed:
+                raise ConfigError(f"{where}: {name}: unknown key; expected one of {allowed}")
+            flat[name] = _number(where, name, value)
+        missing = [k for k in allowed if k not in flat]
+        if missing:
+            raise ConfigError(f"{where}: terms.{term}: missing {', '.join(missing)}")
+    name = str(raw.get("name", Path(source).stem if source != "<dict>" else "machine"))
+    return MachineConfig(flat, kind, name, btype, source, str(raw.get("notes", "")))
+
+
+def load_machine(spec: str | Path | None = None) -> MachineConfig:
+    """Load a preset name (`round`, `rectangular`, `double_round`) or a YAML file path."""
+    spec = DEFAULT_MACHINE if spec is None else spec
+    path = Path(spec)
+    if not path.suffix and (MACHINE_DIR / f"{spec}.yaml").exists():
+        path = MACHINE_DIR / f"{spec}.yaml"
+    if not path.exists():
+        presets = sorted(p.stem for p in MACHINE_DIR.glob("*.yaml"))
+        raise ConfigError(f"{spec}: no such machine file or preset; presets are {presets}")
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}".splitlines()[0]) from None
+    return from_dict(raw, source=str(path))
+
+
+def to_dict(cfg: MachineConfig) -> dict[str, Any]:
+    """Nested mapping in the canonical layout (what `save_machine` writes and `from_dict` reads)."""
+    out: dict[str, Any] = {"name": cfg.name}
+    if cfg.notes:
+        out["notes"] = cfg.notes
+    for key, value in cfg.flat.items():
+        parts = key.split(".")
+        node = out
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        leaf = parts[-1]
+        node[leaf] = int(value) if leaf == "count" else float(value)
+    out["actuator"] = {"kind": cfg.kind, **out["actuator"]}
+    return out
+
+
+def save_machine(cfg: MachineConfig, path: str | Path, header: str = "") -> None:
+    """Write a machine YAML that `load_machine` reads back (exponents keep their sign)."""
+    text = yaml.safe_dump(to_dict(cfg), sort_keys=False)
+    prefix = "".join(f"# {line}\n" for line in header.splitlines())
+    Path(path).write_text(prefix + text, encoding="utf-8")

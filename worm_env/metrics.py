@@ -1,0 +1,45 @@
+"""Locomotion metrics and the reward: the one place that defines them (DESIGN section 5).
+
+- advance: net forward motion of the mean block position
+- regress: backward travel of both blocks (sum over the two blocks of the distance moved backward)
+- reward: advance minus regress_weight * regress, in micrometres
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MICRO = 1e6
+
+
+def reward_um(advance_m, regress_m, regress_weight: float = 1.0):
+    """Reward in micrometres: forward displacement minus weighted backward travel."""
+    return MICRO * (advance_m - regress_weight * regress_m)
+
+
+def cycle_metrics(
+    x: np.ndarray, back: np.ndarray, samples_per_cycle: int, freq: float, skip: int = 2
+) -> dict:
+    """Per-cycle advance and regress after the first `skip` cycles, and the speed.
+
+    `x`, `back`: (n, 2) positions and cumulative backward travel at the end of each sample, with
+    `samples_per_cycle` samples per drive period. The window runs from the end of cycle `skip` to
+    the last whole cycle.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    back = np.asarray(back, dtype=np.float64)
+    cycles = len(x) // samples_per_cycle
+    if cycles <= skip:
+        raise ValueError(f"need more than {skip} cycles to measure, got {cycles}")
+    i0, i1 = skip * samples_per_cycle - 1, cycles * samples_per_cycle - 1
+    n = cycles - skip
+    mean = x.mean(axis=1)
+    advance = (mean[i1] - mean[i0]) / n
+    regress = float((back[i1] - back[i0]).sum()) / n
+    return {
+        "advance_per_cycle_m": float(advance),
+        "regress_per_cycle_m": regress,
+        "speed_m_s": float(advance * freq),
+        "reward_per_cycle_um": float(reward_um(advance, regress)),
+        "cycles_measured": int(n),
+    }

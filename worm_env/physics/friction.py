@@ -1,0 +1,104 @@
+"""Direction-dependent Stribeck friction between the bristle tips and the pipe wall.
+
+Sign convention: the friction force `ft` on a block is positive when it points backward (it opposes
+forward sliding), so a block obeys m * a = f_applied - ft. Sliding forward meets the forward levels
+(small: the bristles lean back), sliding backward the backward levels (large).
+
+The functions here work elementwise on one block's quantities (`Block`), so the integrator can keep
+each block in its own contiguous array: that layout vectorises over a batch of machines.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Block(NamedTuple):
+    """Per-block constants of one rollout (arrays broadcast over a batch)."""
+
+    m: jax.Array
+    fs_f: jax.Array
+    fk_f: jax.Array
+    fs_b: jax.Array
+    fk_b: jax.Array
+    visc: jax.Array
+    inv_vs: jax.Array
+    kb: jax.Array
+    f_ext: jax.Array
+
+
+def stribeck_level(fs, fk, inv_vs, speed):
+    """Adhesive level at a sliding speed >= 0: static at rest, kinetic above the Stribeck velocity."""
+    return fk + (fs - fk) * jnp.exp(-jnp.square(speed * inv_vs))
+
+
+def directional_level(b: Block, forward, v):
+    """Stribeck level for sliding forward (`forward` true) or backward at the speed implied by v."""
+    speed = jnp.where(forward, jnp.maximum(v, 0.0), jnp.maximum(-v, 0.0))
+    fs = jnp.where(forward, b.fs_f, b.fs_b)
+    fk = jnp.where(forward, b.fk_f, b.fk_b)
+    return stribeck_level(fs, fk, b.inv_vs, speed)
+
+
+def sliding_friction(b: Block, v):
+    """Friction on a block sliding at velocity v (adhesive Stribeck part plus viscous part)."""
+    forward = v >= 0.0
+    lev = directional_level(b, forward, v)
+    return jnp.where(forward, lev, -lev) + b.visc * v
+
+
+def stick_slip_velocity(b: Block, v, f_app, dt):
+    """Set-valued (time-stepping) friction: the block velocity at the end of a step of length dt.
+
+    `need` is the friction force that would bring the block to rest within this step. If the static
+    band [-fs_b, fs_f] can supply it, the block sticks: its new velocity is exactly 0. Otherwise it
+    slides in the direction of `need`, against the Stribeck level at its current speed and the
+    (implicitly treated) viscous part; that level never exceeds the static one, so the sign is right.
+    """
+    need = b.m * v / dt + f_app
+    stick = (need <= b.fs_f) & (need >= -b.fs_b)
+    forward = need > b.fs_f
+    lev = directional_level(b, forward, v)
+    scale = (dt / b.m) / (1.0 + dt * b.visc / b.m)
+    return jnp.where(stick, 0.0, scale * (need - jnp.where(forward, lev, -lev)))
+
+
+def regularised_friction(b: Block, v, eps1, eps2):
+    """The seed's regularised law and its slope dF/dv (for a linearly implicit step).
+
+    Inside the interval (-eps1, eps2) around v = 0 the discontinuity is replaced by straight lines from
+    0 to the static levels; outside it is `sliding_friction`. The slope is clipped at 0 (the Stribeck
+    dip would otherwise make the linearly implicit step anti-damped).
+    """
+    forward = v >= 0.0
+    in_band = (v < eps2) & (v > -eps1)
+    inside = jnp.where(forward, b.fs_f * v / eps2, b.fs_b * v / eps1)
+    force = jnp.where(in_band, inside, sliding_friction(b, v))
+    slope_in = jnp.where(forward, b.fs_f / eps2, b.fs_b / eps1)
+    speed = jnp.abs(v)
+    dfs = jnp.where(forward, b.fs_f - b.fk_f, b.fs_b - b.fk_b)
+    u = speed * b.inv_vs
+    slope_out = jnp.maximum(b.visc - dfs * 2.0 * u * b.inv_vs * jnp.exp(-u * u), 0.0)
+    return force, jnp.where(in_band, slope_in, slope_out)
+
+
+def compliant_bristles(b: Block, z, slip, v_new, dt):
+    """Bristle tips as a pre-sliding spring (the `bristle_compliance` term).
+
+    The tip holds while the bristle deflection z stays inside the static band; past it the tip slides
+    and the deflection drops to the Stribeck level at the block's speed; it sticks again as soon as the
+    block turns back. Returns the new (z, slip) with slip = +1 / -1 / 0 for forward / backward / held.
+    """
+    z_trial = z + v_new * dt
+    lev_f = stribeck_level(b.fs_f, b.fk_f, b.inv_vs, jnp.maximum(v_new, 0.0))
+    lev_b = stribeck_level(b.fs_b, b.fk_b, b.inv_vs, jnp.maximum(-v_new, 0.0))
+    upper = jnp.where(slip > 0, lev_f, b.fs_f) / b.kb
+    lower = -jnp.where(slip < 0, lev_b, b.fs_b) / b.kb
+    brk_f = z_trial >= upper
+    brk_b = z_trial <= lower
+    slip = jnp.where(brk_f, 1.0, jnp.where(brk_b, -1.0, 0.0)).astype(z.dtype)
+    z = jnp.where(brk_f, lev_f / b.kb, jnp.where(brk_b, -lev_b / b.kb, z_trial))
+    return z, slip

@@ -1,0 +1,261 @@
+"""The two-mass machine: state pytree, one integrator sub-step, and a `lax.scan` rollout.
+
+    F_a   = k * (g * V - h - d) - c * (v1 - v2)          d = x1 - x2 - l0 (stack elongation)
+    m1 a1 =  F_a + f_ext1             - F_t1
+    m2 a2 = -F_a + f_ext2 - F_tether  - F_t2
+
+V is the voltage at the stack after the amplifier's slew limit, h the optional Bouc-Wen hysteresis
+of the stack, F_t the friction of `worm_env.physics.friction`. Time stepping is semi-implicit
+(symplectic) Euler with the friction solved at the new velocity, so a stuck block stays exactly
+still. Three details keep float32 honest at micrometre steps: the elongation d is its own state
+(never the difference of two large positions), positions are accumulated per sample with Kahan
+compensation, and within a sample displacements are summed from zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from worm_env.physics.friction import (
+    Block,
+    compliant_bristles,
+    regularised_friction,
+    stick_slip_velocity,
+)
+from worm_env.physics.params import MachineParams
+
+INTEGRATORS = ("stick", "regularised")
+
+
+@dataclass(frozen=True)
+class MachineState:
+    """Dynamic state of one machine. Positions are relative to the start of the episode."""
+
+    d: jax.Array  # stack elongation x1 - x2 - l0, m
+    v: jax.Array  # (2,) block velocities, m/s
+    volt: jax.Array  # voltage at the stack (after the slew limit), V
+    h: jax.Array  # hysteresis state of the stack, m
+    z: jax.Array  # (2,) bristle deflection (compliance term), m
+    slip: jax.Array  # (2,) bristle tip sliding: +1 forward, -1 backward, 0 stuck (compliance term)
+    pos: jax.Array  # (2,) block positions, m (Kahan sum)
+    pos_c: jax.Array  # (2,) Kahan compensation of pos
+    back: jax.Array  # (2,) backward travel of each block so far, m (Kahan sum)
+    back_c: jax.Array  # (2,) Kahan compensation of back
+
+    def replace(self, **changes) -> MachineState:
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values.update(changes)
+        return MachineState(**values)
+
+
+jax.tree_util.register_dataclass(
+    MachineState, data_fields=[f.name for f in fields(MachineState)], meta_fields=[]
+)
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Per-sample record of a rollout (values at the end of each sample interval)."""
+
+    x: jax.Array  # (n, 2) positions
+    v: jax.Array  # (n, 2) velocities
+    volt: jax.Array  # (n,) stack voltage
+    force: jax.Array  # (n,) actuator force F_a
+    friction: jax.Array  # (n, 2) mean friction force over the sample (impulse / sample time)
+    back: jax.Array  # (n, 2) cumulative backward travel
+
+
+jax.tree_util.register_dataclass(Trace, data_fields=[f.name for f in fields(Trace)], meta_fields=[])
+
+
+def initial_state(p: MachineParams, volt0: jax.Array | float = None) -> MachineState:
+    """Machine at rest with the stack relaxed at voltage `volt0` (default v_min)."""
+    dt = p.dtype
+    v0 = p.v_min if volt0 is None else jnp.clip(jnp.asarray(volt0, dt), p.v_min, p.v_max)
+    zeros2 = jnp.zeros(p.m.shape, dt)
+    return MachineState(
+        d=p.g * v0,
+        v=zeros2,
+        volt=jnp.asarray(v0, dt),
+        h=jnp.zeros((), dt),
+        z=zeros2,
+        slip=zeros2,
+        pos=zeros2,
+        pos_c=zeros2,
+        back=zeros2,
+        back_c=zeros2,
+    )
+
+
+def _kahan_add(total: jax.Array, comp: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    y = x - comp
+    t = total + y
+    return t, (t - total) - y
+
+
+def position(s: MachineState) -> jax.Array:
+    """Compensated block positions (2,)."""
+    return s.pos - s.pos_c
+
+
+def backward_travel(s: MachineState) -> jax.Array:
+    """Compensated backward travel of each block (2,)."""
+    return s.back - s.back_c
+
+
+def _blocks(p: MachineParams) -> tuple[Block, Block]:
+    """Split per-block parameters so each block's quantities live in their own arrays."""
+    inv_vs = 1.0 / p.vs
+    kb = jnp.where(p.kb > 0, p.kb, 1.0)
+
+    def one(i):
+        return Block(
+            p.m[..., i], p.fs_f[..., i], p.fk_f[..., i], p.fs_b[..., i], p.fk_b[..., i],
+            p.visc[..., i], inv_vs[..., i], kb[..., i], p.f_ext[..., i],
+        )
+
+    return one(0), one(1)
+
+
+class _Carry(NamedTuple):
+    """In-sample state, one array per block quantity; dx*/bk* count from the sample start."""
+
+    d: jax.Array
+    v1: jax.Array
+    v2: jax.Array
+    volt: jax.Array
+    h: jax.Array
+    z1: jax.Array
+    z2: jax.Array
+    s1: jax.Array
+    s2: jax.Array
+    dx1: jax.Array
+    dx2: jax.Array
+    bk1: jax.Array
+    bk2: jax.Array
+    imp1: jax.Array
+    imp2: jax.Array
+
+
+def _substep(p: MachineParams, b1: Block, b2: Block, c: _Carry, v_cmd, dt, integrator, eps, origin2, record):
+    """One sub-step of length dt; `origin2` is the rear block's position at the sample start."""
+    vc = jnp.clip(v_cmd, p.v_min, p.v_max)
+    dv = jnp.clip(vc - c.volt, -p.slew * dt, p.slew * dt)
+    volt = c.volt + dv
+    h = c.h
+    if p.hysteresis:  # Bouc-Wen: dh = alpha g dV - beta |dV| h - gamma dV |h|
+        h = h + p.hyst_alpha * p.g * dv - p.hyst_beta * jnp.abs(dv) * h - p.hyst_gamma * dv * jnp.abs(h)
+    fa = p.k * (p.g * volt - h - c.d) - p.c * (c.v1 - c.v2)
+    f1 = fa + b1.f_ext
+    f2 = -fa + b2.f_ext
+    if p.tether:  # the cable pays out behind the rear block and pulls it back
+        f2 = f2 - (p.tether_force + p.tether_per_metre * jnp.maximum(origin2 + c.dx2, 0.0))
+    z1, z2, s1, s2 = c.z1, c.z2, c.s1, c.s2
+    if p.compliance:
+        # the block is a free mass held by its deflected bristles
+        v1 = (c.v1 + dt / b1.m * (f1 - b1.kb * c.z1)) / (1.0 + dt * b1.visc / b1.m)
+        v2 = (c.v2 + dt / b2.m * (f2 - b2.kb * c.z2)) / (1.0 + dt * b2.visc / b2.m)
+        z1, s1 = compliant_bristles(b1, c.z1, c.s1, v1, dt)
+        z2, s2 = compliant_bristles(b2, c.z2, c.s2, v2, dt)
+    elif integrator == "stick":
+        v1 = stick_slip_velocity(b1, c.v1, f1, dt)
+        v2 = stick_slip_velocity(b2, c.v2, f2, dt)
+    else:
+        fr1, sl1 = regularised_friction(b1, c.v1, eps[0], eps[1])
+        fr2, sl2 = regularised_friction(b2, c.v2, eps[0], eps[1])
+        v1 = c.v1 + (dt / b1.m) * (f1 - fr1) / (1.0 + dt * sl1 / b1.m)
+        v2 = c.v2 + (dt / b2.m) * (f2 - fr2) / (1.0 + dt * sl2 / b2.m)
+    imp1, imp2 = c.imp1, c.imp2
+    if record:  # friction actually applied, from momentum: m (v_new - v) = (f_app - ft) dt
+        imp1 = imp1 + f1 - b1.m * (v1 - c.v1) / dt
+        imp2 = imp2 + f2 - b2.m * (v2 - c.v2) / dt
+    e1, e2 = v1 * dt, v2 * dt
+    return _Carry(
+        d=c.d + (e1 - e2),
+        v1=v1,
+        v2=v2,
+        volt=volt,
+        h=h,
+        z1=z1,
+        z2=z2,
+        s1=s1,
+        s2=s2,
+        dx1=c.dx1 + e1,
+        dx2=c.dx2 + e2,
+        bk1=c.bk1 + jnp.maximum(-e1, 0.0),
+        bk2=c.bk2 + jnp.maximum(-e2, 0.0),
+        imp1=imp1,
+        imp2=imp2,
+    )
+
+
+@partial(jax.jit, static_argnames=("n_sub", "integrator", "record"))
+def rollout(
+    p: MachineParams,
+    s: MachineState,
+    v_cmd: jax.Array,
+    dt_sample: jax.Array | float,
+    n_sub: int = 20,
+    integrator: str = "stick",
+    eps: tuple[float, float] = (1e-5, 1e-5),
+    record: bool = True,
+) -> tuple[MachineState, Trace | None]:
+    """Drive the machine with the command samples `v_cmd` (n + 1,), linearly interpolated.
+
+    Sample j covers [j, j+1] * dt_sample and is integrated with `n_sub` sub-steps; the command at a
+    sub-step is the interpolated value at its midpoint. Returns the final state and, if `record`, a
+    `Trace` of n samples. `eps` is the seed's (eps1, eps2) interval, used by `integrator="regularised"`.
+    """
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
+    dtype = p.dtype
+    dt_sample = jnp.asarray(dt_sample, dtype)
+    dt = dt_sample / n_sub
+    eps = (jnp.asarray(eps[0], dtype), jnp.asarray(eps[1], dtype))
+    v_cmd = jnp.asarray(v_cmd, dtype)
+    fracs = (jnp.arange(n_sub, dtype=dtype) + 0.5) / n_sub
+
+    b1, b2 = _blocks(p)
+
+    def sample(s: MachineState, cmd):
+        c0, c1 = cmd
+        zero = jnp.zeros_like(s.d)
+        carry = _Carry(
+            s.d, s.v[..., 0], s.v[..., 1], s.volt, s.h, s.z[..., 0], s.z[..., 1],
+            s.slip[..., 0], s.slip[..., 1], zero, zero, zero, zero, zero, zero,
+        )
+        origin2 = s.pos[..., 1] - s.pos_c[..., 1]
+
+        def body(i, c: _Carry) -> _Carry:
+            return _substep(p, b1, b2, c, c0 + (c1 - c0) * fracs[i], dt, integrator, eps, origin2, record)
+
+        # unroll=1 on purpose: unrolled sub-steps make XLA duplicate work inside one fusion (measured
+        # 3x-1000x slower on CPU)
+        c = lax.fori_loop(0, n_sub, body, carry)
+        pair = lambda a, b: jnp.stack([a, b], axis=-1)  # noqa: E731
+        pos, pos_c = _kahan_add(s.pos, s.pos_c, pair(c.dx1, c.dx2))
+        back, back_c = _kahan_add(s.back, s.back_c, pair(c.bk1, c.bk2))
+        out = MachineState(
+            d=c.d, v=pair(c.v1, c.v2), volt=c.volt, h=c.h, z=pair(c.z1, c.z2), slip=pair(c.s1, c.s2),
+            pos=pos, pos_c=pos_c, back=back, back_c=back_c,
+        )
+        if not record:
+            return out, None
+        fa = p.k * (p.g * c.volt - c.h - c.d) - p.c * (c.v1 - c.v2)
+        rec = Trace(
+            x=position(out),
+            v=out.v,
+            volt=out.volt,
+            force=fa,
+            friction=pair(c.imp1, c.imp2) / n_sub,
+            back=backward_travel(out),
+        )
+        return out, rec
+
+    return lax.scan(sample, s, (v_cmd[:-1], v_cmd[1:]))

@@ -1,0 +1,102 @@
+"""High-level runs of the JAX model: a periodic drive or a recorded voltage sequence.
+
+These wrap `worm_env.physics.rollout` with the choices every caller would otherwise repeat: the
+sub-step count for a wanted time step, the command samples of a waveform table, conversion of the
+trace to NumPy and the per-cycle metrics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from worm_env.config import MachineConfig
+from worm_env.metrics import cycle_metrics
+from worm_env.physics import MachineParams, initial_state, rollout
+from worm_env.waveforms import sample_table
+
+DEFAULT_MAX_DT = 1e-6  # s, integrator step ceiling (see tests/worm_env/test_fidelity.py)
+DEFAULT_SAMPLES_PER_CYCLE = 200
+
+
+@dataclass
+class Run:
+    """A simulated run, NumPy arrays with one row per sample (row 0 is the initial state)."""
+
+    t: np.ndarray  # (n,)
+    command: np.ndarray  # (n,) commanded voltage (before the slew limit)
+    volt: np.ndarray  # (n,) voltage at the stack
+    x: np.ndarray  # (n, 2) positions, front and rear, from 0
+    v: np.ndarray  # (n, 2) velocities
+    force: np.ndarray  # (n,) actuator force
+    friction: np.ndarray  # (n, 2) friction force (mean over the preceding sample)
+    back: np.ndarray  # (n, 2) cumulative backward travel
+    metrics: dict
+
+
+def substeps_for(dt_sample: float, max_dt: float = DEFAULT_MAX_DT) -> int:
+    """Smallest sub-step count that keeps the integrator step at or below `max_dt`."""
+    return max(1, math.ceil(dt_sample / max_dt - 1e-9))
+
+
+def _params(machine: MachineConfig | MachineParams, dtype) -> MachineParams:
+    return machine.to_params(dtype) if isinstance(machine, MachineConfig) else machine
+
+
+def simulate_samples(
+    machine: MachineConfig | MachineParams,
+    command,
+    dt_sample: float,
+    *,
+    max_dt: float = DEFAULT_MAX_DT,
+    integrator: str = "stick",
+    eps: tuple[float, float] = (1e-5, 1e-5),
+    dtype=jnp.float64,
+) -> Run:
+    """Drive with voltage samples at a fixed rate (a measured run's `voltage` column, say)."""
+    p = _params(machine, dtype)
+    cmd = jnp.asarray(np.asarray(command, dtype=float), p.dtype)
+    n_sub = substeps_for(dt_sample, max_dt)
+    s0 = initial_state(p, cmd[0])
+    _, tr = rollout(p, s0, cmd, dt_sample, n_sub=n_sub, integrator=integrator, eps=eps)
+    first = lambda a, row: np.concatenate([row[None], np.asarray(a, float)])  # noqa: E731
+    z2 = np.zeros(2)
+    fa0 = float(p.k * (p.g * s0.volt - s0.d))
+    return Run(
+        t=np.arange(len(cmd)) * dt_sample,
+        command=np.asarray(command, float),
+        volt=first(tr.volt, np.asarray(float(s0.volt))),
+        x=first(tr.x, z2),
+        v=first(tr.v, z2),
+        force=first(tr.force, np.asarray(fa0)),
+        friction=first(tr.friction, z2),
+        back=first(tr.back, z2),
+        metrics={},
+    )
+
+
+def simulate_waveform(
+    machine: MachineConfig | MachineParams,
+    table,
+    freq: float,
+    cycles: int,
+    *,
+    samples_per_cycle: int = DEFAULT_SAMPLES_PER_CYCLE,
+    max_dt: float = DEFAULT_MAX_DT,
+    integrator: str = "stick",
+    eps: tuple[float, float] = (1e-5, 1e-5),
+    dtype=jnp.float64,
+) -> Run:
+    """Drive `cycles` periods of a waveform table at `freq`; metrics after the first two cycles."""
+    dt_sample = 1.0 / (freq * samples_per_cycle)
+    n = samples_per_cycle * cycles
+    cmd = np.asarray(sample_table(jnp.asarray(np.asarray(table, float)), freq, dt_sample, n))
+    run = simulate_samples(
+        machine, cmd, dt_sample, max_dt=max_dt, integrator=integrator, eps=eps, dtype=dtype
+    )
+    if cycles > 2:
+        run.metrics = cycle_metrics(run.x[1:], run.back[1:], samples_per_cycle, freq)
+    return run

@@ -1,0 +1,122 @@
+"""Drive waveforms: the one place that owns the waveform parameterisation.
+
+A periodic drive is a table of voltages at phases k / n (k = 0..n-1) of one period, read with
+periodic linear interpolation. The shapes start at v_min so a drive begins without a jump.
+These are commanded voltages, before the amplifier's slew limit (the model applies that).
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+SHAPES = ("sine", "sawtooth", "trapezoid", "square")
+TABLE_SIZE = 256
+
+
+class WaveformError(ValueError):
+    """A waveform file or specification that cannot be used."""
+
+
+def shape_table(
+    shape: str, v_min: float, v_max: float, n: int = TABLE_SIZE, duty: float | None = None
+) -> np.ndarray:
+    """One period of a named shape at phases k / n.
+
+    - sine: v_min + (v_max - v_min) * (1 - cos(2 pi phi)) / 2 (the seed's harmonic drive)
+    - sawtooth: linear rise over `duty` of the period (default 0.9), linear fall over the rest
+    - trapezoid: rise, hold, fall, hold; `duty` is the rise (= fall) fraction (default 0.25)
+    - square: high for the first half (`duty`, default 0.5), low for the rest
+    """
+    if duty is not None and not 0.0 < duty < (0.5 if shape == "trapezoid" else 1.0):
+        raise WaveformError(f"duty must lie in (0, {0.5 if shape == 'trapezoid' else 1}), got {duty}")
+    phi = np.arange(n) / n
+    if shape == "sine":
+        u = 0.5 * (1.0 - np.cos(2.0 * np.pi * phi))
+    elif shape == "sawtooth":
+        r = 0.9 if duty is None else duty
+        u = np.where(phi < r, phi / r, (1.0 - phi) / (1.0 - r))
+    elif shape == "trapezoid":
+        r = 0.25 if duty is None else duty
+        u = np.interp(phi, [0.0, r, 0.5, 0.5 + r, 1.0], [0.0, 1.0, 1.0, 0.0, 0.0])
+    elif shape == "square":
+        r = 0.5 if duty is None else duty
+        u = (phi < r).astype(float)
+    else:
+        raise WaveformError(f"unknown waveform {shape!r}; expected one of {SHAPES} or a CSV file")
+    return v_min + (v_max - v_min) * u
+
+
+def knots_table(knots, v_min, v_max, n: int = TABLE_SIZE):
+    """K knots in [-1, 1] (equally spaced in phase, periodic) -> a table of n voltages.
+
+    Linear periodic interpolation keeps the drive inside [v_min, v_max]; works on jnp arrays, so a
+    trajectory optimiser can differentiate through it.
+    """
+    knots = jnp.clip(jnp.asarray(knots), -1.0, 1.0)
+    k = knots.shape[-1]
+    pos = jnp.arange(n) * (k / n)
+    i0 = jnp.floor(pos).astype(jnp.int32)
+    w = (pos - i0).astype(knots.dtype)
+    u = knots[..., i0 % k] * (1.0 - w) + knots[..., (i0 + 1) % k] * w
+    return v_min + (v_max - v_min) * 0.5 * (u + 1.0)
+
+
+def sample_table(table, freq, dt_sample, n_samples: int, phase0=0.0):
+    """Command samples at t_j = j * dt_sample, j = 0..n_samples (n_samples + 1 values).
+
+    `table` is one period; `freq` and `dt_sample` may be traced. Phases wrap, so any frequency works.
+    """
+    table = jnp.asarray(table)
+    n = table.shape[-1]
+    j = jnp.arange(n_samples + 1, dtype=table.dtype)
+    phase = jnp.mod(phase0 + j * (dt_sample * freq), 1.0) * n
+    i0 = jnp.floor(phase).astype(jnp.int32)
+    w = phase - i0
+    return table[..., i0 % n] * (1.0 - w) + table[..., (i0 + 1) % n] * w
+
+
+def load_waveform_csv(path: str | Path) -> tuple[np.ndarray, float]:
+    """Read a waveform file (DESIGN section 5): columns t,voltage; returns (voltages, period)."""
+    path = Path(path)
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise WaveformError(f"{path}: cannot read: {exc.strerror}") from None
+    if not rows or [c.strip() for c in rows[0][:2]] != ["t", "voltage"]:
+        raise WaveformError(f"{path}: expected a header row starting with 't,voltage'")
+    try:
+        data = np.array([[float(r[0]), float(r[1])] for r in rows[1:]], dtype=float)
+    except (ValueError, IndexError):
+        raise WaveformError(f"{path}: every row needs numeric t and voltage") from None
+    if len(data) < 256:
+        raise WaveformError(f"{path}: needs at least 256 rows for one period, found {len(data)}")
+    t, v = data[:, 0], data[:, 1]
+    if abs(t[0]) > 1e-12:
+        raise WaveformError(f"{path}: the period must start at t = 0, found t = {t[0]:g}")
+    step = np.diff(t)
+    if np.any(step <= 0):
+        raise WaveformError(f"{path}: row {int(np.argmax(step <= 0)) + 3}: t must increase strictly")
+    if np.ptp(step) > 0.01 * step.mean():
+        raise WaveformError(f"{path}: the time step must be uniform within 1 %")
+    if not np.all(np.isfinite(v)):
+        raise WaveformError(f"{path}: voltage has non-finite values")
+    return v, float(t[-1] + step.mean())
+
+
+def save_waveform_csv(path: str | Path, table, period: float) -> None:
+    """Write one period as `t,voltage` rows (at least 256; tables are resampled up if shorter)."""
+    table = np.asarray(table, dtype=float)
+    if len(table) < 256:
+        table = np.asarray(sample_table(jnp.asarray(table), 1.0, 1.0 / 256, 255))
+    n = len(table)
+    t = np.arange(n) * (period / n)
+    with Path(path).open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "voltage"])
+        for ti, vi in zip(t, table, strict=True):
+            w.writerow([f"{ti:.9e}", f"{vi:.6f}"])
