@@ -29,7 +29,7 @@ def shape_table(
     - sine: v_min + (v_max - v_min) * (1 - cos(2 pi phi)) / 2 (the seed's harmonic drive)
     - sawtooth: linear rise over `duty` of the period (default 0.9), linear fall over the rest
     - trapezoid: rise, hold, fall, hold; `duty` is the rise (= fall) fraction (default 0.25)
-    - square: high for the first half (`duty`, default 0.5), low for the rest
+    - square: low for the first half, high for the last `duty` of the period (default 0.5)
     """
     if duty is not None and not 0.0 < duty < (0.5 if shape == "trapezoid" else 1.0):
         raise WaveformError(f"duty must lie in (0, {0.5 if shape == 'trapezoid' else 1}), got {duty}")
@@ -44,7 +44,7 @@ def shape_table(
         u = np.interp(phi, [0.0, r, 0.5, 0.5 + r, 1.0], [0.0, 1.0, 1.0, 0.0, 0.0])
     elif shape == "square":
         r = 0.5 if duty is None else duty
-        u = (phi < r).astype(float)
+        u = (phi >= 1.0 - r).astype(float)
     else:
         raise WaveformError(f"unknown waveform {shape!r}; expected one of {SHAPES} or a CSV file")
     return v_min + (v_max - v_min) * u

@@ -1,0 +1,97 @@
+"""Machine config loading: presets, round trip, and one clear error per kind of bad input."""
+
+import pytest
+import yaml
+
+from worm_env.config import ConfigError, from_dict, load_machine, save_machine, to_dict
+
+
+def _raw(name="round"):
+    from worm_env.config import MACHINE_DIR
+
+    return yaml.safe_load((MACHINE_DIR / f"{name}.yaml").read_text())
+
+
+def test_presets_load_with_canonical_names():
+    for name in ("round", "rectangular", "double_round", "linear_motor"):
+        cfg = load_machine(name)
+        assert cfg.flat["bristles.count"] == 3
+        assert cfg.terms == frozenset()
+    cfg = load_machine("round")
+    assert cfg.flat["actuator.stiffness"] == 5.0e7
+    assert cfg.kind == "piezo"
+
+
+def test_presets_say_they_are_estimates():
+    from worm_env.config import MACHINE_DIR
+
+    for name in ("round", "rectangular", "double_round"):
+        assert "ESTIMATES" in (MACHINE_DIR / f"{name}.yaml").read_text()
+
+
+def test_round_trip_through_yaml(tmp_path, round_cfg):
+    cfg = round_cfg.with_values({"terms.incline.angle_deg": 3.0, "bristles.viscous": 0.01})
+    save_machine(cfg, tmp_path / "m.yaml", header="written by a test")
+    back = load_machine(tmp_path / "m.yaml")
+    assert back.flat == cfg.flat
+    assert back.terms == {"incline", "viscous_friction"}
+
+
+def test_bristle_type_preset_fills_missing_values():
+    raw = _raw()
+    raw["bristles"] = {"type": "rectangular", "count": 5}
+    cfg = from_dict(raw)
+    assert cfg.flat["bristles.count"] == 5
+    assert cfg.flat["bristles.static_fwd"] == load_machine("rectangular").flat["bristles.static_fwd"]
+
+
+def test_front_rear_overrides():
+    raw = _raw()
+    raw["rear"] = {"static_bwd": 0.05}
+    p = from_dict(raw).to_params()
+    assert float(p.fs_b[0]) == pytest.approx(3 * 0.040)
+    assert float(p.fs_b[1]) == pytest.approx(3 * 0.05)
+
+
+def test_exponent_without_sign_is_read_as_the_number():
+    raw = yaml.safe_load(yaml.safe_dump(_raw()).replace("50000000.0", "5.0e7"))
+    assert isinstance(raw["actuator"]["stiffness"], str)  # what PyYAML does with YAML 1.1
+    assert from_dict(raw).flat["actuator.stiffness"] == 5.0e7
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda r: r.__setitem__("m1", -0.005), "m1 = -0.005 is outside the plausible range"),
+        (lambda r: r["actuator"].__setitem__("v_min", 200.0), "actuator.v_min = 200 must be below actuator.v_max"),
+        (lambda r: r["bristles"].__setitem__("statik_fwd", 0.004), "bristles.statik_fwd: unknown key"),
+        (lambda r: r.__setitem__("mass", 1.0), "mass: unknown key"),
+        (lambda r: r["actuator"].__setitem__("stiffness", 5.0e13), "actuator.stiffness = 5e+13 is outside"),
+        (lambda r: r["actuator"].__setitem__("gain", 108.0), "actuator.gain = 108 is outside"),
+        (lambda r: r["bristles"].__setitem__("kinetic_fwd", 0.01), "bristles.kinetic_fwd = 0.01 must not exceed"),
+        (lambda r: r["actuator"].__setitem__("kind", "hydraulic"), "actuator.kind: unknown kind 'hydraulic'"),
+        (lambda r: r["actuator"].pop("gain"), "actuator: missing gain"),
+        (lambda r: r.__setitem__("terms", {"incline": {"angel_deg": 3}}), "terms.incline.angel_deg: unknown key"),
+        (lambda r: r.__setitem__("terms", {"wind": {}}), "terms.wind: unknown term"),
+        (lambda r: r["bristles"].__setitem__("count", 2.5), "bristles.count: expected a whole number"),
+        (lambda r: r.__setitem__("m2", "heavy"), "m2: expected a number, got the string 'heavy'"),
+    ],
+)
+def test_bad_config_names_the_key(edit, message):
+    raw = _raw()
+    edit(raw)
+    with pytest.raises(ConfigError) as err:
+        from_dict(raw, source="bad.yaml")
+    assert str(err.value).startswith("bad.yaml: ")
+    assert message in str(err.value)
+
+
+def test_missing_file_lists_presets(tmp_path):
+    with pytest.raises(ConfigError, match="no such machine file or preset"):
+        load_machine(tmp_path / "missing.yaml")
+
+
+def test_to_dict_is_canonical_layout(round_cfg):
+    d = to_dict(round_cfg)
+    assert d["actuator"]["kind"] == "piezo"
+    assert set(d["bristles"]) >= {"count", "static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd"}

@@ -1,0 +1,54 @@
+"""Waveform tables and the waveform file format (DESIGN section 5)."""
+
+import numpy as np
+import pytest
+
+from worm_env.waveforms import (
+    WaveformError,
+    knots_table,
+    load_waveform_csv,
+    sample_table,
+    save_waveform_csv,
+    shape_table,
+)
+
+
+@pytest.mark.parametrize("shape", ["sine", "sawtooth", "trapezoid", "square"])
+def test_shapes_start_low_and_span_the_range(shape):
+    t = shape_table(shape, 0.0, 150.0)
+    assert t[0] == pytest.approx(0.0)
+    assert t.min() >= 0.0 and t.max() == pytest.approx(150.0, rel=0.01)
+    assert len(t) == 256
+
+
+def test_sample_table_interpolates_periodically():
+    table = np.array([0.0, 10.0, 20.0, 10.0])
+    v = np.asarray(sample_table(table, 4.0, 1.0 / 16, 8))  # 4 Hz, 16 samples/s: one table entry per sample
+    np.testing.assert_allclose(v, [0, 10, 20, 10, 0, 10, 20, 10, 0])
+
+
+def test_knots_table_maps_to_voltage_range():
+    t = np.asarray(knots_table(np.array([-1.0, 1.0]), 0.0, 150.0, n=4))
+    np.testing.assert_allclose(t, [0.0, 75.0, 150.0, 75.0])
+
+
+def test_csv_round_trip(tmp_path):
+    table = shape_table("sawtooth", 0.0, 150.0)
+    save_waveform_csv(tmp_path / "w.csv", table, period=2e-3)
+    back, period = load_waveform_csv(tmp_path / "w.csv")
+    np.testing.assert_allclose(back, table, atol=1e-6)
+    assert period == pytest.approx(2e-3)
+
+
+def test_csv_errors(tmp_path):
+    p = tmp_path / "short.csv"
+    p.write_text("t,voltage\n0,0\n1e-5,1\n")
+    with pytest.raises(WaveformError, match="at least 256 rows"):
+        load_waveform_csv(p)
+    p.write_text("time,volts\n0,0\n")
+    with pytest.raises(WaveformError, match="header row starting with 't,voltage'"):
+        load_waveform_csv(p)
+    rows = "\n".join(f"{i * 1e-5 if i != 100 else 0.0},{i % 7}" for i in range(300))
+    p.write_text("t,voltage\n" + rows + "\n")
+    with pytest.raises(WaveformError, match="row 102: t must increase strictly"):
+        load_waveform_csv(p)
