@@ -28,6 +28,18 @@ class ConfigError(ValueError):
     """A machine config that cannot be used; the message names the file and the key."""
 
 
+def _make_params_jit(flat: dict, kind: str, dtype) -> MachineParams:
+    """`make_params` compiled once per config structure (eager jnp ops would each compile)."""
+    import jax
+
+    global _MAKE_PARAMS
+    if _MAKE_PARAMS is None:
+        _MAKE_PARAMS = jax.jit(make_params, static_argnames=("kind", "dtype"))
+    return _MAKE_PARAMS(flat, kind, dtype)
+
+
+_MAKE_PARAMS = None
+
 # Plausible ranges (inclusive) in SI units; a value outside is rejected as a likely unit mistake.
 _RANGES: dict[str, tuple[float, float, str]] = {
     "m1": (1e-5, 10.0, "kg"),
@@ -113,7 +125,7 @@ class MachineConfig:
     def to_params(self, dtype=None) -> MachineParams:
         import jax.numpy as jnp
 
-        return make_params(self.flat, self.kind, jnp.float32 if dtype is None else dtype)
+        return _make_params_jit(dict(self.flat), self.kind, jnp.dtype(jnp.float32 if dtype is None else dtype))
 
     @property
     def terms(self) -> frozenset[str]:

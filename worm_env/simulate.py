@@ -64,7 +64,7 @@ def simulate_samples(
     _, tr = rollout(p, s0, cmd, dt_sample, n_sub=n_sub, integrator=integrator, eps=eps)
     first = lambda a, row: np.concatenate([row[None], np.asarray(a, float)])  # noqa: E731
     z2 = np.zeros(2)
-    fa0 = float(p.k * (p.g * s0.volt - s0.d))
+    fa0 = 0.0  # the stack starts relaxed at the first command
     return Run(
         t=np.arange(len(cmd)) * dt_sample,
         command=np.asarray(command, float),

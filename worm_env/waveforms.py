@@ -8,8 +8,10 @@ These are commanded voltages, before the amplifier's slew limit (the model appli
 from __future__ import annotations
 
 import csv
+from functools import partial
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -65,6 +67,7 @@ def knots_table(knots, v_min, v_max, n: int = TABLE_SIZE):
     return v_min + (v_max - v_min) * 0.5 * (u + 1.0)
 
 
+@partial(jax.jit, static_argnames="n_samples")
 def sample_table(table, freq, dt_sample, n_samples: int, phase0=0.0):
     """Command samples at t_j = j * dt_sample, j = 0..n_samples (n_samples + 1 values).
 

@@ -74,7 +74,8 @@ class Trace:
 jax.tree_util.register_dataclass(Trace, data_fields=[f.name for f in fields(Trace)], meta_fields=[])
 
 
-def initial_state(p: MachineParams, volt0: jax.Array | float = None) -> MachineState:
+@jax.jit
+def initial_state(p: MachineParams, volt0: jax.Array | float | None = None) -> MachineState:
     """Machine at rest with the stack relaxed at voltage `volt0` (default v_min)."""
     dt = p.dtype
     v0 = p.v_min if volt0 is None else jnp.clip(jnp.asarray(volt0, dt), p.v_min, p.v_max)
