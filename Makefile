@@ -4,24 +4,29 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint bench clean
+.PHONY: demo test test-slow lint bench clean
 
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -r requirements.lock
 	$(BIN)/python -m pip install -q --no-deps -e .
 	touch $(STAMP)
 
+# The main job on the default machine: simulate the seed's sine and write the paths/velocity plot,
+# reproduce the seed's figures.
 demo: $(STAMP)
-	$(BIN)/python -m worm_env.demo
+	$(BIN)/worm-sim --machine round --waveform sine --freq 500 --cycles 20 --plot out/demo/sine_500hz.png \
+		--trace out/demo/sine_500hz.csv
+	$(BIN)/worm-sim paper --out out/demo/paper
 
+# The README's test command: lint plus every test not marked slow (about N minutes on 2 cores).
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -n 2 -q
-
-test-fast: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m "not slow"
+
+# The slow checks (end-to-end identification per effect, longer fidelity runs); CI runs them too.
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -n 2 -q -m slow || [ $$? -eq 5 ]  # 5: no slow test collected
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
