@@ -4,8 +4,8 @@
     worm-bench --quick --json  # small sizes, for a smoke test
 
 The workload is the sine 0-150 V on the `round` machine, 20 cycles at 400 Hz (frequencies spread
-over 300-500 Hz across a batch), 100 samples per cycle, integrator step 1 us (the accuracy the
-fidelity tests check). A batch is split over the host's CPU devices: `worm-bench` asks XLA for one
+over 300-500 Hz across a batch), 100 samples per cycle, the default integrator step (0.5 us, the
+accuracy the fidelity tests check). A batch is split over the host's CPU devices: `worm-bench` asks XLA for one
 device per core before JAX starts (`--xla_force_host_platform_device_count`), unless XLA_FLAGS is
 already set.
 """
@@ -22,7 +22,6 @@ from collections.abc import Sequence
 FREQ_HZ = 400.0
 CYCLES = 20
 SAMPLES_PER_CYCLE = 100
-MAX_DT = 1e-6
 
 
 def _prepare_devices() -> None:
@@ -38,14 +37,14 @@ def _batched_runner(batch: int, dtype, cycles: int):
 
     from worm_env.config import load_machine
     from worm_env.physics import initial_state, rollout
-    from worm_env.simulate import substeps_for
+    from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
     from worm_env.waveforms import sample_table, shape_table
 
     cfg = load_machine("round")
     p = cfg.to_params(dtype)
     table = jnp.asarray(shape_table("sine", 0.0, 150.0), dtype)
     dt_sample = 1.0 / (FREQ_HZ * SAMPLES_PER_CYCLE)
-    n_sub = substeps_for(dt_sample, MAX_DT)
+    n_sub = substeps_for(dt_sample, DEFAULT_MAX_DT)
     n = cycles * SAMPLES_PER_CYCLE
 
     def one(freq):
@@ -120,14 +119,16 @@ def measure_scipy(cycles: int = CYCLES) -> dict:
     t0 = time.perf_counter()
     ref = simulate_lsoda_regularised(cfg.flat, cmd, dt_sample, **LSODA_SETTINGS)
     scipy_s = time.perf_counter() - t0
-    run = simulate_waveform(cfg, table, FREQ_HZ, cycles, samples_per_cycle=SAMPLES_PER_CYCLE, max_dt=MAX_DT)
-    ref_x = np.asarray(ref["x"])
+    run = simulate_waveform(cfg, table, FREQ_HZ, cycles, samples_per_cycle=SAMPLES_PER_CYCLE)
+    ref_x = np.asarray(ref.x)
     path_jax = run.x[-1].mean()
     path_ref = ref_x[-1].mean()
     return {"scipy_s": scipy_s, "path_rel_diff": float(abs(path_ref - path_jax) / abs(path_jax))}
 
 
-LSODA_SETTINGS: dict = {"eps": (1e-4, 1e-4), "rtol": 1e-8, "atol": 1e-12}
+# eps 1e-5 with rtol 1e-6: LSODA's path is within 0.06 % of the stick integrator's at 400 Hz, the
+# same order as the JAX model's own distance from the event-driven reference (0.02 %).
+LSODA_SETTINGS: dict = {"eps": (1e-5, 1e-5), "rtol": 1e-6, "atol": 1e-12}
 
 
 def measure_vec_env_safe(n_envs: int = 64) -> dict:
@@ -141,6 +142,8 @@ def measure_vec_env_safe(n_envs: int = 64) -> dict:
 def run(quick: bool = False, vec_env: bool = True, scipy: bool = True) -> dict:
     import jax.numpy as jnp
     from tqdm import tqdm
+
+    from worm_env.simulate import DEFAULT_MAX_DT
 
     cycles = 4 if quick else CYCLES
     batches = (1, 8) if quick else (1, 64, 1024)
@@ -156,7 +159,7 @@ def run(quick: bool = False, vec_env: bool = True, scipy: bool = True) -> dict:
         "single_substeps_per_s": single["substeps_per_s"],
         "compile_s": big["compile_s"],
         "workload": {"machine": "round", "waveform": "sine", "frequency_hz": FREQ_HZ, "cycles": cycles,
-                     "samples_per_cycle": SAMPLES_PER_CYCLE, "max_dt_s": MAX_DT},
+                     "samples_per_cycle": SAMPLES_PER_CYCLE, "max_dt_s": DEFAULT_MAX_DT},
         "table": table,
     }
     if scipy:

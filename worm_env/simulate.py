@@ -18,7 +18,7 @@ from worm_env.metrics import cycle_metrics
 from worm_env.physics import MachineParams, initial_state, rollout
 from worm_env.waveforms import sample_table
 
-DEFAULT_MAX_DT = 1e-6  # s, integrator step ceiling (see tests/worm_env/test_fidelity.py)
+DEFAULT_MAX_DT = 5e-7  # s, integrator step ceiling: halving it moves a 1 kHz path < 1 % of the stroke (test_fidelity)
 DEFAULT_SAMPLES_PER_CYCLE = 200
 
 
