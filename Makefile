@@ -12,12 +12,15 @@ $(STAMP): requirements.lock pyproject.toml
 	$(BIN)/python -m pip install -q --no-deps -e .
 	touch $(STAMP)
 
-# The main job on the default machine: simulate the seed's sine and write the paths/velocity plot,
-# reproduce the seed's figures.
+# The main job on the default machine: simulate the seed's sine (paths/velocity plot), reproduce the
+# seed's figures, train SAC briefly and evaluate it against the sines and the trajectory optimum.
 demo: $(STAMP)
 	$(BIN)/worm-sim --machine round --waveform sine --freq 500 --cycles 20 --plot out/demo/sine_500hz.png \
 		--trace out/demo/sine_500hz.csv
 	$(BIN)/worm-sim paper --out out/demo/paper
+	$(BIN)/worm-train --algo sac --timesteps 8000 --seed 0 --out out/demo/sac --eval-freq 0
+	$(BIN)/worm-eval --policy out/demo/sac --episodes 2 --seed 0 --trajopt-budget 3200 --no-robustness \
+		--json out/demo/sac/eval.json --plot out/demo/sac/eval.png --export-waveform out/demo/sac/waveform.csv
 
 # The README's test command: lint plus every test not marked slow (about N minutes on 2 cores).
 test: $(STAMP)

@@ -11,4 +11,8 @@ jax.config.update("jax_enable_x64", True)
 from gymnasium.envs.registration import register, registry  # noqa: E402
 
 if "WormPipe-v0" not in registry:
-    register(id="WormPipe-v0", entry_point="worm_env.env:WormPipeEnv")
+    register(
+        id="WormPipe-v0",
+        entry_point="worm_env.env:WormPipeEnv",
+        vector_entry_point="worm_env.vec_env:WormPipeVectorEnv",
+    )

@@ -1,0 +1,117 @@
+"""Open-loop baselines and the one evaluator every waveform (baseline, policy, optimum) goes through.
+
+`reward_speed_m_s` is the reward rate: (advance - regress_weight * regress) per cycle times the
+frequency, i.e. `worm_env.metrics.reward_um` per cycle in m, per second. The same function scores
+the policy's waveform, the sines and the trajectory optimum, on the same machine, from rest, over a
+window in time after the machine has settled (SETTLE_S, WINDOW_S).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from worm_env.config import MachineConfig
+from worm_env.metrics import MICRO, reward_um
+from worm_env.physics import MachineParams, backward_travel, initial_state, position, rollout
+from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
+from worm_env.waveforms import sample_table, shape_table
+
+EVAL_DT = 5e-6  # s, command sample step of the evaluator (tables are read with interpolation)
+SETTLE_S = 0.05  # s skipped from rest: the blocks take ~20 ms to build up their sliding speed
+WINDOW_S = 0.05  # s measured after that
+# 100 Hz to 4 kHz: the band a 16-knot waveform at 500 Hz can express (8th harmonic). Above it the
+# rigid-bristle model's speed jumps erratically with frequency (e.g. 48 mm/s at 7.7 kHz, 70 mm/s at
+# 20 kHz near the stack's resonance) and collapses once the bristles are compliant: not a drive to tune.
+SINE_GRID_HZ = tuple(float(f) for f in np.round(np.geomspace(100.0, 4000.0, 41)))
+
+
+@partial(jax.jit, static_argnames=("n_settle", "n_window", "n_sub"))
+def _table_metrics(p: MachineParams, tables, freqs, dt, n_settle: int, n_window: int, n_sub: int):
+    """Advance and regress per second of a batch of periodic drives (vmapped over tables, freqs).
+
+    A fixed sample rate and a window in time (not in cycles) keep every frequency on equal terms:
+    a window of N cycles after 2 skipped would measure fast drives before they have settled.
+    """
+
+    def one(table, freq):
+        cmd = sample_table(table, freq, dt, n_settle + n_window)
+        s0 = initial_state(p, cmd[0])
+        s1, _ = rollout(p, s0, cmd[: n_settle + 1], dt, n_sub=n_sub, record=False)
+        s2, _ = rollout(p, s1, cmd[n_settle:], dt, n_sub=n_sub, record=False)
+        t = n_window * dt
+        return jnp.mean(position(s2) - position(s1)) / t, jnp.sum(backward_travel(s2) - backward_travel(s1)) / t
+
+    return jax.vmap(one)(tables, freqs)
+
+
+def evaluate_tables(
+    machine: MachineConfig | MachineParams,
+    tables,
+    freqs,
+    *,
+    regress_weight: float = 1.0,
+    settle_s: float = SETTLE_S,
+    window_s: float = WINDOW_S,
+    dt: float = EVAL_DT,
+    max_dt: float = DEFAULT_MAX_DT,
+    dtype=jnp.float64,
+) -> list[dict]:
+    """Metrics of each (table, freq) pair: the common scoring of every drive in the project."""
+    p = machine.to_params(dtype) if isinstance(machine, MachineConfig) else machine
+    tables = jnp.atleast_2d(jnp.asarray(np.asarray(tables, float), p.dtype))
+    freqs = jnp.broadcast_to(jnp.asarray(np.asarray(freqs, float), p.dtype), tables.shape[:1])
+    n_settle, n_window = int(round(settle_s / dt)), int(round(window_s / dt))
+    adv, reg = jax.device_get(_table_metrics(p, tables, freqs, jnp.asarray(dt, p.dtype), n_settle, n_window,
+                                             substeps_for(dt, max_dt)))
+    out = []
+    for a, r, f in zip(np.asarray(adv, float), np.asarray(reg, float), np.asarray(freqs, float), strict=True):
+        a_c, r_c = a / f, r / f  # per cycle
+        out.append({
+            "frequency_hz": float(f),
+            "advance_per_cycle_m": float(a_c),
+            "regress_per_cycle_m": float(r_c),
+            "speed_m_s": float(a),
+            "reward_per_cycle_um": float(reward_um(a_c, r_c, regress_weight)),
+            "reward_speed_m_s": float(reward_um(a_c, r_c, regress_weight) / MICRO * f),
+        })
+    return out
+
+
+def evaluate_table(machine, table, freq: float, **kw) -> dict:
+    return evaluate_tables(machine, np.asarray(table)[None], [freq], **kw)[0]
+
+
+def shape_baseline(machine: MachineConfig, shape: str, freq: float, **kw) -> dict:
+    """A named shape (sine | sawtooth | trapezoid | square) at one frequency over the full range."""
+    v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
+    res = evaluate_table(machine, shape_table(shape, v_min, v_max), freq, **kw)
+    return {"shape": shape, **res}
+
+
+def best_tuned(machine: MachineConfig, shape: str = "sine", grid=SINE_GRID_HZ, **kw) -> dict:
+    """The shape at the frequency (grid, then a finer grid around the best) of best reward speed."""
+    v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
+    table = shape_table(shape, v_min, v_max)
+
+    def search(freqs):
+        res = evaluate_tables(machine, np.repeat(table[None], len(freqs), 0), freqs, **kw)
+        return max(res, key=lambda r: r["reward_speed_m_s"])
+
+    best = search(np.asarray(grid))
+    f0 = best["frequency_hz"]
+    fine = search(np.clip(np.geomspace(f0 / 1.1, f0 * 1.1, 17), grid[0], grid[-1]))
+    return {"shape": shape, **max(best, fine, key=lambda r: r["reward_speed_m_s"])}
+
+
+def all_baselines(machine: MachineConfig, freq: float, **kw) -> dict[str, dict]:
+    """The named baselines of worm-eval: same-frequency shapes and the best-tuned sine."""
+    return {
+        "sine_same_freq": shape_baseline(machine, "sine", freq, **kw),
+        "sine_best_tuned": best_tuned(machine, "sine", **kw),
+        "sawtooth_same_freq": shape_baseline(machine, "sawtooth", freq, **kw),
+        "trapezoid_same_freq": shape_baseline(machine, "trapezoid", freq, **kw),
+    }

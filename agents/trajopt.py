@@ -1,0 +1,96 @@
+"""Reference optimum: CMA-ES over the K knots of `worm_env.waveforms.knots_table` (+ frequency).
+
+Same machine, voltage range and slew limit as the env; scored by `agents.baselines`' evaluator (its
+reward speed). The budget doubles until doubling it gains under `tol` (the issue's stopping rule).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import cma
+import jax.numpy as jnp
+import numpy as np
+
+from agents.baselines import _table_metrics, evaluate_table
+from worm_env.config import MachineConfig
+from worm_env.metrics import MICRO, reward_um
+from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
+from worm_env.waveforms import TABLE_SIZE, knots_table
+
+SEARCH_S = 0.02  # s settle and s window during the search (the evaluation uses 0.05 s each: 0.3 % apart)
+SEARCH_DT = 5e-6
+
+
+@dataclass
+class TrajoptResult:
+    knots: np.ndarray
+    frequency_hz: float
+    metrics: dict  # re-scored with agents.baselines.evaluate_table (float64, the full window)
+    evaluations: int
+    history: list = field(default_factory=list)  # (evaluations, best reward speed m/s) per doubling
+    seconds: float = 0.0
+
+    def table(self, machine: MachineConfig) -> np.ndarray:
+        v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
+        return np.asarray(knots_table(jnp.asarray(self.knots), v_min, v_max, TABLE_SIZE))
+
+
+def _freq_of(u, lo: float, hi: float):
+    """x in [-1, 1] -> frequency on a log scale (as the env's frequency action)."""
+    return lo * (hi / lo) ** (0.5 * (np.clip(u, -1, 1) + 1.0))
+
+
+def optimise_knots(
+    machine: MachineConfig,
+    n_knots: int = 16,
+    freq: float | None = 500.0,
+    freq_bounds: tuple[float, float] = (250.0, 1500.0),
+    *,
+    regress_weight: float = 1.0,
+    popsize: int = 32,
+    first_budget: int = 3200,
+    max_budget: int = 51200,
+    tol: float = 0.01,
+    seed: int = 0,
+    sigma0: float = 0.5,
+    x0=None,
+) -> TrajoptResult:
+    """CMA-ES from a flat waveform (or `x0`); `freq=None` optimises the frequency too."""
+    t0 = time.perf_counter()
+    p = machine.to_params(jnp.float32)
+    v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
+    dim = n_knots + (freq is None)
+    n_sub = substeps_for(SEARCH_DT, DEFAULT_MAX_DT)
+    n = int(round(SEARCH_S / SEARCH_DT))
+
+    def score(X: np.ndarray) -> np.ndarray:
+        tables = knots_table(jnp.asarray(X[:, :n_knots], jnp.float32), v_min, v_max, TABLE_SIZE)
+        fr = np.full(len(X), freq) if freq is not None else _freq_of(X[:, -1], *freq_bounds)
+        adv, reg = _table_metrics(p, tables, jnp.asarray(fr, jnp.float32), jnp.float32(SEARCH_DT), n, n, n_sub)
+        return np.asarray(reward_um(np.asarray(adv, float), np.asarray(reg, float), regress_weight)) / MICRO
+
+    start = np.zeros(dim) if x0 is None else np.asarray(x0, float)
+    es = cma.CMAEvolutionStrategy(start, sigma0, {"popsize": popsize, "bounds": [-1, 1], "seed": seed + 1,
+                                                   "verbose": -9, "tolfun": 0, "tolx": 0})
+    best_x, best_f, evals, history = start, -math.inf, 0, []
+    budget = first_budget
+    while True:
+        while evals < budget:
+            X = np.asarray(es.ask())
+            f = score(X)
+            es.tell(X, -f)
+            evals += len(X)
+            if f.max() > best_f:
+                best_f, best_x = float(f.max()), X[int(np.argmax(f))].copy()
+        history.append((evals, best_f))
+        if len(history) >= 2 and history[-1][1] < (1 + tol) * history[-2][1] or budget >= max_budget:
+            break
+        budget *= 2
+    knots = best_x[:n_knots]
+    f_best = float(freq) if freq is not None else float(_freq_of(best_x[-1], *freq_bounds))
+    table = knots_table(jnp.asarray(knots), v_min, v_max, TABLE_SIZE)
+    metrics = evaluate_table(machine, np.asarray(table), f_best, regress_weight=regress_weight)
+    return TrajoptResult(knots, f_best, metrics, evals, history, time.perf_counter() - t0)

@@ -1,0 +1,317 @@
+"""worm-eval: a trained policy against the sines, the shapes and the trajectory optimum.
+
+    worm-eval --policy runs/NAME --episodes 5 --seed 0 --json out/eval.json --plot out/eval.png \
+        --export-waveform out/learned.csv
+
+Every drive is scored by `agents.baselines.evaluate_tables` (from rest, float64, first two cycles
+skipped): `reward_speed_m_s` = (advance - regress_weight * regress) per cycle * frequency.
+The policy's waveform is its action at the end of each episode (waveform mode) or one period of its
+command at the dominant frequency (voltage mode); its closed-loop episode speed is reported too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROBUSTNESS = {  # name -> machine value changes (relative factors, or absolute for terms)
+    "nominal": {},
+    "friction_-20%": {"friction": 0.8},
+    "friction_+20%": {"friction": 1.2},
+    "mass_-10%": {"mass": 0.9},
+    "mass_+10%": {"mass": 1.1},
+    "compliant_bristles_300N/m": {"terms.bristle_compliance.stiffness": 300.0},
+    "compliant_bristles_3000N/m": {"terms.bristle_compliance.stiffness": 3000.0},
+    "compliant_bristles_30000N/m": {"terms.bristle_compliance.stiffness": 30000.0},
+}
+FRICTION_KEYS = ("static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd")
+
+
+class UsageError(Exception):
+    """Bad input: one line, exit 2."""
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="worm-eval", description=__doc__.split("\n")[0])
+    ap.add_argument("--policy", required=True, help="run folder written by worm-train")
+    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None, help="write the results JSON here")
+    ap.add_argument("--plot", default=None, help="write paths and voltage, learned vs sine (PNG)")
+    ap.add_argument("--export-waveform", default=None, help="write one period of the learned drive (t,voltage)")
+    ap.add_argument("--trajopt-budget", type=int, default=51200,
+                    help="max CMA-ES evaluations for the reference optimum (0: skip it)")
+    ap.add_argument("--no-robustness", action="store_true", help="skip the perturbed-machine table")
+    ap.add_argument("--model", default="model.zip", help="model file inside the run folder")
+    return ap.parse_args(argv)
+
+
+def perturbed(machine, change: dict):
+    """The machine with one robustness perturbation applied."""
+    vals = {}
+    for key, value in change.items():
+        if key == "friction":
+            vals.update({k: v * value for k, v in machine.flat.items() if k.split(".")[-1] in FRICTION_KEYS})
+        elif key == "mass":
+            vals.update({"m1": machine.flat["m1"] * value, "m2": machine.flat["m2"] * value})
+        else:
+            vals[key] = value
+    return machine.with_values(vals)
+
+
+def policy_episodes(model, run_cfg: dict, episodes: int, seed: int, vecnorm):
+    """Closed-loop episodes: per episode (waveform table, frequency, closed-loop metrics, last action)."""
+    from worm_env.env import WormPipeEnv, action_to_drive
+
+    env_opts = dict(run_cfg["env"])
+    env_opts["randomise"] = None  # evaluation is on the nominal machine; robustness is separate
+    env = WormPipeEnv(**env_opts)
+    sp = env.spec_
+    out = []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        acts, infos = [], []
+        done = False
+        while not done:
+            o = vecnorm.normalize_obs(obs) if vecnorm is not None else obs
+            a, _ = model.predict(o, deterministic=True)
+            obs, _, term, trunc, info = env.step(a)
+            acts.append(np.asarray(a, float))
+            infos.append(info)
+            done = term or trunc
+        later = infos[1:] or infos  # the first step starts from rest
+        dur = sum(i["duration_s"] for i in later)
+        closed = {"speed_m_s": sum(i["advance_m"] for i in later) / dur,
+                  "reward_speed_m_s": sum(i["reward_speed_m_s"] * i["duration_s"] for i in later) / dur}
+        if sp.action_mode == "waveform":
+            import jax.numpy as jnp
+
+            table, freq = action_to_drive(sp, jnp.asarray(acts[-1]), env.params.v_min, env.params.v_max)
+            table, freq = np.asarray(table, float), float(freq)
+        else:
+            table, freq = voltage_period(np.array([a[0] for a in acts]), sp.control_dt, env)
+        out.append((table, freq, closed, np.asarray(acts[-1], float)))
+    return out, env.machine
+
+
+def reference_optimum(machine, env: dict, last_action, w: float, seed: int, budget: int) -> dict:
+    """CMA-ES from a flat waveform and from the policy's own waveform; the optimum is the better.
+
+    CMA-ES finds local optima on this multimodal landscape; restarting it at the policy's knots makes
+    the reference at least as good as the policy (a policy "above the optimum" would mean a poor one).
+    """
+    from agents.trajopt import optimise_knots
+
+    freq = None if env["freq_action"] else env["frequency_hz"]
+    common = dict(regress_weight=w, seed=seed, first_budget=min(3200, budget), max_budget=budget)
+    runs = {"flat": optimise_knots(machine, env["n_knots"], freq, tuple(env["freq_bounds"]), **common),
+            "policy": optimise_knots(machine, env["n_knots"], freq, tuple(env["freq_bounds"]), sigma0=0.2,
+                                     x0=np.clip(last_action, -1, 1), **common)}
+    res = {}
+    for start, opt in runs.items():
+        res[start] = {**opt.metrics, "start": start, "evaluations": opt.evaluations,
+                      "history": [[int(n), float(f)] for n, f in opt.history],
+                      "knots": [float(k) for k in opt.knots], "seconds": opt.seconds}
+    best = max(res.values(), key=lambda r: r["reward_speed_m_s"])
+    return {"trajopt_optimum": best, "trajopt_from_flat": res["flat"]}
+
+
+def voltage_period(cmd_u: np.ndarray, dt: float, env):
+    """One period (256 samples) of a closed-loop voltage command at its dominant frequency."""
+    v_min, v_max = float(env.params.v_min), float(env.params.v_max)
+    volt = v_min + (v_max - v_min) * 0.5 * (np.clip(cmd_u, -1, 1) + 1.0)
+    half = volt[len(volt) // 2:]
+    spec = np.abs(np.fft.rfft(half - half.mean()))
+    k = int(np.argmax(spec[1:]) + 1)
+    freq = k / (len(half) * dt)
+    t = np.arange(256) / (256 * freq)
+    tail_t = (np.arange(len(half)) * dt)
+    t0 = tail_t[-1] - 1.0 / freq
+    return np.interp(t0 + t, tail_t, half), float(freq)
+
+
+def ci95(values) -> dict:
+    v = np.asarray(values, float)
+    half = 1.96 * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
+    return {"mean": float(v.mean()), "ci95": [float(v.mean() - half), float(v.mean() + half)]}
+
+
+def summarise(results: list[dict]) -> dict:
+    """Mean metrics plus mean and 95 % interval per episode-level quantity."""
+    keys = ("reward_speed_m_s", "speed_m_s", "regress_per_cycle_m", "advance_per_cycle_m", "frequency_hz")
+    out = {k: float(np.mean([r[k] for r in results])) for k in keys}
+    out["interval95"] = {k: ci95([r[k] for r in results])["ci95"] for k in keys[:3]}
+    out["episodes"] = len(results)
+    return out
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        return run(args)
+    except UsageError as exc:
+        print(f"worm-eval: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def load_run(run_dir: Path, model_name: str):
+    cfg_path = run_dir / "config.yaml"
+    if not cfg_path.exists():
+        raise UsageError(f"{run_dir}: not a worm-train run folder (no config.yaml)")
+    run_cfg = yaml.safe_load(cfg_path.read_text(encoding="utf-8"))
+    model_path = run_dir / model_name
+    if not model_path.exists():
+        raise UsageError(f"{model_path}: no such model file")
+    from agents.sb3 import load_model
+
+    model = load_model(run_cfg["algo"], model_path)
+    vecnorm = None
+    stats = run_dir / "vecnormalize.pkl"
+    if stats.exists():
+        import pickle
+
+        with stats.open("rb") as fh:
+            vecnorm = pickle.load(fh)
+        vecnorm.training = False
+    return run_cfg, model, vecnorm
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(1)
+    if args.episodes < 1:
+        raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
+    run_cfg, model, vecnorm = load_run(Path(args.policy), args.model)
+
+    from agents.baselines import all_baselines, evaluate_table, evaluate_tables
+    from worm_env.waveforms import save_waveform_csv
+
+    w = float(run_cfg["env"].get("regress_weight", 1.0))
+    eps, machine = policy_episodes(model, run_cfg, args.episodes, args.seed, vecnorm)
+    tables = [e[0] for e in eps]
+    freqs = [e[1] for e in eps]
+    pol = evaluate_tables(machine, np.stack(tables), freqs[0], regress_weight=w) if len(set(freqs)) == 1 else [
+        evaluate_table(machine, t, f, regress_weight=w) for t, f in zip(tables, freqs, strict=True)]
+    policy = summarise(pol)
+    policy["closed_loop"] = {k: ci95([e[2][k] for e in eps]) for k in ("speed_m_s", "reward_speed_m_s")}
+    freq = policy["frequency_hz"]
+    baselines = all_baselines(machine, freq, regress_weight=w)
+    env = run_cfg["env"]
+    if args.trajopt_budget > 0 and env["action_mode"] == "waveform":
+        baselines.update(reference_optimum(machine, env, eps[0][3], w, args.seed, args.trajopt_budget))
+    best_sine = baselines["sine_best_tuned"]["reward_speed_m_s"]
+    ratios = {"vs_sine_best_tuned": policy["reward_speed_m_s"] / best_sine,
+              "vs_sine_same_freq": policy["reward_speed_m_s"] / baselines["sine_same_freq"]["reward_speed_m_s"]}
+    if "trajopt_optimum" in baselines:
+        ratios["vs_trajopt_optimum"] = policy["reward_speed_m_s"] / baselines["trajopt_optimum"]["reward_speed_m_s"]
+    result = {"args": vars(args), "policy_run": str(args.policy), "algo": run_cfg["algo"], "episodes": args.episodes,
+              "seed": args.seed, "machine": machine.name, "policy": policy, "baselines": baselines,
+              "ratios": ratios, "waveform": {"frequency_hz": freq, "table_v": [float(v) for v in tables[0]]}}
+    if not args.no_robustness:
+        result["robustness"] = robustness(machine, tables[0], freq, baselines, w)
+    print_table(result)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2), encoding="utf-8")
+    if args.export_waveform:
+        Path(args.export_waveform).parent.mkdir(parents=True, exist_ok=True)
+        save_waveform_csv(args.export_waveform, tables[0], 1.0 / freq)
+    if args.plot:
+        plot(args.plot, machine, tables[0], freq, baselines["sine_best_tuned"]["frequency_hz"])
+    return 0
+
+
+def robustness(machine, table, freq: float, baselines: dict, w: float) -> dict:
+    """Reward speed (and speed) of the learned waveform, the sines and the optimum on perturbed machines.
+
+    Drives are fixed as found on the nominal machine (frequencies included): how much gain survives.
+    """
+    from agents.baselines import evaluate_table
+    from worm_env.waveforms import shape_table
+
+    sine = shape_table("sine", machine.flat["actuator.v_min"], machine.flat["actuator.v_max"])
+    f_best = baselines["sine_best_tuned"]["frequency_hz"]
+    drives = {"policy": (table, freq), "sine_same_freq": (sine, freq), "sine_best_tuned": (sine, f_best)}
+    if "trajopt_optimum" in baselines:
+        from worm_env.waveforms import knots_table
+
+        k = np.asarray(baselines["trajopt_optimum"]["knots"])
+        drives["trajopt_optimum"] = (np.asarray(knots_table(k, machine.flat["actuator.v_min"],
+                                                            machine.flat["actuator.v_max"], 256)),
+                                     baselines["trajopt_optimum"]["frequency_hz"])
+    out = {}
+    for name, change in ROBUSTNESS.items():
+        m = perturbed(machine, change)
+        res = {d: evaluate_table(m, t, f, regress_weight=w) for d, (t, f) in drives.items()}
+        row = {d: r["reward_speed_m_s"] for d, r in res.items()}
+        row["speed_m_s"] = {d: r["speed_m_s"] for d, r in res.items()}
+        row["policy_vs_sine_best_tuned"] = row["policy"] / row["sine_best_tuned"]
+        out[name] = row
+    return out
+
+
+def print_table(result: dict) -> None:
+    rows = [("policy", result["policy"])] + list(result["baselines"].items())
+    print(f"{'drive':22s} {'freq Hz':>8s} {'speed mm/s':>11s} {'regress um/cyc':>15s} "
+          f"{'reward mm/s':>12s}  95% (reward)")
+    for name, r in rows:
+        iv = r.get("interval95", {}).get("reward_speed_m_s")
+        ivs = f"[{iv[0] * 1e3:.2f}, {iv[1] * 1e3:.2f}]" if iv else "(deterministic)"
+        print(f"{name:22s} {r['frequency_hz']:8.1f} {r['speed_m_s'] * 1e3:11.2f} "
+              f"{r['regress_per_cycle_m'] * 1e6:15.3f} {r['reward_speed_m_s'] * 1e3:12.2f}  {ivs}")
+    print("ratios: " + ", ".join(f"{k} {v:.2f}x" for k, v in result["ratios"].items()))
+    if "robustness" in result:
+        print(f"{'machine':28s} {'policy':>8s} {'sine@f':>8s} {'best sine':>10s} {'optimum':>8s} {'ratio':>6s}"
+              "  (reward mm/s; speed mm/s in brackets)")
+        for name, r in result["robustness"].items():
+            sp = r["speed_m_s"]
+            print(f"{name:28s} {r['policy'] * 1e3:8.2f} {r['sine_same_freq'] * 1e3:8.2f} "
+                  f"{r['sine_best_tuned'] * 1e3:10.2f} {r.get('trajopt_optimum', float('nan')) * 1e3:8.2f} "
+                  f"{r['policy_vs_sine_best_tuned']:6.2f}  [{sp['policy'] * 1e3:.1f} / {sp['sine_same_freq'] * 1e3:.1f}"
+                  f" / {sp['sine_best_tuned'] * 1e3:.1f}]")
+
+
+def plot(path: str, machine, table, freq: float, f_sine: float) -> None:
+    """Paths (mean block position) and stack voltage: learned vs sine (the seed's Figs. 6 and 9)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from worm_env.simulate import simulate_waveform
+    from worm_env.waveforms import shape_table
+
+    sine = shape_table("sine", machine.flat["actuator.v_min"], machine.flat["actuator.v_max"])
+    duration = 20e-3
+    runs = {f"learned {freq:.0f} Hz": (table, freq), f"sine {freq:.0f} Hz": (sine, freq),
+            f"best sine {f_sine:.0f} Hz": (sine, f_sine)}
+    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(8, 6.5))
+    for label, (t, f) in runs.items():
+        r = simulate_waveform(machine, t, f, max(3, int(round(duration * f))), samples_per_cycle=128)
+        ax0.plot(r.t * 1e3, r.x.mean(axis=1) * 1e3, label=label)
+        if not label.startswith("best"):
+            n = 2 * 128 + 1
+            ax1.plot(r.t[:n] * 1e3, r.volt[:n], label=f"{label}: stack voltage")
+            ax1.plot(r.t[:n] * 1e3, r.command[:n], ls=":", color=ax1.lines[-1].get_color())
+    ax0.set_xlabel("t (ms)")
+    ax0.set_ylabel("mean block position (mm)")
+    ax0.legend()
+    ax0.set_title(f"{machine.name}: paths from rest (cf. seed Fig. 6)")
+    ax1.set_xlabel("t (ms)")
+    ax1.set_ylabel("voltage (V); dotted: command")
+    ax1.legend(fontsize=8)
+    ax1.set_title("two periods of drive, after the slew limit (cf. seed Fig. 9)")
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,50 @@
+"""Baselines and the common evaluator."""
+
+import numpy as np
+import pytest
+
+from agents.baselines import all_baselines, best_tuned, evaluate_table, evaluate_tables
+from worm_env.config import load_machine
+from worm_env.simulate import simulate_waveform
+from worm_env.waveforms import shape_table
+
+
+@pytest.fixture(scope="module")
+def machine():
+    return load_machine("round")
+
+
+def test_sine_speed_matches_simulate_waveform(machine):
+    sine = shape_table("sine", 0.0, 150.0)
+    ours = evaluate_table(machine, sine, 100.0)
+    ref = simulate_waveform(machine, sine, 100.0, 8).metrics
+    assert ours["speed_m_s"] == pytest.approx(ref["speed_m_s"], rel=0.02)  # slow drive: settled at once
+    assert ours["reward_speed_m_s"] == pytest.approx(
+        (ours["advance_per_cycle_m"] - ours["regress_per_cycle_m"]) * 100.0)
+
+
+def test_regress_weight_enters_reward(machine):
+    sine = shape_table("sine", 0.0, 150.0)
+    r1, r3 = (evaluate_table(machine, sine, 1000.0, regress_weight=w) for w in (1.0, 3.0))
+    assert r3["reward_speed_m_s"] < r1["reward_speed_m_s"]
+    assert r3["speed_m_s"] == r1["speed_m_s"]
+
+
+def test_batch_equals_single(machine):
+    tabs = np.stack([shape_table(s, 0.0, 150.0) for s in ("sine", "sawtooth")])
+    batch = evaluate_tables(machine, tabs, [700.0, 900.0])
+    assert batch[1]["speed_m_s"] == pytest.approx(evaluate_table(machine, tabs[1], 900.0)["speed_m_s"])
+
+
+def test_best_tuned_beats_its_grid(machine):
+    best = best_tuned(machine, "sine", grid=(500.0, 1000.0, 2000.0))
+    for f in (500.0, 1000.0, 2000.0):
+        sine = shape_table("sine", 0.0, 150.0)
+        assert best["reward_speed_m_s"] >= evaluate_table(machine, sine, f)["reward_speed_m_s"] - 1e-12
+
+
+def test_all_baselines_keys(machine):
+    res = all_baselines(machine, 500.0)
+    assert set(res) == {"sine_same_freq", "sine_best_tuned", "sawtooth_same_freq", "trapezoid_same_freq"}
+    for r in res.values():
+        assert {"reward_speed_m_s", "speed_m_s", "regress_per_cycle_m", "frequency_hz"} <= set(r)
