@@ -1,0 +1,100 @@
+"""Closing the loop: is a drive optimised on the calibrated model better on the real machine?
+
+    worm-sysid synth --effect bristle_compliance --out twin
+    worm-sysid identify twin --out twin_id
+    python -m eval.payoff --dataset twin --calibrated twin_id/calibrated.yaml --out twin_payoff.json
+
+Three drives are optimised by the trajectory optimiser (`agents.trajopt`, CMA-ES over the 16 knots
+and the frequency): on the nominal machine of the dataset (the `machine` block of its runs), on the
+calibrated machine from `worm-sysid identify`, and, as the ceiling, on the twin's true machine
+(`true_machine.yaml`, written by `worm-sysid synth`). Each drive and the best-tuned sine of each
+model are then scored on the true machine with the common evaluator (`agents.baselines`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from agents.baselines import best_tuned, evaluate_table
+from agents.trajopt import optimise_knots
+from worm_env.config import ConfigError, MachineConfig, from_dict, load_machine
+
+
+class PayoffError(ValueError):
+    """Bad input: one line, exit 2."""
+
+
+def nominal_of(dataset: Path) -> MachineConfig:
+    """The nominal machine a dataset declares (the `machine` block of its first run)."""
+    runs = sorted(dataset.glob("*.json"))
+    if not runs:
+        raise PayoffError(f"{dataset}: no run (<stem>.json) found")
+    return from_dict(json.loads(runs[0].read_text())["machine"], source=str(runs[0]))
+
+
+def payoff(nominal: MachineConfig, calibrated: MachineConfig, true: MachineConfig, *, budget: int, seed: int) -> dict:
+    models = {"nominal": nominal, "calibrated": calibrated, "true": true}
+    out: dict = {"scored_on": "true machine", "optimiser": "agents.trajopt (CMA-ES, 16 knots + frequency)",
+                 "drives": {}}
+    for name, machine in models.items():
+        opt = optimise_knots(machine, freq=None, first_budget=budget, max_budget=4 * budget, seed=seed)
+        on_true = evaluate_table(true, opt.table(machine), opt.frequency_hz)
+        sine = best_tuned(machine)
+        sine_on_true = evaluate_table(true, _sine_table(machine), sine["frequency_hz"])
+        out["drives"][f"optimised_on_{name}"] = {
+            "frequency_hz": opt.frequency_hz,
+            "reward_speed_on_own_model_m_s": opt.metrics["reward_speed_m_s"],
+            "reward_speed_on_true_m_s": on_true["reward_speed_m_s"],
+            "speed_on_true_m_s": on_true["speed_m_s"],
+            "evaluations": opt.evaluations,
+        }
+        out["drives"][f"sine_tuned_on_{name}"] = {
+            "frequency_hz": sine["frequency_hz"],
+            "reward_speed_on_own_model_m_s": sine["reward_speed_m_s"],
+            "reward_speed_on_true_m_s": sine_on_true["reward_speed_m_s"],
+            "speed_on_true_m_s": sine_on_true["speed_m_s"],
+        }
+    d = out["drives"]
+    ceiling = d["optimised_on_true"]["reward_speed_on_true_m_s"]
+    for key in ("optimised_on_nominal", "optimised_on_calibrated"):
+        d[key]["fraction_of_ceiling"] = d[key]["reward_speed_on_true_m_s"] / ceiling
+    return out
+
+
+def _sine_table(machine: MachineConfig):
+    from worm_env.waveforms import shape_table
+
+    return shape_table("sine", machine.flat["actuator.v_min"], machine.flat["actuator.v_max"])
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m eval.payoff", description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", type=Path, required=True, help="a `worm-sysid synth` output folder")
+    parser.add_argument("--calibrated", type=Path, required=True, help="calibrated.yaml from `worm-sysid identify`")
+    parser.add_argument("--true", type=Path, default=None, help="true machine (default: DATASET/true_machine.yaml)")
+    parser.add_argument("--budget", type=int, default=1600, help="first CMA-ES budget in evaluations (default 1600)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=None, help="write the result JSON here")
+    args = parser.parse_args(argv)
+    try:
+        if not args.dataset.is_dir():
+            raise PayoffError(f"--dataset: {args.dataset} is not a folder")
+        true = load_machine(args.true or args.dataset / "true_machine.yaml")
+        result = payoff(nominal_of(args.dataset), load_machine(args.calibrated), true,
+                        budget=args.budget, seed=args.seed)
+    except (PayoffError, ConfigError) as exc:
+        print(f"payoff: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    text = json.dumps(result, indent=2)
+    if args.out:
+        args.out.write_text(text, encoding="utf-8")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
