@@ -29,6 +29,11 @@ def build_parser() -> argparse.ArgumentParser:
     # `identify` and `synth` (worm-robot identification) register here, e.g.
     #     from sysid.identify import add_identify_parser; add_identify_parser(sub)
     #     from sysid.synth import add_synth_parser; add_synth_parser(sub)
+    from sysid.identify import add_identify_parser
+    from sysid.synth import add_synth_parser
+
+    add_identify_parser(sub)
+    add_synth_parser(sub)
     add_emps_parser(sub)
     # -----------------------------------------------------------------------------------------
     return parser

@@ -1,0 +1,345 @@
+"""Measured worm-robot runs (DESIGN section 3): load a dataset folder and validate every run.
+
+A run is ``<stem>.csv`` (columns ``t, voltage, x1, x2``; at least one position; extra columns
+kept) plus ``<stem>.json`` (``machine``, ``known``, optional ``sensor`` and ``notes``). Every
+problem raises :class:`DatasetError` (an ``InputError``: one line, exit 2) naming the file, the
+row or field, and what was expected.
+
+Missing samples: an empty position cell is a missing sample. It stays NaN in ``Run.x`` and the
+fit masks it; no row is ever dropped. An empty voltage cell is filled by linear interpolation
+between its neighbours (the model needs a drive at every sample) and counted in
+``Run.filled_voltage``, so the report can say so. A literal ``nan`` / ``inf`` is not a missing
+sample but a broken value and is rejected.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sysid.cli import InputError
+from worm_env.config import ConfigError, MachineConfig, from_dict
+
+REQUIRED_COLUMNS = ("t", "voltage")
+POSITION_COLUMNS = ("x1", "x2")
+JSON_KEYS = ("machine", "known", "sensor", "notes")
+SENSOR_KEYS = ("noise_std_m",)
+DT_RANGE = (1e-8, 1e-3)  # s per sample: the model's dynamics need a sensor rate of 1 kHz or more
+MAX_POSITION_SPAN_M = 0.5  # a run spanning more than this is not in metres (mm or um written as m)
+NOISE_RANGE = (1e-13, 1e-3)  # m
+UNIFORM_TOL = 0.01  # time steps uniform within 1 %
+
+
+class DatasetError(InputError):
+    """A run or dataset that breaks DESIGN section 3."""
+
+
+@dataclass
+class Run:
+    """One validated run. ``x[:, b]`` is NaN where a sample is missing or the column is absent."""
+
+    name: str
+    csv_path: Path
+    json_path: Path
+    t: np.ndarray
+    voltage: np.ndarray
+    x: np.ndarray  # (n, 2) front, rear; measured, with the sensor's offsets
+    has_block: tuple[bool, bool]
+    machine: MachineConfig
+    known: tuple[str, ...]
+    noise_std_m: float | None = None
+    notes: str = ""
+    extra: dict[str, np.ndarray] = field(default_factory=dict)  # extra columns, kept as read
+    filled_voltage: int = 0  # empty voltage cells filled by interpolation
+
+    @property
+    def n(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def dt(self) -> float:
+        return float(np.median(np.diff(self.t)))
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(n, 2) True where a position sample exists."""
+        return np.isfinite(self.x)
+
+    @property
+    def missing(self) -> int:
+        """Missing position samples in the blocks that were measured."""
+        return int(sum((~self.mask[:, b]).sum() for b in range(2) if self.has_block[b]))
+
+
+@dataclass
+class Dataset:
+    path: Path
+    runs: list[Run]
+
+    @property
+    def machine(self) -> MachineConfig:
+        return self.runs[0].machine
+
+    @property
+    def known(self) -> tuple[str, ...]:
+        return self.runs[0].known
+
+    def run(self, name: str) -> Run:
+        return next(r for r in self.runs if r.name == name)
+
+
+# ----------------------------------------------------------------------------- csv
+
+
+def _parse_cell(path: Path, row: int, col: str, text: str) -> float:
+    s = text.strip()
+    if s == "":
+        return math.nan
+    try:
+        value = float(s)
+    except ValueError:
+        raise DatasetError(f"{path}: row {row}, column {col}: expected a number, got {s!r}") from None
+    if not math.isfinite(value):
+        raise DatasetError(
+            f"{path}: row {row}, column {col}: {s!r} is not a number; leave the cell empty for a "
+            "missing sample"
+        )
+    return value
+
+
+def _read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray], dict[str, list[str]]]:
+    """Header and columns; numeric columns as float arrays (NaN = empty), others as text."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    rows = list(csv.reader(text.splitlines()))
+    if not rows or not any(c.strip() for c in rows[0]):
+        raise DatasetError(f"{path}: empty file; expected a header row t,voltage,x1,x2")
+    header = [c.strip().lstrip("\ufeff") for c in rows[0]]
+    seen: set[str] = set()
+    for c in header:
+        if not c:
+            raise DatasetError(f"{path}: row 1 (header): empty column name")
+        if c in seen:
+            raise DatasetError(f"{path}: row 1 (header): column {c!r} appears twice")
+        seen.add(c)
+    for c in REQUIRED_COLUMNS:
+        if c not in header:
+            raise DatasetError(f"{path}: row 1 (header): missing column {c!r}; expected t,voltage,x1,x2")
+    if not any(c in header for c in POSITION_COLUMNS):
+        raise DatasetError(f"{path}: row 1 (header): no position column; expected x1 and/or x2")
+    body = [(i + 2, r) for i, r in enumerate(rows[1:]) if any(c.strip() for c in r)]
+    if not body:
+        raise DatasetError(f"{path}: no data rows after the header")
+    for line, r in body:
+        if len(r) != len(header):
+            raise DatasetError(f"{path}: row {line}: {len(r)} fields, expected {len(header)} ({','.join(header)})")
+    numeric = set(REQUIRED_COLUMNS) | set(POSITION_COLUMNS)
+    cols: dict[str, np.ndarray] = {}
+    text_cols: dict[str, list[str]] = {}
+    for j, name in enumerate(header):
+        cells = [r[j] for _, r in body]
+        if name in numeric:
+            cols[name] = np.array([_parse_cell(path, line, name, r[j]) for line, r in body])
+        else:
+            try:  # an extra column is kept: as numbers when it holds numbers, as text otherwise
+                cols[name] = np.array([float(c) if c.strip() else math.nan for c in cells])
+            except ValueError:
+                text_cols[name] = cells
+    return header, cols, text_cols
+
+
+def _check_time(path: Path, t: np.ndarray) -> None:
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise DatasetError(f"{path}: row {bad[0] + 2}, column t: empty; every row needs a time")
+    if t.size < 2:
+        raise DatasetError(f"{path}: only {t.size} row; expected a time series")
+    d = np.diff(t)
+    nonmono = np.flatnonzero(d <= 0)
+    if nonmono.size:
+        i = nonmono[0]
+        raise DatasetError(
+            f"{path}: row {i + 3}, column t: {t[i + 1]:.9g} s does not increase after {t[i]:.9g} s; "
+            "expected strictly increasing time"
+        )
+    step = float(np.median(d))
+    off = np.flatnonzero(np.abs(d - step) > UNIFORM_TOL * step)
+    if off.size:
+        i = off[0]
+        raise DatasetError(
+            f"{path}: row {i + 3}, column t: step {d[i]:.6g} s differs from the median step {step:.6g} s "
+            f"by more than {UNIFORM_TOL:.0%}; expected uniform sampling"
+        )
+    lo, hi = DT_RANGE
+    if not lo <= step <= hi:
+        raise DatasetError(
+            f"{path}: column t: sample step {step:.6g} s is outside [{lo:g}, {hi:g}] s; expected seconds "
+            "at a sensor rate of 1 kHz or more (wrong units?)"
+        )
+
+
+def _fill_voltage(path: Path, v: np.ndarray) -> tuple[np.ndarray, int]:
+    gaps = ~np.isfinite(v)
+    if not gaps.any():
+        return v, 0
+    if gaps.all():
+        raise DatasetError(f"{path}: column voltage: every cell is empty; expected the actuator voltage")
+    i = np.arange(v.size)
+    out = v.copy()
+    out[gaps] = np.interp(i[gaps], i[~gaps], v[~gaps])
+    return out, int(gaps.sum())
+
+
+def _check_positions(path: Path, x: np.ndarray, has: tuple[bool, bool]) -> None:
+    for b, name in enumerate(POSITION_COLUMNS):
+        if not has[b]:
+            continue
+        col = x[:, b]
+        ok = np.isfinite(col)
+        if not ok.any():
+            raise DatasetError(f"{path}: column {name}: every cell is empty; expected positions in m")
+        span = float(np.ptp(col[ok]))
+        if span > MAX_POSITION_SPAN_M:
+            raise DatasetError(
+                f"{path}: column {name}: positions span {span:.6g} m within one run; expected metres "
+                f"(a span above {MAX_POSITION_SPAN_M} m suggests mm or um; wrong units?)"
+            )
+
+
+def _check_voltage(path: Path, v: np.ndarray, cfg: MachineConfig) -> None:
+    v_min, v_max = cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"]
+    width = v_max - v_min
+    lo, hi = float(v.min()), float(v.max())
+    if lo < v_min - 0.5 * width or hi > v_max + 0.5 * width:
+        i = int(np.argmax(v)) if hi > v_max + 0.5 * width else int(np.argmin(v))
+        raise DatasetError(
+            f"{path}: row {i + 2}, column voltage: {v[i]:.6g} V is far outside the machine's range "
+            f"[{v_min:g}, {v_max:g}] V; expected volts at the actuator (wrong units?)"
+        )
+
+
+# ----------------------------------------------------------------------------- json
+
+
+def _read_meta(path: Path) -> tuple[MachineConfig, tuple[str, ...], float | None, str]:
+    if not path.exists():
+        raise DatasetError(f"{path}: missing; every run needs <stem>.csv and <stem>.json")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{path}: expected a JSON object with keys {', '.join(JSON_KEYS)}")
+    for key in meta:
+        if key not in JSON_KEYS:
+            raise DatasetError(f"{path}: {key}: unknown key; expected one of {', '.join(JSON_KEYS)}")
+    if "machine" not in meta:
+        raise DatasetError(f"{path}: machine: missing; expected the nominal machine (DESIGN section 2)")
+    try:
+        cfg = from_dict(meta["machine"], source=f"{path}: machine")
+    except ConfigError as exc:
+        raise DatasetError(str(exc)) from None
+    known = meta.get("known", [])
+    if not isinstance(known, list) or not all(isinstance(k, str) for k in known):
+        raise DatasetError(f"{path}: known: expected a list of dotted parameter names, got {known!r}")
+    for k in known:
+        if k not in cfg.flat:
+            raise DatasetError(
+                f"{path}: known: unknown parameter name {k!r}; expected one of the machine's names "
+                f"({', '.join(sorted(cfg.flat))})"
+            )
+    noise = None
+    sensor = meta.get("sensor", {})
+    if not isinstance(sensor, dict):
+        raise DatasetError(f"{path}: sensor: expected an object like {{\"noise_std_m\": 1e-8}}")
+    for key, value in sensor.items():
+        if key not in SENSOR_KEYS:
+            raise DatasetError(f"{path}: sensor.{key}: unknown key; expected one of {', '.join(SENSOR_KEYS)}")
+        lo, hi = NOISE_RANGE
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not lo <= value <= hi:
+            raise DatasetError(
+                f"{path}: sensor.noise_std_m = {value!r}: expected a number in [{lo:g}, {hi:g}] m (wrong units?)"
+            )
+        noise = float(value)
+    notes = meta.get("notes", "")
+    if not isinstance(notes, str):
+        raise DatasetError(f"{path}: notes: expected a string")
+    return cfg, tuple(known), noise, notes
+
+
+# ----------------------------------------------------------------------------- public
+
+
+def load_run(csv_path: str | Path) -> Run:
+    """Load and validate one run from its CSV path (the JSON is found by stem)."""
+    csv_path = Path(csv_path)
+    json_path = csv_path.with_suffix(".json")
+    cfg, known, noise, notes = _read_meta(json_path)
+    header, cols, text_cols = _read_csv(csv_path)
+    t = cols["t"]
+    _check_time(csv_path, t)
+    voltage, filled = _fill_voltage(csv_path, cols["voltage"])
+    _check_voltage(csv_path, voltage, cfg)
+    has = tuple(c in header for c in POSITION_COLUMNS)
+    x = np.full((t.size, 2), np.nan)
+    for b, c in enumerate(POSITION_COLUMNS):
+        if has[b]:
+            x[:, b] = cols[c]
+    _check_positions(csv_path, x, has)
+    extra: dict = {c: cols[c] for c in header if c not in (*REQUIRED_COLUMNS, *POSITION_COLUMNS) and c in cols}
+    extra.update({c: np.array(v, dtype=object) for c, v in text_cols.items()})
+    return Run(
+        name=csv_path.stem,
+        csv_path=csv_path,
+        json_path=json_path,
+        t=t,
+        voltage=voltage,
+        x=x,
+        has_block=has,  # type: ignore[arg-type]
+        machine=cfg,
+        known=known,
+        noise_std_m=noise,
+        notes=notes,
+        extra=extra,
+        filled_voltage=filled,
+    )
+
+
+def load_dataset(path: str | Path) -> Dataset:
+    """Every run of a dataset folder, sorted by stem; the runs must describe one machine."""
+    path = Path(path)
+    if not path.is_dir():
+        raise DatasetError(f"{path}: not a folder; expected a dataset folder of <stem>.csv + <stem>.json runs")
+    csvs = sorted(path.glob("*.csv"))
+    if not csvs:
+        raise DatasetError(f"{path}: no runs (*.csv with a matching *.json) in the folder")
+    stems = {p.stem for p in csvs}
+    for j in sorted(path.glob("*.json")):
+        if j.stem not in stems:
+            raise DatasetError(f"{j}: no matching {j.stem}.csv; every run needs both files")
+    runs = [load_run(p) for p in csvs]
+    first = runs[0]
+    for r in runs[1:]:
+        if r.machine.kind != first.machine.kind or dict(r.machine.flat) != dict(first.machine.flat):
+            diff = sorted(
+                k
+                for k in set(r.machine.flat) | set(first.machine.flat)
+                if r.machine.flat.get(k) != first.machine.flat.get(k)
+            )
+            raise DatasetError(
+                f"{r.json_path}: machine: differs from {first.json_path.name} in {', '.join(diff) or 'kind'}; "
+                "expected every run of a dataset to give the same nominal machine"
+            )
+        if set(r.known) != set(first.known):
+            raise DatasetError(
+                f"{r.json_path}: known: {sorted(r.known)} differs from {sorted(first.known)} in "
+                f"{first.json_path.name}; expected the same list in every run"
+            )
+    return Dataset(path=path, runs=runs)

@@ -1,0 +1,321 @@
+"""Fitting engine for the worm model: open-loop output error of both block positions.
+
+Loss: for every run and measured block, ``(x_meas - mean) - (x_model - mean)`` over the samples
+that exist (missing ones masked, so the per-run constant offset is removed by the masked means),
+divided by the noise std, plus the Gaussian priors of :mod:`sysid.effects` that regularise weakly
+visible parameters toward nominal. Minimised by ``scipy.optimize.least_squares`` (trust region,
+bounds) with the Jacobian from ``jax.jacfwd`` through the JAX rollout, one jit per model
+structure (which terms are on and ``n_sub`` are static, so a fit compiles once).
+
+Integrator: the default set-valued ``stick`` integrator, the same model that produced / will
+replay the data. Its Jacobian misses the sensitivity of stick-slip switching instants (the
+stuck branch is exactly flat), so it is an approximation of the true gradient; the fit therefore
+runs from several starts, with horizon continuation (see :func:`fit`), and keeps the best cost;
+a Gauss-Newton step that does not reduce the cost is simply rejected by the trust region. (The
+seed's regularised integrator gives smooth gradients but creeps while "stuck" by far more than the
+10 nm sensor noise over a run, so it is a different model for this data; it is not used.)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import optimize
+
+from sysid.dataset import Run
+from sysid.effects import ParamSpec
+from worm_env.config import MachineConfig
+from worm_env.physics import initial_state, make_params, rollout
+from worm_env.simulate import substeps_for
+
+MAX_DT = 1e-6  # s, integrator step ceiling (as worm_env.simulate)
+CORR_UNIT = 1e-9  # m: scale of the output correction's coefficients in theta
+
+
+@dataclass
+class RunData:
+    """A run as the loss sees it: fixed-size arrays, missing samples zeroed and masked."""
+
+    name: str
+    volt: np.ndarray  # (n,)
+    meas: np.ndarray  # (n, 2), 0 where missing
+    mask: np.ndarray  # (n, 2) float 0/1
+    dt: float
+    lib: np.ndarray | None = None  # (n, K) signals of an output correction (see Model)
+
+    @classmethod
+    def from_run(cls, run: Run) -> RunData:
+        m = run.mask & np.array(run.has_block)[None, :]
+        return cls(run.name, run.voltage.astype(float), np.where(m, run.x, 0.0), m.astype(float), run.dt)
+
+    @property
+    def n_valid(self) -> int:
+        return int(self.mask.sum())
+
+
+def demean(x, mask):
+    """x minus its masked mean per column (jnp or np)."""
+    cnt = jnp.maximum(mask.sum(axis=0), 1.0)
+    return x - (x * mask).sum(axis=0) / cnt
+
+
+class Model:
+    """A model structure: base flat values, the free parameters and how theta maps to them."""
+
+    def __init__(
+        self, cfg: MachineConfig, specs: Sequence[ParamSpec], dt: float, corr_active: np.ndarray | None = None
+    ):
+        """``corr_active`` (K, 2) bool: a linear output correction ``x += lib @ C`` whose active
+        coefficients (metres per unit of each library column, in units of ``CORR_UNIT``) follow the
+        physical parameters in theta; ``lib`` comes with each :class:`RunData`."""
+        self.cfg = cfg
+        self.corr_active = None if corr_active is None else np.asarray(corr_active, bool)
+        self.n_phys = len(specs)
+        self.flat0 = dict(cfg.flat)
+        self.specs = list(specs)
+        self.names = [s.name for s in self.specs]
+        self.n_sub = substeps_for(dt, MAX_DT)
+        self.dt = dt
+        n_corr = 0 if self.corr_active is None else int(self.corr_active.sum())
+        self.lo = np.concatenate([[s.lo for s in self.specs], np.full(n_corr, -np.inf)])
+        self.hi = np.concatenate([[s.hi for s in self.specs], np.full(n_corr, np.inf)])
+        pri = [(i, s.prior) for i, s in enumerate(self.specs) if s.prior]
+        self.prior_idx = np.array([i for i, _ in pri], dtype=int)
+        self.prior_std = np.array([p for _, p in pri], dtype=float)
+        self._resjac = jax.jit(jax.jacfwd(self._res, has_aux=True))
+        self._sim = jax.jit(self._simulate)
+
+    # ---- theta <-> values
+    def flat(self, theta) -> dict:
+        """Dotted names -> values (jnp when theta is traced)."""
+        flat = dict(self.flat0)
+        for i, s in enumerate(self.specs):
+            if s.kind == "log":
+                flat[s.name] = s.ref * jnp.exp(theta[i])
+            elif s.kind == "lin":
+                flat[s.name] = s.ref * theta[i]
+            else:
+                flat[s.name] = theta[i] * flat[s.of]
+        return flat
+
+    def values(self, theta) -> dict[str, float]:
+        """Physical parameter values (without the correction's coefficients)."""
+        f = self.flat(jnp.asarray(theta, jnp.float64))
+        return {n: float(f[n]) for n in self.names}
+
+    def theta_of(self, values: dict[str, float]) -> np.ndarray:
+        """theta for the given physical values (missing names: theta 0 / ratio of flat0)."""
+        th = np.zeros(len(self.specs))
+        full = {**self.flat0, **values}
+        for i, s in enumerate(self.specs):
+            v = full.get(s.name, 0.0)
+            if s.kind == "log":
+                th[i] = math.log(max(v, 1e-300) / s.ref)
+            elif s.kind == "lin":
+                th[i] = v / s.ref
+            else:
+                th[i] = v / full[s.of]
+        return np.clip(th, self.lo[: self.n_phys], self.hi[: self.n_phys])
+
+    def config(self, theta) -> MachineConfig:
+        """The validated machine for theta."""
+        return self.cfg.with_values(self.values(theta))
+
+    # ---- simulation
+    def _simulate(self, theta, volt):
+        p = make_params(self.flat(theta), self.cfg.kind, jnp.float64)
+        s0 = initial_state(p, volt[0])
+        _, tr = rollout(p, s0, volt, self.dt, n_sub=self.n_sub, integrator="stick")
+        return jnp.concatenate([jnp.zeros((1, 2)), tr.x], axis=0)
+
+    def simulate(self, theta, volt) -> np.ndarray:
+        return np.asarray(self._sim(jnp.asarray(theta, jnp.float64), jnp.asarray(volt, jnp.float64)))
+
+    def correction(self, theta, lib):
+        """The output correction (n, 2); zero without one."""
+        if self.corr_active is None:
+            return 0.0
+        c = jnp.zeros(self.corr_active.shape, jnp.float64)
+        c = c.at[np.nonzero(self.corr_active)].set(theta[self.n_phys :] * CORR_UNIT)
+        return jnp.asarray(lib) @ c
+
+    def _res(self, theta, volt, meas, mask, sigma, lib):
+        x = self._simulate(theta, volt) + self.correction(theta, lib)
+        r = (demean(meas, mask) - demean(x, mask)) * mask / sigma
+        r = r.ravel()
+        return r, r
+
+    def res_jac(self, theta, rd: RunData, sigma: float):
+        j, r = self._resjac(
+            jnp.asarray(theta, jnp.float64), jnp.asarray(rd.volt), jnp.asarray(rd.meas),
+            jnp.asarray(rd.mask), jnp.asarray(sigma, jnp.float64),
+            jnp.zeros((rd.volt.size, 0)) if rd.lib is None else jnp.asarray(rd.lib),
+        )
+        return np.asarray(r), np.asarray(j)
+
+
+@dataclass
+class FitResult:
+    model: Model
+    theta: np.ndarray
+    cost: float  # 0.5 * sum of squared scaled residuals incl. priors
+    rss_m2: float  # data residual sum of squares on the fit runs, m^2
+    n: int  # valid samples on the fit runs
+    nfev: int
+    starts: int
+    jac: np.ndarray | None = field(default=None, repr=False)  # data Jacobian at theta (scaled)
+
+    @property
+    def k(self) -> int:
+        return len(self.theta)
+
+    @property
+    def values(self) -> dict[str, float]:
+        return self.model.values(self.theta)
+
+
+class Objective:
+    """least_squares callbacks with a cache: fun and jac share one JAX evaluation."""
+
+    def __init__(self, model: Model, runs: Sequence[RunData], sigma: float):
+        self.model, self.runs, self.sigma = model, list(runs), sigma
+        self._key: bytes | None = None
+        self._rj: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _eval(self, theta):
+        key = np.asarray(theta).tobytes()
+        if key != self._key:
+            rs, js = [], []
+            for rd in self.runs:
+                r, j = self.model.res_jac(theta, rd, self.sigma)
+                rs.append(r)
+                js.append(j)
+            m = self.model
+            if m.prior_idx.size:
+                rs.append(theta[m.prior_idx] / m.prior_std)
+                jp = np.zeros((m.prior_idx.size, theta.size))
+                jp[np.arange(m.prior_idx.size), m.prior_idx] = 1.0 / m.prior_std
+                js.append(jp)
+            r = np.concatenate(rs)
+            j = np.concatenate(js)
+            if not np.isfinite(r).all() or np.abs(r).max() > 1e6:
+                # a diverged rollout: a large finite cost (no overflow in the solver's dot
+                # products) makes the trust region reject the step
+                r = np.clip(np.nan_to_num(r, nan=1e6), -1e6, 1e6)
+                j = np.where(np.isfinite(j), j, 0.0)
+            self._key, self._rj = key, (r, j)
+        return self._rj
+
+    def fun(self, theta):
+        return self._eval(theta)[0]
+
+    def jac(self, theta):
+        return self._eval(theta)[1]
+
+    def data_rows(self) -> int:
+        return sum(rd.meas.size for rd in self.runs)
+
+
+def truncate(rd: RunData, n: int) -> RunData:
+    """The run with only its first n samples counted: the rest is masked, not cut, so the arrays
+    keep their shape and the jitted loss is not compiled again (compiling costs ~3 s a shape,
+    an evaluation 0.02-0.08 s)."""
+    mask = rd.mask.copy()
+    mask[n:] = 0.0
+    return RunData(rd.name, rd.volt, rd.meas, mask, rd.dt, rd.lib)
+
+
+@dataclass(frozen=True)
+class Start:
+    """A starting point; ``staged`` fits it on growing horizons first (see :func:`fit`)."""
+
+    theta: np.ndarray
+    staged: bool = False
+
+
+HORIZONS = (0.1, 0.3)  # fractions of each run for the staged fit before the full horizon
+MIN_HORIZON = 300  # samples
+
+
+def fit(
+    model: Model,
+    runs: Sequence[RunData],
+    sigma: float,
+    starts: Sequence[Start | np.ndarray],
+    max_nfev: int = 40,
+    enough: float = 1.5,
+) -> FitResult:
+    """Least-squares fit from every start; the lowest cost wins.
+
+    A ``staged`` start is first fitted on the first 10 % and 30 % of every run (horizon
+    continuation, a cheap cousin of multiple shooting): open-loop output error over a short
+    horizon has not yet accumulated the stick-slip events that make the long-horizon cost
+    rugged, so the fit walks into the right basin before it sees the whole run (measured: it
+    takes the compliance model from a local minimum at 650x the noise variance to the noise).
+    Later starts are skipped once a fit's data residual is within ``enough`` times the noise
+    (RMS of the scaled residual): nothing is left for another start to find.
+    """
+    obj = Objective(model, runs, sigma)
+    n_data = sum(rd.n_valid for rd in runs)
+    best = None
+    nfev = 0
+    used = 0
+    for st in starts:
+        st = st if isinstance(st, Start) else Start(np.asarray(st, float))
+        th0 = np.clip(np.asarray(st.theta, float), model.lo + 1e-12, model.hi - 1e-12)
+        if st.staged:
+            for frac in HORIZONS:
+                short = [truncate(rd, max(int(frac * rd.volt.size), MIN_HORIZON)) for rd in runs]
+                sol = _solve(Objective(model, short, sigma), th0, model, max(max_nfev // 2, 10))
+                nfev += sol.nfev
+                th0 = np.clip(sol.x, model.lo + 1e-12, model.hi - 1e-12)
+        sol = _solve(obj, th0, model, max_nfev)
+        nfev += sol.nfev
+        used += 1
+        if best is None or sol.cost < best.cost:
+            best = sol
+        if 2.0 * best.cost < enough**2 * n_data:
+            break
+    r, j = obj._eval(best.x)
+    nd = obj.data_rows()
+    rss = float(np.sum(r[:nd] ** 2)) * sigma**2
+    return FitResult(model, best.x, float(best.cost), rss, n_data, nfev, used, jac=j[:nd])
+
+
+def _solve(obj: Objective, th0: np.ndarray, model: Model, max_nfev: int):
+    return optimize.least_squares(
+        obj.fun, th0, jac=obj.jac, bounds=(model.lo, model.hi), method="trf",
+        # ftol 1e-5: a relative cost change below that is far inside the noise (the cost is ~N at the
+        # noise floor); stricter tolerances only spend evaluations on candidates that do not fit
+        x_scale="jac", max_nfev=max_nfev, xtol=1e-7, ftol=1e-5, gtol=1e-10,
+    )
+
+
+def predictions(model: Model, theta, runs: Sequence[RunData]) -> list[np.ndarray]:
+    """Model positions (n, 2) per run, from 0, with the model's output correction if it has one."""
+    out = []
+    for rd in runs:
+        x = model.simulate(theta, rd.volt)
+        if model.corr_active is not None:
+            x = x + np.asarray(model.correction(jnp.asarray(theta, jnp.float64), rd.lib))
+        out.append(x)
+    return out
+
+
+def pooled(runs: Sequence[RunData], preds: Sequence[np.ndarray], corrections=None) -> tuple[np.ndarray, np.ndarray]:
+    """Measured and predicted positions, offsets removed, valid samples only, all runs pooled."""
+    ms, ps = [], []
+    for i, (rd, x) in enumerate(zip(runs, preds, strict=True)):
+        if corrections is not None:
+            x = x + corrections[i]
+        m = rd.mask > 0
+        dm = np.asarray(demean(rd.meas, rd.mask))
+        dp = np.asarray(demean(x, rd.mask))
+        ms.append(dm[m])
+        ps.append(dp[m])
+    return np.concatenate(ms), np.concatenate(ps)

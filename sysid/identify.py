@@ -1,0 +1,488 @@
+"""``worm-sysid identify DATASET_DIR --out OUT_DIR``: fit, residual analysis, candidates, report.
+
+Steps (each documented where it is done):
+
+1. Load and validate every run (:mod:`sysid.dataset`); refuse data that cannot be fitted.
+2. Split: runs sorted by stem, every third run (3rd, 6th, ...) is a validation run; with fewer
+   than three runs the last one is. Validation runs are never used in a fit.
+3. Noise floor: :func:`sysid.metrics.noise_floor` of every measured position column (third
+   differences, robust), pooled as an RMS; it weights the loss and sets the selection margin.
+4. Base model (DESIGN section 4): nominal machine without terms; fitted as in :mod:`sysid.fit`
+   (parameters of :func:`sysid.effects.base_specs`; starts: nominal, staged, then friction levels
+   x0.6 / x1.6 unless the first start already reaches the noise).
+5. Residual analysis of the base model on the validation runs (:mod:`sysid.residuals`).
+6. Candidates: every vocabulary effect added to the base model, all parameters refitted from two
+   starts: the base fit with the effect at its null value (so a nested candidate is never worse
+   than the base), and a staged fit from the nominal values with the effect's grid point of lowest
+   short-horizon cost (:func:`sysid.effects.effect_specs`); accepted by
+   :func:`sysid.candidates.select`.
+   For each candidate the Jacobian tells whether its effect can be told apart from changes of
+   the base parameters on these data (its sensitivity columns inside their span).
+7. ``unmodelled``: when even the best named model leaves an error above twice the noise floor,
+   a sparse output correction (sequentially thresholded least squares over a library of
+   instantaneous signals: voltage, voltage squared, voltage rate, model velocity, model position)
+   is fitted to the base model's residual on the fit runs; if it beats every named candidate on
+   validation by the selection margin and lowers BIC, the effect is ``unmodelled`` and the
+   evidence names the signals it uses.
+
+``error_before`` is the fitted base model, ``error_after`` the accepted model (= before when the
+effect is ``none``); ``params_before`` are the nominal values (the fit's start),
+``params_after`` the accepted model's values. Extra keys: ``error_nominal``, ``params_base_fit``,
+``indistinguishable``, ``timing_s``, ``missing_samples``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sysid import metrics, residuals
+from sysid.candidates import Candidate, CandidateFit, fit_candidates, select
+from sysid.cli import InputError
+from sysid.dataset import Dataset, load_dataset
+from sysid.effects import VOCABULARY, base_specs, effect_specs
+from sysid.fit import (
+    CORR_UNIT,
+    HORIZONS,
+    MIN_HORIZON,
+    FitResult,
+    Model,
+    Objective,
+    RunData,
+    Start,
+    demean,
+    fit,
+    pooled,
+    predictions,
+    truncate,
+)
+from sysid.report import build_report, write_report
+from worm_env.config import TERMS, save_machine
+
+MIN_SAMPLES = 200
+INDISTINGUISHABLE_TOL = 1e-4  # fraction of an effect's sensitivity outside the base span (structural
+# degeneracies such as incline vs friction levels sit near 1e-6; local near-collinearity near 1e-3)
+UNMODELLED_FACTOR = 2.0  # best named model rmse above this x noise floor = structure left
+LIBRARY = ("voltage", "voltage^2", "voltage_rate", "time")
+
+
+def split_runs(names: list[str]) -> tuple[list[str], list[str]]:
+    """Every third run (sorted by stem) validates; with fewer than three runs, the last one."""
+    names = sorted(names)
+    if len(names) < 2:
+        raise InputError(
+            f"dataset has {len(names)} run; need at least 2 (one to fit, one to validate)"
+        )
+    val = [n for i, n in enumerate(names) if i % 3 == 2] or [names[-1]]
+    return [n for n in names if n not in val], val
+
+
+def check_fittable(ds: Dataset) -> float:
+    """Refuse data that cannot identify anything, instead of reporting numbers; the noise floor."""
+    dts = [r.dt for r in ds.runs]
+    if max(dts) > 1.01 * min(dts):
+        raise InputError(f"{ds.path}: runs have different sample steps ({min(dts):g} to {max(dts):g} s)")
+    for r in ds.runs:
+        if r.n < MIN_SAMPLES:
+            raise InputError(
+                f"{r.csv_path}: {r.n} samples is too short to fit; need at least {MIN_SAMPLES}"
+            )
+        for b in (0, 1):
+            if r.has_block[b] and np.isfinite(r.x[:, b]).sum() < MIN_SAMPLES // 2:
+                raise InputError(
+                    f"{r.csv_path}: column x{b + 1}: only {np.isfinite(r.x[:, b]).sum()} samples present; "
+                    f"too few to fit (need {MIN_SAMPLES // 2})"
+                )
+    floor = estimate_noise(ds)
+    v_range = ds.machine.flat["actuator.v_max"] - ds.machine.flat["actuator.v_min"]
+    if all(np.ptp(r.voltage) < 0.01 * v_range for r in ds.runs):
+        raise InputError(f"{ds.path}: the voltage does not vary in any run; nothing drives the machine")
+    spans = [np.nanmax(r.x[:, b]) - np.nanmin(r.x[:, b]) for r in ds.runs for b in (0, 1) if r.has_block[b]]
+    if max(spans) < 10.0 * floor:
+        raise InputError(
+            f"{ds.path}: no motion: positions span at most {max(spans):.3g} m, within 10x the noise "
+            f"floor {floor:.3g} m; nothing to fit"
+        )
+    if floor <= 0.0:  # noiseless (simulated, or quantised to a constant): weight by the declared noise
+        floor = ds.runs[0].noise_std_m or 1e-12
+    return floor
+
+
+def estimate_noise(ds: Dataset) -> float:
+    vals = [metrics.noise_floor(r.x[:, b]) for r in ds.runs for b in (0, 1) if r.has_block[b]]
+    return float(np.sqrt(np.mean(np.square(vals))))
+
+
+def _errors(val, preds, corr=None) -> dict[str, float]:
+    m, p = pooled(val, preds, corr)
+    return {"rmse_m": metrics.rmse(m, p), "nrmse": metrics.nrmse(m, p)}
+
+
+def _bic(res: FitResult, extra_k: int = 0, rss: float | None = None) -> float:
+    return metrics.bic_gaussian(res.rss_m2 if rss is None else rss, res.n, res.k + extra_k)
+
+
+# ----------------------------------------------------------------------------- base and candidates
+
+
+def fit_base(cfg, known, fit_rd, sigma) -> FitResult:
+    model = Model(cfg, base_specs(cfg, known), fit_rd[0].dt)
+    th0 = model.theta_of({})
+    starts = [Start(th0, staged=True)]
+    for f in (0.6, 1.6):  # friction levels scaled: the cost is sharp in them
+        th = th0.copy()
+        for i, s in enumerate(model.specs):
+            if s.kind == "log" and "static_" in s.name:
+                th[i] += math.log(f)
+        starts.append(Start(th))
+    return fit(model, fit_rd, sigma, starts)
+
+
+def _effect_model(base: FitResult, effect: str, fit_rd, sigma) -> tuple[Model, list[Start]]:
+    especs, null, grid = effect_specs(effect)
+    flat = dict(base.model.flat0)
+    for s in especs:  # the key's presence switches the term on; theta sets its value in the fit
+        th = grid[0][s.name]
+        flat[s.name] = s.ref * math.exp(th) if s.kind == "log" else s.ref * th
+    cfg = base.model.cfg.replace_flat(flat)
+    model = Model(cfg, [*base.model.specs, *especs], base.model.dt)
+    # 1: warm, the base fit with the effect at its null value (never worse than the base model);
+    # 2: staged from the nominal base values (the base fit may be distorted by the missing effect)
+    #    and the grid point of lowest cost over the first stage's horizon
+    warm = Start(np.concatenate([base.theta, [null[s.name] for s in especs]]))
+    nominal = base.model.theta_of({})
+    cands = [np.concatenate([nominal, [g[s.name] for s in especs]]) for g in grid]
+    short = [truncate(rd, max(int(HORIZONS[0] * rd.volt.size), MIN_HORIZON)) for rd in fit_rd]
+    obj = Objective(model, short, sigma)
+    costs = [float(np.sum(obj.fun(c) ** 2)) for c in cands]
+    return model, [warm, Start(cands[int(np.argmin(costs))], staged=True)]
+
+
+def span_residual(jac: np.ndarray, k_base: int) -> np.ndarray:
+    """For each extra column: the fraction of its norm outside the span of the base columns."""
+    b, e = jac[:, :k_base], jac[:, k_base:]
+    coef, *_ = np.linalg.lstsq(b, e, rcond=None)
+    out = np.linalg.norm(e - b @ coef, axis=0) / np.maximum(np.linalg.norm(e, axis=0), 1e-300)
+    return out
+
+
+def candidate_fit(effect, base: FitResult, fit_rd, val_rd, sigma) -> CandidateFit:
+    t0 = time.perf_counter()
+    model, starts = _effect_model(base, effect, fit_rd, sigma)
+    res = fit(model, fit_rd, sigma, starts)
+    preds = predictions(model, res.theta, val_rd)
+    err = _errors(val_rd, preds)
+    outside = span_residual(res.jac, base.k)
+    kb = base.k
+    coef, *_ = np.linalg.lstsq(res.jac[:, :kb], res.jac[:, kb:], rcond=None)
+    weight = np.abs(coef).max(axis=1) * np.linalg.norm(res.jac[:, :kb], axis=0)
+    absorbers = [model.names[i] for i in np.argsort(weight)[::-1][:4] if weight[i] > 0.05 * weight.max()]
+    return CandidateFit(
+        nrmse=err["nrmse"], bic=_bic(res), params=res.values, predictions=preds,
+        extra={"result": res, "errors": err, "outside_span": float(outside.max()), "absorbers": absorbers,
+               "seconds": time.perf_counter() - t0, "nfev": res.nfev},
+    )
+
+
+# ----------------------------------------------------------------------------- unmodelled
+
+
+def library(runs: list[RunData], scale: np.ndarray | None = None) -> tuple[list[np.ndarray], np.ndarray]:
+    """Library columns (n, K) per run, divided by their std over ``runs`` (or by ``scale``).
+
+    Built from the drive only (voltage, its square, its rate, time), so the columns are data, not
+    model outputs, and the correction can be fitted jointly with the physical parameters.
+    """
+    cols = []
+    for rd in runs:
+        v = rd.volt
+        t = np.arange(v.size) * rd.dt
+        cols.append(np.stack([v, v**2, np.gradient(v, rd.dt), t], axis=1))
+    if scale is None:
+        scale = np.maximum(np.concatenate(cols).std(axis=0), 1e-300)
+    return [c / scale for c in cols], scale
+
+
+def stlsq(runs: list[RunData], preds, threshold: float = 0.02, iters: int = 5) -> np.ndarray:
+    """Sequentially thresholded least squares of the residual on the library, per block.
+
+    Returns coefficients (K, 2) in metres per unit (normalised) column; a term whose
+    contribution is below ``threshold`` of the largest is dropped and the rest refitted.
+    """
+    coef = np.zeros((len(LIBRARY), 2))
+    for b in range(2):
+        rows_a, rows_y = [], []
+        for rd, x in zip(runs, preds, strict=True):
+            m = rd.mask[:, b] > 0
+            if not m.any():
+                continue
+            r = np.asarray(demean(rd.meas, rd.mask) - demean(x, rd.mask))[:, b]
+            lib = np.asarray(demean(rd.lib, np.repeat(rd.mask[:, b : b + 1], rd.lib.shape[1], axis=1)))
+            rows_a.append(lib[m])
+            rows_y.append(r[m])
+        if not rows_a:
+            continue
+        a, y = np.concatenate(rows_a), np.concatenate(rows_y)
+        active = np.ones(a.shape[1], bool)
+        c = np.zeros(a.shape[1])
+        for _ in range(iters):
+            c = np.zeros(a.shape[1])
+            c[active] = np.linalg.lstsq(a[:, active], y, rcond=None)[0]
+            keep = np.abs(c) >= threshold * max(np.abs(c).max(), 1e-300)
+            if (keep == active).all():
+                break
+            active = keep
+        coef[:, b] = c
+    return coef
+
+
+def fit_correction(base: FitResult, fit_rd, val_rd, sigma):
+    """Sparse output correction, its terms chosen by STLSQ on the base residual, then refitted
+    jointly with the base parameters (the base fit was distorted by what it could not model)."""
+    libs, scale = library(fit_rd)
+    fit_c = [RunData(r.name, r.volt, r.meas, r.mask, r.dt, lb) for r, lb in zip(fit_rd, libs, strict=True)]
+    vlibs, _ = library(val_rd, scale)
+    val_c = [RunData(r.name, r.volt, r.meas, r.mask, r.dt, lb) for r, lb in zip(val_rd, vlibs, strict=True)]
+    coef0 = stlsq(fit_c, predictions(base.model, base.theta, fit_rd))
+    active = coef0 != 0.0
+    model = Model(base.model.cfg, base.model.specs, base.model.dt, corr_active=active)
+    c0 = coef0[active] / CORR_UNIT
+    starts = [
+        Start(np.concatenate([base.model.theta_of({}), c0]), staged=True),
+        Start(np.concatenate([base.theta, c0])),
+    ]
+    res = fit(model, fit_c, sigma, starts)
+    coef = np.zeros_like(coef0)
+    coef[active] = res.theta[model.n_phys :] * CORR_UNIT
+    named = {}
+    for j, name in enumerate(LIBRARY):
+        for b, blk in enumerate(("x1", "x2")):
+            if active[j, b]:
+                named[f"correction.{blk}.{name}"] = float(coef[j, b] / scale[j])  # SI per column unit
+    return res, predictions(model, res.theta, val_c), named
+
+
+# ----------------------------------------------------------------------------- driver
+
+
+def _analysis_signals(val_rd, preds) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Pooled residual (both blocks, validation runs) and the signals it is analysed against."""
+    rs, sig = [], {k: [] for k in ("velocity", "position", "voltage", "recent_voltage", "voltage_rate",
+                                   "distance", "time")}
+    for rd, x in zip(val_rd, preds, strict=True):
+        r = np.asarray(demean(rd.meas, rd.mask) - demean(x, rd.mask))
+        t = np.arange(rd.volt.size) * rd.dt
+        for b in range(2):
+            m = rd.mask[:, b] > 0
+            if not m.any():
+                continue
+            s = residuals.standard_signals(t, x[:, b], inputs=rd.volt, history_s=1e-3)
+            rs.append(r[m, b])
+            sig["velocity"].append(s["velocity"][m])
+            sig["position"].append(x[m, b])
+            sig["voltage"].append(rd.volt[m])
+            sig["recent_voltage"].append(s["recent_input"][m])
+            sig["voltage_rate"].append(np.gradient(rd.volt, rd.dt)[m])
+            sig["distance"].append(s["distance"][m])
+            sig["time"].append(t[m])
+    return np.concatenate(rs), {k: np.concatenate(v) for k, v in sig.items()}
+
+
+def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True) -> dict:
+    """Run the whole identification and write the report; returns the report dict."""
+    t_start = time.perf_counter()
+    out = Path(out_dir)
+    ds = load_dataset(dataset_dir)
+    floor = check_fittable(ds)
+    fit_names, val_names = split_runs([r.name for r in ds.runs])
+    rd = {r.name: RunData.from_run(r) for r in ds.runs}
+    fit_rd, val_rd = [rd[n] for n in fit_names], [rd[n] for n in val_names]
+    sigma = floor
+    nominal = ds.machine
+    base_cfg = nominal.without_terms()
+
+    nominal_model = Model(base_cfg, base_specs(base_cfg, ds.known), fit_rd[0].dt)
+    err_nominal = _errors(val_rd, predictions(nominal_model, nominal_model.theta_of({}), val_rd))
+    base = fit_base(base_cfg, ds.known, fit_rd, sigma)
+    base_preds = predictions(base.model, base.theta, val_rd)
+    err_base = _errors(val_rd, base_preds)
+    base_bic = _bic(base)
+    t_base = time.perf_counter() - t_start
+
+    r_base, signals = _analysis_signals(val_rd, base_preds)
+    fs = 1.0 / fit_rd[0].dt
+    an_base = residuals.analyse(r_base, signals, fs)
+
+    cands = [
+        Candidate(e, TERMS[e], lambda e=e, **kw: candidate_fit(e, base, fit_rd, val_rd, sigma))
+        for e in VOCABULARY
+    ]
+    fitted = fit_candidates(cands, progress=progress)
+    meas_val, _ = pooled(val_rd, base_preds)
+    floor_nrmse = floor / float(np.std(meas_val))
+    sel = select(err_base["nrmse"], base_bic, fitted, floor_nrmse=floor_nrmse)
+
+    indist = []
+    for cand, f in fitted:
+        if f.extra["outside_span"] < INDISTINGUISHABLE_TOL:
+            indist.append({"effect": cand.effect, "like": f.extra["absorbers"],
+                           "outside_span": f.extra["outside_span"]})
+
+    # ---- the accepted named model (or the base model)
+    acc = sel.accepted
+    if acc is not None:
+        final_res = acc.fit.extra["result"]
+        final_preds = acc.fit.predictions
+        err_named = acc.fit.extra["errors"]
+    else:
+        final_res, final_preds, err_named = base, base_preds, err_base
+    rows = sel.rows()
+    effect = sel.effect
+    corr_val = None
+    correction: dict[str, float] = {}
+
+    # ---- unmodelled: structure left that no named effect removes
+    best_named_rmse = min([err_base["rmse_m"], *[f.extra["errors"]["rmse_m"] for _, f in fitted]])
+    if best_named_rmse > UNMODELLED_FACTOR * floor:
+        res_c, preds_c, named_c = fit_correction(base, fit_rd, val_rd, sigma)
+        err_corr = _errors(val_rd, preds_c)
+        bic_corr = _bic(res_c)
+        best_named_nrmse = min([err_base["nrmse"], *[f.nrmse for _, f in fitted]])
+        row = {"effect": "unmodelled", "nrmse": err_corr["nrmse"], "bic": bic_corr, "accepted": False}
+        if err_corr["nrmse"] < best_named_nrmse - sel.margin and bic_corr < min(
+            [base_bic, *[f.bic for _, f in fitted]]
+        ) - 2.0:
+            effect = "unmodelled"
+            for r in rows:
+                r["accepted"] = False
+            row["accepted"] = True
+            final_res, final_preds, correction = res_c, preds_c, named_c
+            err_named = err_corr
+        rows.append(row)
+    err_after = err_named
+
+    # ---- evidence
+    if effect == "unmodelled":
+        deps = {d.signal: d.r2 for d in an_base.dependences}
+        used = sorted({k.split(".")[2] for k in correction},
+                      key=lambda s: -max(abs(correction.get(f"correction.x{b}.{s}", 0.0)) for b in (1, 2)))
+        evidence = (
+            f"every named model leaves an error of {best_named_rmse / floor:.1f}x the noise floor; "
+            f"the base-model residual depends on {', '.join(sorted(deps, key=lambda s: -deps[s])[:2])} "
+            f"(binned R^2 {max(deps.values()):.2f}) and a sparse correction in {', '.join(used)} "
+            f"lowers the validation nrmse from {err_base['nrmse']:.3g} to {err_corr['nrmse']:.3g}"
+        )
+    elif acc is not None:
+        evidence = (
+            f"adding {effect} lowered the validation nrmse from {err_base['nrmse']:.3g} to "
+            f"{acc.nrmse:.3g} and BIC by {base_bic - acc.bic:.0f}; before it, {an_base.summary()}"
+        )
+    else:
+        evidence = f"no candidate lowers BIC and validation nrmse beyond the noise floor; {an_base.summary()}"
+    for d in indist:
+        evidence += (
+            f"; {d['effect']} cannot be told apart from shifted base parameters ({', '.join(d['like'])}) "
+            f"on these data (only {d['outside_span']:.1e} of its sensitivity lies outside their span)"
+        )
+
+    # ---- outputs
+    out.mkdir(parents=True, exist_ok=True)
+    final_cfg = dataclasses.replace(final_res.model.config(final_res.theta), name=f"calibrated_{ds.path.name}")
+    header = (
+        f"Calibrated by worm-sysid identify from {ds.path} (effect: {effect}).\n"
+        f"Validation nrmse {err_base['nrmse']:.4g} (base fit) -> {err_after['nrmse']:.4g}."
+    )
+    if effect == "unmodelled":
+        header += "\nThe data-driven output correction of report.json is not part of this machine."
+    save_machine(final_cfg, out / "calibrated.yaml", header=header)
+
+    params_before = {s.name: float(nominal.flat.get(s.name, 0.0)) for s in final_res.model.specs}
+    params_after = {**final_res.values, **correction}
+    plots = _plots(out, val_rd, base_preds, final_preds, corr_val, an_base, r_base, signals, final_res)
+    rep = build_report(
+        dataset=str(ds.path),
+        fit_runs=fit_names,
+        validation_runs=val_names,
+        noise_floor_m=floor,
+        error_before=err_base,
+        error_after=err_after,
+        effect=effect,
+        evidence=evidence,
+        candidates=rows,
+        params_before=params_before,
+        params_after=params_after,
+        error_nominal=err_nominal,
+        params_base_fit=base.values,
+        held_at_nominal={k: v for k, v in nominal.flat.items() if k not in base.model.names
+                         and k not in ds.known and not k.startswith("terms.")},
+        known=list(ds.known),
+        indistinguishable=indist,
+        sensor_noise_declared_m=ds.runs[0].noise_std_m,
+        missing_samples={r.name: r.missing for r in ds.runs},
+        selection=sel.reason,
+        timing_s={"base_fit": t_base, **{f"candidate.{c.effect}": f.extra["seconds"] for c, f in fitted},
+                  "total": time.perf_counter() - t_start},
+        evaluations={"base_fit": base.nfev, **{c.effect: f.extra["nfev"] for c, f in fitted}},
+    )
+    notes = (
+        "error_before: the fitted base model; error_after: the accepted model; both open-loop on the "
+        "validation runs, both blocks, offsets removed. params_before: nominal values (the fit's start). "
+        "Held at nominal (not visible or not fittable): see held_at_nominal in report.json. "
+        f"Runs: every third run validates. Selection: {sel.reason}."
+    )
+    write_report(out, rep, plots, title="Worm-robot identification report", notes=notes)
+    return rep
+
+
+def _plots(out, val_rd, base_preds, final_preds, corr, an_base, r_base, signals, final_res):
+    plots = []
+    p = residuals.plot_dependences(r_base, signals, an_base, out / "residual_base_vs_signals.png", unit="m")
+    plots.append(("Base-model residual against each signal (validation runs)", p))
+    plots.append(("Base-model residual autocorrelation",
+                  residuals.plot_autocorrelation(an_base, out / "residual_base_acf.png")))
+    plots.append(("Base-model residual spectrum",
+                  residuals.plot_spectrum(an_base, out / "residual_base_spectrum.png", unit="m")))
+    after = [x + (corr[i] if corr else 0.0) for i, x in enumerate(final_preds)]
+    r_after, sig_after = _analysis_signals(val_rd, after)
+    an_after = residuals.analyse(r_after, sig_after, 1.0 / val_rd[0].dt)
+    p = residuals.plot_dependences(r_after, sig_after, an_after, out / "residual_after_vs_signals.png", unit="m")
+    plots.append(("Final-model residual against each signal (validation runs)", p))
+    rd, xb, xa = val_rd[0], base_preds[0], after[0]
+    t = np.arange(rd.volt.size) * rd.dt
+    meas = np.where(rd.mask > 0, np.asarray(demean(rd.meas, rd.mask)), np.nan)
+    xb_d, xa_d = np.asarray(demean(xb, rd.mask)), np.asarray(demean(xa, rd.mask))
+    p = residuals.plot_timeseries(
+        t, {"measured x1": meas[:, 0], "base x1": xb_d[:, 0], "after x1": xa_d[:, 0]},
+        out / "validation_trace.png", ylabel="x1 - mean (m)", title=f"validation run {rd.name}",
+        lower={"residual base": meas[:, 0] - xb_d[:, 0], "residual after": meas[:, 0] - xa_d[:, 0]},
+        lower_ylabel="residual (m)",
+    )
+    plots.append((f"Validation run {rd.name}: measured, base and final model", p))
+    return plots
+
+
+def add_identify_parser(sub) -> None:
+    p = sub.add_parser(
+        "identify",
+        help="fit the worm model to measured runs, trace the residual to a missing effect, report",
+        description="Identify the worm-robot model from a dataset folder (DESIGN section 3); writes "
+        "report.json (DESIGN section 4), report.md with plots and calibrated.yaml into OUT_DIR.",
+    )
+    p.add_argument("dataset", type=Path, metavar="DATASET_DIR", help="folder of <stem>.csv + <stem>.json runs")
+    p.add_argument("--out", required=True, type=Path, metavar="OUT_DIR", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    rep = identify(args.dataset, args.out, progress=not args.quiet)
+    print(
+        f"effect: {rep['effect']}; validation nrmse {rep['error_before']['nrmse']:.4g} -> "
+        f"{rep['error_after']['nrmse']:.4g}; report: {args.out / 'report.md'}"
+    )
+    return 0

@@ -1,0 +1,250 @@
+"""Measured-run loading (DESIGN section 3): every malformed case names file, row/field, expectation."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import worm_env  # noqa: F401  (float64)
+from sysid.cli import InputError, main
+from sysid.dataset import load_dataset, load_run
+from sysid.synth import synth_dataset
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("clean")
+    synth_dataset("none", d, n_runs=2, n_samples=300, seed=3)
+    return d
+
+
+@pytest.fixture
+def ds(clean, tmp_path) -> Path:
+    d = tmp_path / "ds"
+    shutil.copytree(clean, d)
+    return d
+
+
+def _csv(ds: Path) -> Path:
+    return sorted(ds.glob("*.csv"))[0]
+
+
+def _rows(path: Path) -> list[list[str]]:
+    """Rows of the file; rows[i] is line i + 1 (the header is line 1)."""
+    return list(csv.reader(path.read_text().splitlines()))
+
+
+def _write(path: Path, rows) -> None:
+    path.write_text("\n".join(",".join(r) for r in rows) + "\n")
+
+
+def _edit_json(path: Path, fn) -> None:
+    meta = json.loads(path.read_text())
+    fn(meta)
+    path.write_text(json.dumps(meta))
+
+
+def _error(ds: Path) -> str:
+    with pytest.raises(InputError) as exc:
+        load_dataset(ds)
+    return str(exc.value)
+
+
+def test_clean_dataset_loads_with_missing_samples_kept(clean):
+    data = load_dataset(clean)
+    assert [r.name for r in data.runs] == sorted(p.stem for p in clean.glob("*.csv"))
+    r = data.runs[1]
+    rows = _rows(r.csv_path)
+    assert r.n == len(rows) - 1  # no row dropped
+    empty = sum(1 for row in rows[1:] for c in row[2:4] if c == "")
+    assert empty > 0 and r.missing == empty
+    assert np.isnan(r.x).sum() == empty
+    assert "temperature_C" in r.extra and r.extra["temperature_C"].shape == (r.n,)
+    assert r.known == ("m1", "m2") and r.noise_std_m == pytest.approx(1e-8)
+
+
+def test_missing_column(ds):
+    p = _csv(ds)
+    rows = [[c for j, c in enumerate(r) if j != 1] for r in _rows(p)]
+    _write(p, rows)
+    msg = _error(ds)
+    assert p.name in msg and "row 1" in msg and "'voltage'" in msg
+
+
+def test_no_position_column(ds):
+    p = _csv(ds)
+    _write(p, [[r[0], r[1]] for r in _rows(p)])
+    msg = _error(ds)
+    assert p.name in msg and "x1 and/or x2" in msg
+
+
+def test_single_position_column_is_accepted(ds):
+    p = _csv(ds)
+    _write(p, [[r[0], r[1], r[3]] for r in _rows(p)])
+    run = load_run(p)
+    assert run.has_block == (False, True) and np.isnan(run.x[:, 0]).all()
+
+
+def test_non_monotonic_time(ds):
+    p = _csv(ds)
+    rows = _rows(p)
+    rows[10][0], rows[11][0] = rows[11][0], rows[10][0]
+    _write(p, rows)
+    msg = _error(ds)
+    assert p.name in msg and "row 12, column t" in msg and "strictly increasing" in msg
+
+
+def test_non_uniform_time(ds):
+    p = _csv(ds)
+    rows = _rows(p)
+    for r in rows[50:]:
+        r[0] = f"{float(r[0]) + 3e-6:.8e}"
+    _write(p, rows)
+    msg = _error(ds)
+    assert p.name in msg and "row 51, column t" in msg and "uniform" in msg
+
+
+def test_time_in_milliseconds(ds):
+    p = _csv(ds)
+    rows = _rows(p)
+    for r in rows[1:]:
+        r[0] = repr(float(r[0]) * 1e3 * 1e3)  # 10 ms steps: a sensor rate far too low / wrong unit
+    _write(p, rows)
+    msg = _error(ds)
+    assert "column t" in msg and "wrong units" in msg
+
+
+def test_nan_in_the_middle_of_a_column(ds):
+    p = _csv(ds)
+    rows = _rows(p)
+    rows[40][2] = "nan"
+    _write(p, rows)
+    msg = _error(ds)
+    assert p.name in msg and "row 41, column x1" in msg and "empty" in msg
+
+
+def test_text_in_a_number_cell(ds):
+    p = _csv(ds)
+    rows = _rows(p)
+    rows[7][1] = "12.5V"
+    _write(p, rows)
+    msg = _error(ds)
+    assert "row 8, column voltage" in msg and "expected a number" in msg
+
+
+def test_wrong_field_count(ds):
+    p = _csv(ds)
+    rows = _rows(p)
+    rows[5] = rows[5][:-1]
+    _write(p, rows)
+    msg = _error(ds)
+    assert "row 6" in msg and "expected 5" in msg
+
+
+def test_positions_in_micrometres(ds):
+    p = _csv(ds)
+    rows = _rows(p)
+    for r in rows[1:]:
+        if r[2]:
+            r[2] = repr(float(r[2]) * 1e6)
+    _write(p, rows)
+    msg = _error(ds)
+    assert "column x1" in msg and "wrong units" in msg
+
+
+def test_voltage_in_millivolts(ds):
+    p = _csv(ds)
+    rows = _rows(p)
+    for r in rows[1:]:
+        r[1] = repr(float(r[1]) * 1e3)
+    _write(p, rows)
+    msg = _error(ds)
+    assert "column voltage" in msg and "wrong units" in msg
+
+
+def test_empty_voltage_cell_is_filled_and_counted(ds):
+    p = _csv(ds)
+    rows = _rows(p)
+    rows[30][1] = ""
+    _write(p, rows)
+    run = load_run(p)
+    assert run.filled_voltage == 1 and np.isfinite(run.voltage).all()
+    v = [float(r[1]) for r in (rows[29], rows[31])]
+    assert run.voltage[29] == pytest.approx(np.mean(v))
+
+
+def test_unknown_parameter_name(ds):
+    j = _csv(ds).with_suffix(".json")
+    _edit_json(j, lambda m: m["machine"]["bristles"].update({"static_forward": 0.004}))
+    msg = _error(ds)
+    assert j.name in msg and "bristles.static_forward" in msg and "unknown key" in msg
+
+
+def test_unknown_known_name(ds):
+    j = _csv(ds).with_suffix(".json")
+    _edit_json(j, lambda m: m.update({"known": ["m1", "mass_front"]}))
+    msg = _error(ds)
+    assert j.name in msg and "known" in msg and "'mass_front'" in msg
+
+
+def test_machine_value_off_by_orders_of_magnitude(ds):
+    j = _csv(ds).with_suffix(".json")
+    _edit_json(j, lambda m: m["machine"].update({"m1": 6.0e3}))  # grams written as kg
+    msg = _error(ds)
+    assert j.name in msg and "m1" in msg and "wrong units" in msg
+
+
+def test_sensor_noise_in_nanometres(ds):
+    j = _csv(ds).with_suffix(".json")
+    _edit_json(j, lambda m: m.update({"sensor": {"noise_std_m": 10.0}}))
+    msg = _error(ds)
+    assert "sensor.noise_std_m" in msg and "wrong units" in msg
+
+
+def test_unknown_json_key_and_bad_json(ds):
+    j = _csv(ds).with_suffix(".json")
+    _edit_json(j, lambda m: m.update({"machina": {}}))
+    assert "machina: unknown key" in _error(ds)
+    j.write_text("{not json")
+    msg = _error(ds)
+    assert j.name in msg and "not valid JSON" in msg
+
+
+def test_missing_json_and_orphan_json(ds):
+    p = _csv(ds)
+    p.with_suffix(".json").unlink()
+    msg = _error(ds)
+    assert p.with_suffix(".json").name in msg and "missing" in msg
+    (ds / "lonely.json").write_text("{}")
+    p.unlink()
+    assert "lonely.json: no matching lonely.csv" in _error(ds)
+
+
+def test_runs_must_share_the_machine(ds):
+    j = sorted(ds.glob("*.json"))[1]
+    _edit_json(j, lambda m: m["machine"]["actuator"].update({"gain": 1.2e-7}))
+    msg = _error(ds)
+    assert j.name in msg and "actuator.gain" in msg
+
+
+def test_not_a_folder_and_empty_folder(tmp_path):
+    with pytest.raises(InputError, match="not a folder"):
+        load_dataset(tmp_path / "nope")
+    with pytest.raises(InputError, match="no runs"):
+        load_dataset(tmp_path)
+
+
+def test_cli_bad_dataset_exits_2_with_one_line(ds, tmp_path, capsys):
+    p = _csv(ds)
+    rows = _rows(p)
+    rows[12][0] = rows[11][0]
+    _write(p, rows)
+    code = main(["identify", str(ds), "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "row 13, column t" in err

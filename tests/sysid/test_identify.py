@@ -1,0 +1,170 @@
+"""End to end: identify finds the twin's effect without being told, and says when it cannot.
+
+Each case synthesises a small dataset (fewer, shorter runs than the default synth, to fit the test
+time budget), runs ``identify`` and checks the DESIGN section 4 report: the named effect, and
+``error_after <= error_before / 3`` (for ``none``: no effect named).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import worm_env  # noqa: F401  (float64)
+from sysid.cli import InputError, main
+from sysid.identify import identify, split_runs
+from sysid.report import REPORT_KEYS
+from sysid.synth import synth_dataset
+from worm_env.config import load_machine
+
+N_RUNS, N_SAMPLES = 3, 2500
+
+CASES = [  # (synth effect, extra synth options, effect identify must name)
+    ("none", {}, "none"),
+    ("viscous_friction", {}, "viscous_friction"),
+    ("bristle_compliance", {}, "bristle_compliance"),
+    ("piezo_hysteresis", {}, "piezo_hysteresis"),
+    ("incline", {"friction_known": True}, "incline"),
+    ("tether_drag", {}, "tether_drag"),
+    ("sensor_crosstalk", {}, "unmodelled"),  # outside the vocabulary
+]
+
+
+def _identify(tmp_path, effect, **opts):
+    data = tmp_path / "data"
+    synth_dataset(effect, data, n_runs=N_RUNS, n_samples=N_SAMPLES, seed=11, **opts)
+    out = tmp_path / "out"
+    rep = identify(data, out, progress=False)
+    assert json.loads((out / "report.json").read_text()) == rep
+    return rep, out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect,opts,expected", CASES, ids=[c[0] for c in CASES])
+def test_identify_names_the_effect(tmp_path, effect, opts, expected):
+    rep, out = _identify(tmp_path, effect, **opts)
+    assert list(rep)[: len(REPORT_KEYS)] == list(REPORT_KEYS)
+    assert rep["effect"] == expected, rep["evidence"]
+    before, after = rep["error_before"], rep["error_after"]
+    if expected == "none":
+        assert not any(c["accepted"] for c in rep["candidates"])
+        assert after == before
+        # the base model is the right model here: its fit is far better than the nominal machine
+        assert before["nrmse"] < rep["error_nominal"]["nrmse"] / 10
+    else:
+        assert after["rmse_m"] <= before["rmse_m"] / 3, (before, after)
+        assert [c["effect"] for c in rep["candidates"] if c["accepted"]] == [expected]
+    cal = load_machine(out / "calibrated.yaml")  # what worm-sim / worm-train --machine read
+    if expected in ("none", "unmodelled"):
+        assert cal.terms == frozenset()
+    else:
+        assert expected in cal.terms
+    md = (out / "report.md").read_text()
+    assert "| effect | validation nrmse | BIC | accepted |" in md and ".png)" in md
+    for line in md.splitlines():
+        if line.startswith("![") and "](" in line:
+            assert (out / line.split("](")[1].rstrip(")")).exists()
+    if expected == "unmodelled":
+        assert "voltage" in rep["evidence"]
+        assert any(k.startswith("correction.") and "voltage" in k for k in rep["params_after"])
+
+
+@pytest.mark.slow
+def test_incline_against_shifted_friction_is_reported_not_guessed(tmp_path):
+    """With the friction levels free and m1 = m2, a constant incline force is a shift of the levels."""
+    rep, _ = _identify(tmp_path, "incline", equal_masses=True)
+    assert rep["effect"] != "incline"
+    assert [d["effect"] for d in rep["indistinguishable"]] == ["incline"]
+    assert any(n.startswith("bristles.") for n in rep["indistinguishable"][0]["like"])
+    assert "incline cannot be told apart from shifted base parameters" in rep["evidence"]
+    incline = next(c for c in rep["candidates"] if c["effect"] == "incline")
+    # comparable: the incline model fits no better than the base model with shifted levels
+    assert abs(incline["nrmse"] - rep["error_before"]["nrmse"]) < 0.1 * rep["error_before"]["nrmse"]
+
+
+
+def test_incline_equals_shifted_friction_levels_in_the_model():
+    """Why the case above cannot be told apart: with m1 = m2 the shift is exact, sample by sample."""
+    from sysid.synth import DRIVES, drive, true_machine
+    from worm_env.physics.params import GRAVITY
+    from worm_env.simulate import simulate_samples
+
+    truth = true_machine("incline", equal_masses=True)
+    per_bristle = 0.005 * GRAVITY * np.sin(np.radians(truth.flat["terms.incline.angle_deg"])) / 3
+    flat = {k: v for k, v in truth.flat.items() if not k.startswith("terms.")}
+    for d, sign in (("fwd", 1.0), ("bwd", -1.0)):
+        for lvl in ("static", "kinetic"):
+            flat[f"bristles.{lvl}_{d}"] += sign * per_bristle
+    shifted = truth.replace_flat(flat)
+    assert shifted.terms == frozenset()
+    for spec in DRIVES[:3]:
+        cmd = drive(spec, 1500, 0.0, 150.0)
+        a = simulate_samples(truth, cmd, 1e-5).x
+        b = simulate_samples(shifted, cmd, 1e-5).x
+        assert np.abs(a[-1]).max() > 1e-5  # it moves
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_split_rule():
+    assert split_runs(["c", "a", "b", "d"]) == (["a", "b", "d"], ["c"])
+    assert split_runs(["a", "b"]) == (["a"], ["b"])
+    six = [f"r{i}" for i in range(6)]
+    assert split_runs(six)[1] == ["r2", "r5"]
+    with pytest.raises(InputError, match="at least 2"):
+        split_runs(["a"])
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    d = tmp_path_factory.mktemp("small")
+    synth_dataset("none", d, n_runs=2, n_samples=400, seed=5)
+    return d
+
+
+def _rewrite(src, dst, fn):
+    shutil.copytree(src, dst)
+    for p in sorted(dst.glob("*.csv")):
+        lines = p.read_text().splitlines()
+        p.write_text("\n".join(fn(lines)) + "\n")
+    return dst
+
+
+def test_too_short_is_refused(small, tmp_path, capsys):
+    d = _rewrite(small, tmp_path / "short", lambda lines: lines[:101])
+    code = main(["identify", str(d), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "too short to fit" in err and err.count("\n") == 1
+    assert not (tmp_path / "o" / "report.json").exists()
+
+
+def test_no_drive_is_refused(small, tmp_path):
+    def flat_voltage(lines):
+        out = [lines[0]]
+        for ln in lines[1:]:
+            c = ln.split(",")
+            c[1] = "75.0"
+            out.append(",".join(c))
+        return out
+
+    d = _rewrite(small, tmp_path / "flat", flat_voltage)
+    with pytest.raises(InputError, match="does not vary"):
+        identify(d, tmp_path / "o", progress=False)
+
+
+def test_no_motion_is_refused(small, tmp_path):
+    rng = np.random.default_rng(0)
+
+    def still(lines):
+        out = [lines[0]]
+        for ln in lines[1:]:
+            c = ln.split(",")
+            c[2], c[3] = (f"{1e-3 + 1e-8 * rng.standard_normal():.10e}" for _ in range(2))
+            out.append(",".join(c))
+        return out
+
+    d = _rewrite(small, tmp_path / "still", still)
+    with pytest.raises(InputError, match="no motion"):
+        identify(d, tmp_path / "o", progress=False)
