@@ -22,7 +22,8 @@ demo: $(STAMP)
 	$(BIN)/worm-eval --policy out/demo/sac --episodes 2 --seed 0 --trajopt-budget 3200 --no-robustness \
 		--json out/demo/sac/eval.json --plot out/demo/sac/eval.png --export-waveform out/demo/sac/waveform.csv
 
-# The README's test command: lint plus every test not marked slow (about N minutes on 2 cores).
+# The README's test command: lint plus every test not marked slow (measured from a fresh clone on 2 cores:
+# 3 min 40 s, of which 1.5 min is the install).
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -n 2 -q -m "not slow"

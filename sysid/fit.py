@@ -33,7 +33,9 @@ from worm_env.config import MachineConfig
 from worm_env.physics import initial_state, make_params, rollout
 from worm_env.simulate import substeps_for
 
-MAX_DT = 1e-6  # s, integrator step ceiling (as worm_env.simulate)
+# s, integrator step of the fit: twice worm_env.simulate.DEFAULT_MAX_DT, for speed. At 100 kHz samples that
+# is 10 sub-steps; the lab twin (sysid.synth) is simulated with the same step.
+MAX_DT = 1e-6
 CORR_UNIT = 1e-9  # m: scale of the output correction's coefficients in theta
 
 

@@ -38,6 +38,7 @@ import numpy as np
 
 from sysid.cli import InputError
 from sysid.effects import VOCABULARY
+from sysid.fit import MAX_DT
 from worm_env.config import MachineConfig, load_machine, save_machine, to_dict
 from worm_env.simulate import simulate_samples
 from worm_env.waveforms import sample_table, shape_table
@@ -155,8 +156,8 @@ def synth_dataset(
         cmd = drive(spec, n_samples, v_min, v_max)
         # the CSV holds the voltage at the stack, and the twin is driven by exactly that signal (as
         # written, 1 uV resolution), so replaying a run's voltage column reproduces the run
-        volt = np.round(simulate_samples(truth, cmd, DT, max_dt=1e-6).volt, 6)
-        run = simulate_samples(truth, volt, DT, max_dt=1e-6)
+        volt = np.round(simulate_samples(truth, cmd, DT, max_dt=MAX_DT).volt, 6)
+        run = simulate_samples(truth, volt, DT, max_dt=MAX_DT)
         x = run.x.copy()
         if effect == "sensor_crosstalk":
             x += np.outer(volt, CROSSTALK)
