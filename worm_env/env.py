@@ -370,8 +370,8 @@ class WormPipeEnv(gym.Env):
     ((250, 1500)), `cycles_per_step` (4), `samples_per_cycle` (64), `control_rate_hz` (20000),
     `max_episode_steps`, `regress_weight` (1), `energy_weight` (0), `randomise` (None, or
     {scale: {name: [lo, hi]}, log_uniform: {name: [lo, hi]}}, see configs/env/randomised.yaml),
-    `max_dt` (1e-6 s integrator step ceiling), `dtype` ("float32"), `render_mode` (None |
-    "rgb_array"). Any other keyword is a `TypeError` naming it.
+    `max_dt` (integrator step ceiling, default `worm_env.simulate.DEFAULT_MAX_DT` = 5e-7 s),
+    `dtype` ("float32"), `render_mode` (None | "rgb_array"). Any other keyword is a `TypeError` naming it.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}

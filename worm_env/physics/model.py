@@ -48,11 +48,6 @@ class MachineState:
     back: jax.Array  # (2,) backward travel of each block so far, m (Kahan sum)
     back_c: jax.Array  # (2,) Kahan compensation of back
 
-    def replace(self, **changes) -> MachineState:
-        values = {f.name: getattr(self, f.name) for f in fields(self)}
-        values.update(changes)
-        return MachineState(**values)
-
 
 jax.tree_util.register_dataclass(
     MachineState, data_fields=[f.name for f in fields(MachineState)], meta_fields=[]

@@ -61,11 +61,6 @@ class MachineParams:
     hysteresis: bool = field(default=False, metadata={"static": True})
     tether: bool = field(default=False, metadata={"static": True})
 
-    def replace(self, **changes) -> MachineParams:
-        values = {f.name: getattr(self, f.name) for f in fields(self)}
-        values.update(changes)
-        return MachineParams(**values)
-
     @property
     def dtype(self):
         return self.m.dtype
