@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from worm_env.errors import InputError
+
 ALGOS = ("ppo", "sac", "td3")
 TRAIN_CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "train"
 ENV_ID = "WormPipe-v0"
@@ -15,7 +17,7 @@ ENV_ID = "WormPipe-v0"
 _META = ("policy", "n_envs", "n_timesteps", "normalize", "noise_type", "noise_std")
 
 
-class TrainConfigError(ValueError):
+class TrainConfigError(InputError):
     """A train config that cannot be used."""
 
 

@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from worm_env.errors import InputError
+
 ROBUSTNESS = {  # name -> machine value changes (relative factors, or absolute for terms)
     "nominal": {},
     "friction_-20%": {"friction": 0.8},
@@ -32,7 +34,7 @@ ROBUSTNESS = {  # name -> machine value changes (relative factors, or absolute f
 FRICTION_KEYS = ("static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd")
 
 
-class UsageError(Exception):
+class UsageError(InputError):
     """Bad input: one line, exit 2."""
 
 

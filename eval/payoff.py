@@ -22,9 +22,10 @@ from pathlib import Path
 from agents.baselines import best_tuned, evaluate_table
 from agents.trajopt import optimise_knots
 from worm_env.config import ConfigError, MachineConfig, from_dict, load_machine
+from worm_env.errors import InputError
 
 
-class PayoffError(ValueError):
+class PayoffError(InputError):
     """Bad input: one line, exit 2."""
 
 

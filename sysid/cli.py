@@ -12,9 +12,9 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from worm_env.errors import InputError  # noqa: E402  (re-exported: the project's one error family)
 
-class InputError(ValueError):
-    """Bad user input (missing folder, file, variable, wrong value): one line on stderr, exit 2."""
+__all__ = ["InputError", "build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:

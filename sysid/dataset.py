@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sysid.cli import InputError
 from worm_env.config import ConfigError, MachineConfig, from_dict
+from worm_env.errors import InputError
 
 REQUIRED_COLUMNS = ("t", "voltage")
 POSITION_COLUMNS = ("x1", "x2")

@@ -46,7 +46,7 @@ from scipy import signal as sps
 
 from sysid import metrics
 from sysid.candidates import Candidate, CandidateFit, Selection, fit_candidates, select
-from sysid.cli import InputError
+from worm_env.errors import InputError
 
 ESTIMATION_FILE = "DATA_EMPS.mat"
 VALIDATION_FILE = "DATA_EMPS_PULSES.mat"

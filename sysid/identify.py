@@ -43,7 +43,6 @@ import numpy as np
 
 from sysid import metrics, residuals
 from sysid.candidates import Candidate, CandidateFit, fit_candidates, select
-from sysid.cli import InputError
 from sysid.dataset import Dataset, load_dataset
 from sysid.effects import VOCABULARY, base_specs, effect_specs
 from sysid.fit import (
@@ -63,6 +62,7 @@ from sysid.fit import (
 )
 from sysid.report import build_report, write_report
 from worm_env.config import TERMS, save_machine
+from worm_env.errors import InputError
 
 MIN_SAMPLES = 200
 INDISTINGUISHABLE_TOL = 1e-4  # fraction of an effect's sensitivity outside the base span (structural

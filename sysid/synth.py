@@ -36,10 +36,10 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from sysid.cli import InputError
 from sysid.effects import VOCABULARY
 from sysid.fit import MAX_DT
 from worm_env.config import MachineConfig, load_machine, save_machine, to_dict
+from worm_env.errors import InputError
 from worm_env.simulate import simulate_samples
 from worm_env.waveforms import sample_table, shape_table
 

@@ -19,10 +19,12 @@ from pathlib import Path
 
 import yaml
 
+from worm_env.errors import InputError
+
 ENV_CONFIG_DEFAULT = Path(__file__).resolve().parent.parent / "configs" / "env" / "default.yaml"
 
 
-class UsageError(Exception):
+class UsageError(InputError):
     """Bad input: reported as one line, exit 2."""
 
 

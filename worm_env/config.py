@@ -16,6 +16,7 @@ from typing import Any
 
 import yaml
 
+from worm_env.errors import InputError
 from worm_env.physics.actuator import ACTUATOR_KEYS, ACTUATOR_KINDS
 from worm_env.physics.params import BRISTLE_KEYS, MachineParams, make_params
 
@@ -24,7 +25,7 @@ BRISTLE_TYPES = ("round", "rectangular", "double_round")
 DEFAULT_MACHINE = "round"
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A machine config that cannot be used; the message names the file and the key."""
 
 

@@ -21,6 +21,7 @@ import yaml
 from gymnasium import spaces
 
 from worm_env.config import ConfigError, MachineConfig, load_machine
+from worm_env.errors import InputError
 from worm_env.metrics import MICRO, reward_um
 from worm_env.physics import (
     MachineParams,
@@ -60,7 +61,7 @@ DEFAULTS: dict[str, Any] = {
 }
 
 
-class EnvOptionError(ValueError):
+class EnvOptionError(InputError):
     """An env option (keyword or env-config YAML) that cannot be used."""
 
 

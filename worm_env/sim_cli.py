@@ -21,11 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from worm_env.config import ConfigError, MachineConfig, load_machine, to_dict
+from worm_env.errors import InputError
 from worm_env.simulate import DEFAULT_MAX_DT, DEFAULT_SAMPLES_PER_CYCLE, Run, simulate_waveform
 from worm_env.waveforms import SHAPES, WaveformError, load_waveform_csv, shape_table
 
 
-class UsageError(ValueError):
+class UsageError(InputError):
     """Bad command-line input: reported as one line, exit status 2."""
 
 

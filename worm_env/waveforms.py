@@ -15,11 +15,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from worm_env.errors import InputError
+
 SHAPES = ("sine", "sawtooth", "trapezoid", "square")
 TABLE_SIZE = 256
 
 
-class WaveformError(ValueError):
+class WaveformError(InputError):
     """A waveform file or specification that cannot be used."""
 
 
