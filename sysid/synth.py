@@ -29,8 +29,6 @@ Effects outside the vocabulary (identify must answer ``unmodelled``):
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -40,6 +38,7 @@ from sysid.effects import VOCABULARY
 from sysid.fit import MAX_DT
 from worm_env.config import MachineConfig, load_machine, save_machine, to_dict
 from worm_env.errors import InputError
+from worm_env.measured_run import write_run
 from worm_env.simulate import simulate_samples
 from worm_env.waveforms import sample_table, shape_table
 
@@ -119,17 +118,6 @@ def drive(label_shape, n_samples: int, v_min: float, v_max: float) -> np.ndarray
     return np.asarray(sample_table(table, freq, DT, n_samples - 1))
 
 
-def _write_run(path: Path, t, volt, x, temperature) -> None:
-    with path.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t", "voltage", "x1", "x2", "temperature_C"])
-        for i in range(t.size):
-            cells = [f"{t[i]:.8e}", f"{volt[i]:.6f}"]
-            cells += ["" if not np.isfinite(v) else f"{v:.10e}" for v in x[i]]
-            cells.append(f"{temperature[i]:.3f}")
-            w.writerow(cells)
-
-
 def synth_dataset(
     effect: str,
     out: str | Path,
@@ -169,14 +157,14 @@ def synth_dataset(
             x[n_samples // 2 : n_samples // 2 + 25, 1] = np.nan
         stem = f"run{i + 1:02d}_{spec[0]}"
         temperature = 23.0 + 0.01 * rng.standard_normal(n_samples)
-        _write_run(out / f"{stem}.csv", run.t, volt, x, temperature)
         meta = {
             "machine": to_dict(nom),
             "known": known,
             "sensor": {"noise_std_m": NOISE_STD},
             "notes": f"lab twin run, drive {spec[0]}, seed {seed}; the effect is not declared",
         }
-        (out / f"{stem}.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+        columns = {"t": run.t, "voltage": volt, "x1": x[:, 0], "x2": x[:, 1], "temperature_C": temperature}
+        write_run(out / stem, columns, meta)
         paths.append(out / f"{stem}.csv")
     header = (
         f"TRUE machine of the lab twin (effect: {effect}; not a run).\n"

@@ -11,7 +11,6 @@ line and exits with status 2.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
@@ -22,6 +21,7 @@ import numpy as np
 
 from worm_env.config import ConfigError, MachineConfig, load_machine, to_dict
 from worm_env.errors import InputError
+from worm_env.measured_run import write_run
 from worm_env.simulate import DEFAULT_MAX_DT, DEFAULT_SAMPLES_PER_CYCLE, Run, simulate_waveform
 from worm_env.waveforms import SHAPES, WaveformError, load_waveform_csv, shape_table
 
@@ -79,17 +79,11 @@ def _drive(args, cfg: MachineConfig) -> tuple[np.ndarray, float, str]:
 
 def write_trace(path: Path, run: Run, cfg: MachineConfig, notes: str) -> None:
     """Write a run in the measured-run format (DESIGN section 3): `<stem>.csv` + `<stem>.json`."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    csv_path = path.with_suffix(".csv")
-    with csv_path.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t", "voltage", "x1", "x2", "v1", "v2", "command"])
-        for i in range(len(run.t)):
-            w.writerow([f"{run.t[i]:.9e}", f"{run.volt[i]:.6f}", f"{run.x[i, 0]:.9e}", f"{run.x[i, 1]:.9e}",
-                        f"{run.v[i, 0]:.6e}", f"{run.v[i, 1]:.6e}", f"{run.command[i]:.6f}"])
+    columns = {"t": run.t, "voltage": run.volt, "x1": run.x[:, 0], "x2": run.x[:, 1],
+               "v1": run.v[:, 0], "v2": run.v[:, 1], "command": run.command}
     machine = {k: v for k, v in to_dict(cfg).items() if k not in ("name", "notes")}
     meta = {"machine": machine, "known": [], "sensor": {"noise_std_m": 0.0}, "notes": notes}
-    path.with_suffix(".json").write_text(json.dumps(meta, indent=2), encoding="utf-8")
+    write_run(path, columns, meta)
 
 
 def plot_run(path: Path, run: Run, title: str) -> None:
