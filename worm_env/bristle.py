@@ -278,3 +278,21 @@ def bristles_block(g: BristleGeometry, count: int, stribeck_velocity: float = 5.
     keys = ("static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd")
     return {"type": g.section, "count": count, **{k: lv[k] for k in keys}, "viscous": 0.0,
             "stribeck_velocity": stribeck_velocity}
+
+
+BETA1_L = 1.8751040687  # first root of 1 + cos(b) cosh(b) = 0: the clamped-free beam's first mode
+STEEL_DENSITY = 7850.0  # kg/m^3, carbon steel (handbook value)
+
+
+def bending_mode_hz(g: BristleGeometry, density: float = STEEL_DENSITY) -> float:
+    """First bending frequency of the free bristle (clamped root): the model treats bristles as massless.
+
+    Near it the bristle's own inertia matters and the quasi-static contact of this module stops
+    being a fair description: an upper end of the frequency band in which the model is trusted.
+    """
+    return BETA1_L**2 / (2.0 * math.pi) * math.sqrt(g.bending_stiffness / (density * g.area * g.free_length**4))
+
+
+def contact_mode_hz(g: BristleGeometry, count: int, block_mass: float) -> float:
+    """The block on its stuck bristles (`count` pre-sliding springs): rigid contact ignores this mode."""
+    return math.sqrt(count * presliding_stiffness(g) / block_mass) / (2.0 * math.pi)

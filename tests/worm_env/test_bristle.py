@@ -116,3 +116,29 @@ def test_geometry_estimates_keep_round_faster_than_rectangular():
         run = simulate_waveform(cfg, table, freq=500.0, cycles=12)
         speeds[name] = run.metrics["speed_m_s"]
     assert speeds["round"] > speeds["rectangular"] > 0
+
+
+def test_bending_mode_matches_a_beam_finite_element_model():
+    """The closed-form first mode against Hermite-cubic Euler-Bernoulli elements (clamped-free)."""
+    from scipy.linalg import eigh
+
+    g, n = ROUND, 40
+    le = g.free_length / n
+    ke = np.array([[12, 6 * le, -12, 6 * le], [6 * le, 4 * le**2, -6 * le, 2 * le**2],
+                   [-12, -6 * le, 12, -6 * le], [6 * le, 2 * le**2, -6 * le, 4 * le**2]]) * g.bending_stiffness / le**3
+    me = np.array([[156, 22 * le, 54, -13 * le], [22 * le, 4 * le**2, 13 * le, -3 * le**2],
+                   [54, 13 * le, 156, -22 * le], [-13 * le, -3 * le**2, -22 * le, 4 * le**2]])
+    me = me * B.STEEL_DENSITY * g.area * le / 420
+    k, m = np.zeros((2 * n + 2, 2 * n + 2)), np.zeros((2 * n + 2, 2 * n + 2))
+    for e in range(n):
+        sl = slice(2 * e, 2 * e + 4)
+        k[sl, sl] += ke
+        m[sl, sl] += me
+    lam = eigh(k[2:, 2:], m[2:, 2:], eigvals_only=True, subset_by_index=[0, 0])  # clamp: drop w0, w0'
+    assert math.sqrt(lam[0]) / (2 * math.pi) == pytest.approx(B.bending_mode_hz(g), rel=1e-4)
+
+
+def test_contact_mode_grows_with_the_bristle_count():
+    g = B.GEOMETRY_ESTIMATES["round"]
+    f3, f12 = B.contact_mode_hz(g, 3, 0.005), B.contact_mode_hz(g, 12, 0.005)
+    assert f12 == pytest.approx(2 * f3, rel=1e-9)
