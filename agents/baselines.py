@@ -17,6 +17,7 @@ import numpy as np
 from worm_env.config import MachineConfig
 from worm_env.metrics import MICRO, reward_um
 from worm_env.physics import MachineParams, backward_travel, initial_state, position, rollout
+from worm_env.precision import with_dtype_scope
 from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
 from worm_env.waveforms import sample_table, shape_table
 
@@ -30,7 +31,7 @@ SINE_GRID_HZ = tuple(float(f) for f in np.round(np.geomspace(100.0, 4000.0, 41))
 
 
 @partial(jax.jit, static_argnames=("n_settle", "n_window", "n_sub"))
-def _table_metrics(p: MachineParams, tables, freqs, dt, n_settle: int, n_window: int, n_sub: int):
+def _rates(p: MachineParams, tables, freqs, dt, n_settle: int, n_window: int, n_sub: int):
     """Advance and regress per second of a batch of periodic drives (vmapped over tables, freqs).
 
     A fixed sample rate and a window in time (not in cycles) keep every frequency on equal terms:
@@ -48,6 +49,28 @@ def _table_metrics(p: MachineParams, tables, freqs, dt, n_settle: int, n_window:
     return jax.vmap(one)(tables, freqs)
 
 
+@with_dtype_scope
+def table_rates(
+    machine: MachineParams,
+    tables,
+    freqs,
+    *,
+    settle_s: float = SETTLE_S,
+    window_s: float = WINDOW_S,
+    dt: float = EVAL_DT,
+    max_dt: float = DEFAULT_MAX_DT,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(advance, regress) per second of each (table, freq) pair, from rest after `settle_s`, in p's dtype."""
+    p = machine
+    tables = jnp.atleast_2d(jnp.asarray(np.asarray(tables, float), p.dtype))
+    freqs = jnp.broadcast_to(jnp.asarray(np.asarray(freqs, float), p.dtype), tables.shape[:1])
+    n_settle, n_window = int(round(settle_s / dt)), int(round(window_s / dt))
+    adv, reg = jax.device_get(_rates(p, tables, freqs, jnp.asarray(dt, p.dtype), n_settle, n_window,
+                                     substeps_for(dt, max_dt)))
+    return np.asarray(adv, float), np.asarray(reg, float)
+
+
+@with_dtype_scope
 def evaluate_tables(
     machine: MachineConfig | MachineParams,
     tables,
@@ -62,13 +85,11 @@ def evaluate_tables(
 ) -> list[dict]:
     """Metrics of each (table, freq) pair: the common scoring of every drive in the project."""
     p = machine.to_params(dtype) if isinstance(machine, MachineConfig) else machine
-    tables = jnp.atleast_2d(jnp.asarray(np.asarray(tables, float), p.dtype))
-    freqs = jnp.broadcast_to(jnp.asarray(np.asarray(freqs, float), p.dtype), tables.shape[:1])
-    n_settle, n_window = int(round(settle_s / dt)), int(round(window_s / dt))
-    adv, reg = jax.device_get(_table_metrics(p, tables, freqs, jnp.asarray(dt, p.dtype), n_settle, n_window,
-                                             substeps_for(dt, max_dt)))
+    tables = np.atleast_2d(np.asarray(tables, float))
+    freqs = np.broadcast_to(np.asarray(freqs, float), tables.shape[:1])
+    adv, reg = table_rates(p, tables, freqs, settle_s=settle_s, window_s=window_s, dt=dt, max_dt=max_dt)
     out = []
-    for a, r, f in zip(np.asarray(adv, float), np.asarray(reg, float), np.asarray(freqs, float), strict=True):
+    for a, r, f in zip(adv, reg, freqs, strict=True):
         a_c, r_c = a / f, r / f  # per cycle
         out.append({
             "frequency_hz": float(f),

@@ -9,9 +9,10 @@ import numpy as np
 import yaml
 
 from worm_env.errors import InputError
+from worm_env.resources import config_dir
 
 ALGOS = ("ppo", "sac", "td3")
-TRAIN_CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "train"
+TRAIN_CONFIG_DIR = config_dir("train")
 ENV_ID = "WormPipe-v0"
 # keys of the YAML that are not constructor arguments of the SB3 algorithm
 _META = ("policy", "n_envs", "n_timesteps", "normalize", "noise_type", "noise_std")

@@ -14,11 +14,10 @@ import cma
 import jax.numpy as jnp
 import numpy as np
 
-from agents.baselines import _table_metrics, evaluate_table
+from agents.baselines import evaluate_table, table_rates
 from worm_env.config import MachineConfig
 from worm_env.metrics import MICRO, reward_um
-from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
-from worm_env.waveforms import TABLE_SIZE, knots_table
+from worm_env.waveforms import TABLE_SIZE, knots_table, log_frequency
 
 SEARCH_S = 0.02  # s settle and s window during the search (the evaluation uses 0.05 s each: 0.3 % apart)
 SEARCH_DT = 5e-6
@@ -36,11 +35,6 @@ class TrajoptResult:
     def table(self, machine: MachineConfig) -> np.ndarray:
         v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
         return np.asarray(knots_table(jnp.asarray(self.knots), v_min, v_max, TABLE_SIZE))
-
-
-def _freq_of(u, lo: float, hi: float):
-    """x in [-1, 1] -> frequency on a log scale (as the env's frequency action)."""
-    return lo * (hi / lo) ** (0.5 * (np.clip(u, -1, 1) + 1.0))
 
 
 def optimise_knots(
@@ -63,14 +57,12 @@ def optimise_knots(
     p = machine.to_params(jnp.float32)
     v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
     dim = n_knots + (freq is None)
-    n_sub = substeps_for(SEARCH_DT, DEFAULT_MAX_DT)
-    n = int(round(SEARCH_S / SEARCH_DT))
 
     def score(X: np.ndarray) -> np.ndarray:
         tables = knots_table(jnp.asarray(X[:, :n_knots], jnp.float32), v_min, v_max, TABLE_SIZE)
-        fr = np.full(len(X), freq) if freq is not None else _freq_of(X[:, -1], *freq_bounds)
-        adv, reg = _table_metrics(p, tables, jnp.asarray(fr, jnp.float32), jnp.float32(SEARCH_DT), n, n, n_sub)
-        return np.asarray(reward_um(np.asarray(adv, float), np.asarray(reg, float), regress_weight)) / MICRO
+        fr = np.full(len(X), freq) if freq is not None else np.asarray(log_frequency(X[:, -1], *freq_bounds))
+        adv, reg = table_rates(p, tables, fr, settle_s=SEARCH_S, window_s=SEARCH_S, dt=SEARCH_DT)
+        return reward_um(adv, reg, regress_weight) / MICRO
 
     start = np.zeros(dim) if x0 is None else np.asarray(x0, float)
     es = cma.CMAEvolutionStrategy(start, sigma0, {"popsize": popsize, "bounds": [-1, 1], "seed": seed + 1,
@@ -90,7 +82,7 @@ def optimise_knots(
             break
         budget *= 2
     knots = best_x[:n_knots]
-    f_best = float(freq) if freq is not None else float(_freq_of(best_x[-1], *freq_bounds))
+    f_best = float(freq) if freq is not None else float(log_frequency(best_x[-1], *freq_bounds))
     table = knots_table(jnp.asarray(knots), v_min, v_max, TABLE_SIZE)
     metrics = evaluate_table(machine, np.asarray(table), f_best, regress_weight=regress_weight)
     return TrajoptResult(knots, f_best, metrics, evals, history, time.perf_counter() - t0)

@@ -1,18 +1,17 @@
 """Worm-pipe lab: JAX model of the bristled in-pipe machine and its Gymnasium environment.
 
-Importing the package enables JAX's float64 support (every array in the model carries an explicit
-dtype: float32 for RL speed, float64 where precision matters) and registers `WormPipe-v0`.
+Importing the package has no side effects on JAX (float64 is chosen per call, see
+`worm_env.precision`) and imports neither Gymnasium nor SB3 nor torch.
+
+Registration of `WormPipe-v0` (Gymnasium 1.4 has no plugin entry points): `worm_env.env` always
+registers it, and `import worm_env` registers it when Gymnasium is already imported. So
+`import gymnasium as gym; import worm_env; gym.make("WormPipe-v0")`, `gym.make("worm_env:WormPipe-v0")`
+and rl_zoo3's `--gym-packages worm_env` (which imports Gymnasium first) all work.
 """
 
-import jax
+import sys
 
-jax.config.update("jax_enable_x64", True)
+if "gymnasium" in sys.modules:
+    from worm_env.registration import register_envs
 
-from gymnasium.envs.registration import register, registry  # noqa: E402
-
-if "WormPipe-v0" not in registry:
-    register(
-        id="WormPipe-v0",
-        entry_point="worm_env.env:WormPipeEnv",
-        vector_entry_point="worm_env.vec_env:WormPipeVectorEnv",
-    )
+    register_envs()

@@ -19,8 +19,9 @@ import yaml
 from worm_env.errors import InputError
 from worm_env.physics.actuator import ACTUATOR_KEYS, ACTUATOR_KINDS
 from worm_env.physics.params import BRISTLE_KEYS, MachineParams, make_params
+from worm_env.resources import config_dir
 
-MACHINE_DIR = Path(__file__).resolve().parent.parent / "configs" / "machine"
+MACHINE_DIR = config_dir("machine")
 BRISTLE_TYPES = ("round", "rectangular", "double_round")
 DEFAULT_MACHINE = "round"
 

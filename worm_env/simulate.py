@@ -16,6 +16,7 @@ import numpy as np
 from worm_env.config import MachineConfig
 from worm_env.metrics import cycle_metrics
 from worm_env.physics import MachineParams, initial_state, rollout
+from worm_env.precision import with_dtype_scope
 from worm_env.waveforms import sample_table
 
 DEFAULT_MAX_DT = 5e-7  # s, integrator step ceiling: halving it moves a 1 kHz path < 1 % of the stroke (test_fidelity)
@@ -46,6 +47,7 @@ def _params(machine: MachineConfig | MachineParams, dtype) -> MachineParams:
     return machine.to_params(dtype) if isinstance(machine, MachineConfig) else machine
 
 
+@with_dtype_scope
 def simulate_samples(
     machine: MachineConfig | MachineParams,
     command,
@@ -78,6 +80,7 @@ def simulate_samples(
     )
 
 
+@with_dtype_scope
 def simulate_waveform(
     machine: MachineConfig | MachineParams,
     table,

@@ -69,6 +69,11 @@ def knots_table(knots, v_min, v_max, n: int = TABLE_SIZE):
     return v_min + (v_max - v_min) * 0.5 * (u + 1.0)
 
 
+def log_frequency(u, lo: float, hi: float):
+    """u in [-1, 1] -> a frequency in [lo, hi] on a log scale (octaves equally likely); jnp or NumPy in."""
+    return lo * (hi / lo) ** (0.5 * (jnp.clip(u, -1.0, 1.0) + 1.0))
+
+
 @partial(jax.jit, static_argnames="n_samples")
 def sample_table(table, freq, dt_sample, n_samples: int, phase0=0.0):
     """Command samples at t_j = j * dt_sample, j = 0..n_samples (n_samples + 1 values).

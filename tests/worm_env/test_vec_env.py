@@ -50,7 +50,7 @@ def test_randomised_batch_draws_per_env():
     venv = JaxVecEnv(3, randomise={"scale": {"m1": [0.5, 1.5]}})
     venv.seed(5)
     venv.reset()
-    m1 = np.asarray(venv.batch.params.m[:, 0])
+    m1 = np.asarray(venv.batch.machines().m[:, 0])
     assert len(set(m1.tolist())) == 3
 
 

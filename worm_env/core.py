@@ -1,0 +1,465 @@
+"""The env's pure core, in the gymnax manner: options, params and state pytrees, `reset`, `step`.
+
+## Why
+One jitted step serves every wrapper: the Gymnasium env (`worm_env.env`), the SB3 and Gymnasium
+vector envs (`worm_env.vec_env`) and the JAX PPO trainer (`agents.ppo_jax`). Nothing here imports
+Gymnasium, SB3 or torch; randomisation uses JAX PRNG keys, so a vmapped batch and a single env draw
+the same machines from the same keys.
+
+## Pieces
+- `resolve_options(**kw)`: every option range-checked (an `EnvOptionError` naming it).
+- `make_env_params(**kw) -> EnvParams`: an immutable pytree; its static `EnvSpec` is what the step
+  is compiled for, its data the nominal machine (MachineParams and its flat values).
+- `reset(params, key) -> (obs, state)`, `step(params, state, action, key) -> (obs, state, reward,
+  done, info)`, `step_autoreset` (SB3's and PPO's same-step reset): jitted once per spec.
+- `check_action`, `host_info`: the host-side checks the wrappers share.
+
+## Precision
+float32 by default; `dtype="float64"` runs inside `worm_env.precision.scope` (the wrappers do it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import yaml
+
+from worm_env.config import ConfigError, MachineConfig, load_machine
+from worm_env.errors import InputError
+from worm_env.metrics import MICRO, reward_um
+from worm_env.physics import (
+    MachineParams,
+    MachineState,
+    backward_travel,
+    initial_state,
+    make_params,
+    position,
+    rollout,
+)
+from worm_env.resources import config_dir
+from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
+from worm_env.waveforms import TABLE_SIZE, knots_table, log_frequency, sample_table
+
+ACTION_MODES = ("waveform", "voltage")
+OBS_BOUND = 10.0  # every observation entry is clipped to [-OBS_BOUND, OBS_BOUND]
+UM_SCALE = 50.0  # um per cycle that maps to 1.0 in the observation
+VEL_SCALE = 0.05  # m/s that maps to 1.0 in the observation
+WAVEFORM_EPISODE_STEPS = 16  # default truncation, waveform mode
+VOLTAGE_EPISODE_STEPS = 400  # default truncation, voltage mode (20 ms at 20 kHz)
+INFO_KEYS = ("advance_m", "regress_m", "energy_j", "speed_m_s", "reward_speed_m_s", "frequency_hz", "duration_s")
+RESET_OPTIONS = ("values",)
+
+DEFAULTS: dict[str, Any] = {
+    "machine": "round",
+    "action_mode": "waveform",
+    "n_knots": 16,
+    "frequency_hz": 500.0,
+    "freq_action": False,
+    "freq_bounds": (250.0, 1500.0),
+    "cycles_per_step": 4,
+    "samples_per_cycle": 64,
+    "control_rate_hz": 20000.0,
+    "max_episode_steps": None,
+    "regress_weight": 1.0,
+    "energy_weight": 0.0,
+    "randomise": None,
+    "max_dt": DEFAULT_MAX_DT,
+    "dtype": "float32",
+    "render_mode": None,
+}
+
+
+class EnvOptionError(InputError):
+    """An env option (keyword, env-config YAML or reset option) that cannot be used."""
+
+
+# ---------------------------------------------------------------- options
+
+
+def load_env_config(path: str | Path) -> dict[str, Any]:
+    """Read an env-config YAML (the keys are `WormPipe-v0` options); a shipped name or a path."""
+    path = Path(path)
+    shipped = config_dir("env") / f"{path}.yaml"
+    if not path.suffix and shipped.is_file():
+        path = shipped
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except OSError as exc:
+        raise EnvOptionError(f"{path}: cannot read env config: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise EnvOptionError(f"{path}: not valid YAML: {exc}".splitlines()[0]) from None
+    if not isinstance(raw, Mapping):
+        raise EnvOptionError(f"{path}: expected a mapping of env options")
+    unknown = sorted(set(raw) - set(DEFAULTS))
+    if unknown:
+        raise EnvOptionError(f"{path}: unknown env option(s) {unknown}; valid: {sorted(DEFAULTS)}")
+    return dict(raw)
+
+
+def _whole(opts: Mapping, key: str, minimum: int) -> None:
+    v = opts[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or v != int(v) or v < minimum:
+        raise EnvOptionError(f"{key} must be a whole number >= {minimum}, got {v!r}")
+
+
+def _real(opts: Mapping, key: str, *, positive: bool) -> None:
+    v = opts[key]
+    ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+    if not ok or (v <= 0 if positive else v < 0):
+        raise EnvOptionError(f"{key} must be a finite number {'> 0' if positive else '>= 0'}, got {v!r}")
+
+
+def _choice(opts: Mapping, key: str, allowed: tuple) -> None:
+    if opts[key] not in allowed:
+        raise EnvOptionError(f"{key} must be one of {allowed}, got {opts[key]!r}")
+
+
+def resolve_options(**kwargs) -> dict[str, Any]:
+    """Defaults merged with `kwargs`, each range-checked; an unknown option is a TypeError naming it."""
+    unknown = sorted(set(kwargs) - set(DEFAULTS))
+    if unknown:
+        raise TypeError(f"WormPipe-v0: unknown option(s) {unknown}; valid options: {sorted(DEFAULTS)}")
+    opts = {**DEFAULTS, **kwargs}
+    _choice(opts, "action_mode", ACTION_MODES)
+    _choice(opts, "dtype", ("float32", "float64"))
+    _choice(opts, "render_mode", (None, "rgb_array"))
+    _choice(opts, "freq_action", (False, True))
+    _whole(opts, "n_knots", 2)
+    _whole(opts, "cycles_per_step", 1)
+    _whole(opts, "samples_per_cycle", 2)
+    if opts["max_episode_steps"] is not None:
+        _whole(opts, "max_episode_steps", 1)
+    for key in ("frequency_hz", "control_rate_hz", "max_dt"):
+        _real(opts, key, positive=True)
+    for key in ("regress_weight", "energy_weight"):
+        _real(opts, key, positive=False)
+    bounds = opts["freq_bounds"]
+    try:
+        lo, hi = (float(v) for v in bounds)
+    except (TypeError, ValueError):
+        raise EnvOptionError(f"freq_bounds must be two numbers (low, high), got {bounds!r}") from None
+    if not (math.isfinite(hi) and 0 < lo < hi):
+        raise EnvOptionError(f"freq_bounds must be 0 < low < high, got {bounds!r}")
+    return opts
+
+
+def machine_config(machine: str | Path | MachineConfig) -> MachineConfig:
+    return machine if isinstance(machine, MachineConfig) else load_machine(machine)
+
+
+def check_randomise(randomise: Mapping | None, cfg: MachineConfig) -> dict[str, dict[str, tuple]]:
+    """Validate `randomise: {scale: {name: [lo, hi]}, log_uniform: {name: [lo, hi]}}`.
+
+    `scale` multiplies a machine value by U(lo, hi) (`a+b` names share one factor, which keeps
+    kinetic <= static); `log_uniform` sets a value drawn log-uniformly (it may switch a term on,
+    e.g. `terms.bristle_compliance.stiffness`).
+    """
+    if not randomise:
+        return {}
+    if not isinstance(randomise, Mapping) or set(randomise) - {"scale", "log_uniform"}:
+        raise EnvOptionError("randomise must be a mapping with keys 'scale' and/or 'log_uniform'")
+    out: dict[str, dict[str, tuple]] = {}
+    for kind, ranges in randomise.items():
+        out[kind] = {}
+        for name, bounds in (ranges or {}).items():
+            missing = [n for n in name.split("+") if n not in cfg.flat]
+            if kind == "scale" and missing:
+                raise EnvOptionError(f"randomise.scale.{name}: {missing} not parameters of machine {cfg.name}")
+            lo, hi = (float(b) for b in bounds)
+            if not (math.isfinite(hi) and 0 < lo <= hi):
+                raise EnvOptionError(f"randomise.{kind}.{name}: need 0 < low <= high, got {bounds}")
+            out[kind][name] = (lo, hi)
+    try:  # one validated draw at the range ends catches unit mistakes now, not mid-training
+        cfg.with_values({n: hi for n, (_, hi) in out.get("log_uniform", {}).items()})
+    except ConfigError as exc:
+        raise EnvOptionError(f"randomise: {exc}") from None
+    return out
+
+
+# ---------------------------------------------------------------- params and state
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Static, hashable description of one env: what `step` is compiled for."""
+
+    action_mode: str
+    n_knots: int
+    freq_action: bool
+    freq_lo: float
+    freq_hi: float
+    frequency_hz: float
+    cycles_per_step: int
+    samples_per_cycle: int
+    n_sub: int
+    control_dt: float
+    regress_weight: float
+    energy_weight: float
+    capacitance: float
+    record: bool
+    max_episode_steps: int
+    kind: str = "piezo"
+    scale: tuple[tuple[str, float, float], ...] = ()  # (names joined by '+', lo, hi), sorted
+    log_uniform: tuple[tuple[str, float, float], ...] = ()
+    dtype: str = "float32"
+
+    @property
+    def act_dim(self) -> int:
+        return self.n_knots + int(self.freq_action) if self.action_mode == "waveform" else 1
+
+    @property
+    def obs_dim(self) -> int:
+        return self.act_dim + 3 if self.action_mode == "waveform" else 5
+
+    @property
+    def randomised(self) -> bool:
+        return bool(self.scale or self.log_uniform)
+
+
+@dataclass(frozen=True)
+class EnvParams:
+    """Everything an episode is drawn from: the static spec and the nominal machine."""
+
+    machine: MachineParams  # the nominal machine (episodes use it unless randomised)
+    flat: dict  # the nominal machine's flat values, as arrays (randomisation scales them)
+    spec: EnvSpec = field(metadata={"static": True})
+
+
+@dataclass(frozen=True)
+class EnvState:
+    """One episode: the simulator state, this episode's machine (None: the nominal one), steps done."""
+
+    sim: MachineState
+    machine: MachineParams | None
+    steps: jax.Array
+
+
+jax.tree_util.register_dataclass(EnvParams, data_fields=["machine", "flat"], meta_fields=["spec"])
+jax.tree_util.register_dataclass(EnvState, data_fields=[f.name for f in fields(EnvState)], meta_fields=[])
+
+
+def make_spec(opts: Mapping[str, Any], cfg: MachineConfig, ranges: Mapping | None = None) -> EnvSpec:
+    """The static spec of a resolved option set on a machine."""
+    wave = opts["action_mode"] == "waveform"
+    lo, hi = (float(v) for v in opts["freq_bounds"])
+    spc = int(opts["samples_per_cycle"])
+    if wave:  # the slowest period sets the sub-step count, so dt <= max_dt at every frequency
+        f_min = lo if opts["freq_action"] else float(opts["frequency_hz"])
+        n_sub = substeps_for(1.0 / (f_min * spc), opts["max_dt"])
+    else:
+        n_sub = substeps_for(1.0 / opts["control_rate_hz"], opts["max_dt"])
+    steps = opts["max_episode_steps"] or (WAVEFORM_EPISODE_STEPS if wave else VOLTAGE_EPISODE_STEPS)
+    if opts["energy_weight"] and cfg.kind != "piezo":
+        raise EnvOptionError("energy_weight needs a piezo actuator (the energy is C * V * dV)")
+    ranges = ranges or {}
+    return EnvSpec(
+        action_mode=opts["action_mode"],
+        n_knots=int(opts["n_knots"]),
+        freq_action=bool(opts["freq_action"]),
+        freq_lo=lo,
+        freq_hi=hi,
+        frequency_hz=float(opts["frequency_hz"]),
+        cycles_per_step=int(opts["cycles_per_step"]),
+        samples_per_cycle=spc,
+        n_sub=n_sub,
+        control_dt=1.0 / float(opts["control_rate_hz"]),
+        regress_weight=float(opts["regress_weight"]),
+        energy_weight=float(opts["energy_weight"]),
+        capacitance=float(cfg.flat.get("actuator.capacitance", 0.0)),
+        record=bool(opts["energy_weight"]) or opts["render_mode"] is not None,
+        max_episode_steps=int(steps),
+        kind=cfg.kind,
+        scale=tuple((n, lo_, hi_) for n, (lo_, hi_) in sorted(ranges.get("scale", {}).items())),
+        log_uniform=tuple((n, lo_, hi_) for n, (lo_, hi_) in sorted(ranges.get("log_uniform", {}).items())),
+        dtype=opts["dtype"],
+    )
+
+
+def env_params(opts: Mapping[str, Any], cfg: MachineConfig) -> EnvParams:
+    """The params pytree of resolved options `opts` on machine `cfg` (host side, validating)."""
+    ranges = check_randomise(opts["randomise"], cfg)
+    spec = make_spec(opts, cfg, ranges)
+    dtype = jnp.dtype(spec.dtype)
+    flat = {k: jnp.asarray(v, dtype) for k, v in cfg.flat.items()}
+    return EnvParams(machine=make_params(cfg.flat, cfg.kind, dtype), flat=flat, spec=spec)
+
+
+def make_env_params(**kwargs) -> EnvParams:
+    """`EnvParams` from `WormPipe-v0` keyword options (call inside `precision.scope(dtype)` for float64)."""
+    opts = resolve_options(**kwargs)
+    return env_params(opts, machine_config(opts["machine"]))
+
+
+def draw_machine(params: EnvParams, key: jax.Array) -> MachineParams:
+    """This episode's machine: the nominal values scaled / replaced by draws from the spec's ranges."""
+    sp = params.spec
+    dtype = params.machine.dtype
+    flat = dict(params.flat)
+    keys = jax.random.split(key, len(sp.scale) + len(sp.log_uniform))
+    for k, (names, lo, hi) in zip(keys, sp.scale, strict=False):
+        factor = jax.random.uniform(k, (), dtype, lo, hi)
+        for name in names.split("+"):
+            flat[name] = flat[name] * factor
+    for k, (name, lo, hi) in zip(keys[len(sp.scale):], sp.log_uniform, strict=True):
+        flat[name] = jnp.exp(jax.random.uniform(k, (), dtype, math.log(lo), math.log(hi)))
+    return make_params(flat, sp.kind, dtype)
+
+
+def machine_of(params: EnvParams, state: EnvState) -> MachineParams:
+    return params.machine if state.machine is None else state.machine
+
+
+# ---------------------------------------------------------------- observation, reward, drive
+
+
+def rest_action(spec: EnvSpec) -> jax.Array:
+    """The action that holds the machine at v_min (what a reset observation reports)."""
+    if spec.action_mode == "voltage":
+        return -jnp.ones(1)
+    return jnp.concatenate([-jnp.ones(spec.n_knots), jnp.zeros(int(spec.freq_action))])
+
+
+def action_to_drive(spec: EnvSpec, action, v_min, v_max):
+    """Waveform action -> (table of TABLE_SIZE voltages, frequency in Hz); jnp, vmappable."""
+    table = knots_table(action[: spec.n_knots], v_min, v_max, TABLE_SIZE)
+    if spec.freq_action:
+        freq = log_frequency(action[spec.n_knots], spec.freq_lo, spec.freq_hi)
+    else:
+        freq = jnp.asarray(spec.frequency_hz, table.dtype)
+    return table, freq
+
+
+def observe(spec: EnvSpec, p: MachineParams, s: MachineState, action, advance, regress, cycles) -> jax.Array:
+    """What a real machine senses: its own last command, the stack voltage, block motion.
+
+    waveform: [last action (K or K+1), advance per cycle, regress per cycle (both / 50 um),
+    stack voltage in [-1, 1]]; voltage: [stack voltage, last command (both in [-1, 1]),
+    v1, v2 (/ 0.05 m/s), stack elongation / full stroke].
+    """
+    vn = 2.0 * (s.volt - p.v_min) / (p.v_max - p.v_min) - 1.0
+    a = jnp.asarray(action, vn.dtype)
+    if spec.action_mode == "waveform":
+        cyc = jnp.maximum(cycles, 1e-12)
+        per = MICRO / UM_SCALE / cyc
+        obs = jnp.concatenate([a, jnp.stack([advance * per, regress * per, vn])])
+    else:
+        el = s.d / (p.g * (p.v_max - p.v_min))
+        obs = jnp.concatenate([vn[None], a, s.v / VEL_SCALE, el[None]])
+    return jnp.clip(obs, -OBS_BOUND, OBS_BOUND).astype(jnp.float32)
+
+
+def step_reward(spec: EnvSpec, advance, regress, energy, freq):
+    """Reward of a step in um (worm_env.metrics.reward_um) minus energy_weight * energy in mJ.
+
+    With the frequency action the step lasts `cycles_per_step` periods of the chosen frequency; the
+    reward is then scaled by freq / frequency_hz so it measures distance per fixed time (speed),
+    otherwise slow drives would win by covering more per step.
+    """
+    r = reward_um(advance, regress, spec.regress_weight) - spec.energy_weight * 1e3 * energy
+    if spec.action_mode == "waveform" and spec.freq_action:
+        r = r * freq / spec.frequency_hz
+    return r
+
+
+def _command(spec: EnvSpec, p: MachineParams, action):
+    """Command samples, sample step, frequency and duration of one step."""
+    dtype = p.dtype
+    if spec.action_mode == "waveform":
+        table, freq = action_to_drive(spec, action, p.v_min, p.v_max)
+        dt_sample = 1.0 / (freq * spec.samples_per_cycle)
+        cmd = sample_table(table, freq, dt_sample, spec.samples_per_cycle * spec.cycles_per_step)
+        return cmd, dt_sample, freq, spec.cycles_per_step / freq
+    volt = p.v_min + (p.v_max - p.v_min) * 0.5 * (jnp.clip(action[0], -1.0, 1.0) + 1.0)
+    dt_sample = jnp.asarray(spec.control_dt, dtype)
+    return jnp.stack([volt, volt]), dt_sample, jnp.asarray(0.0, dtype), dt_sample  # zero-order hold
+
+
+# ---------------------------------------------------------------- reset and step
+
+
+def reset_to(params: EnvParams, machine: MachineParams | None) -> tuple[jax.Array, EnvState]:
+    """Rest state on `machine` (None: the nominal one) and its observation."""
+    p = params.machine if machine is None else machine
+    sim = initial_state(p)
+    zero = jnp.zeros((), p.dtype)
+    obs = observe(params.spec, p, sim, rest_action(params.spec), zero, zero, zero + 1.0)
+    return obs, EnvState(sim=sim, machine=machine, steps=jnp.zeros((), jnp.int32))
+
+
+@jax.jit
+def reset(params: EnvParams, key: jax.Array) -> tuple[jax.Array, EnvState]:
+    """A new episode: the nominal machine, or one drawn with `key` when the spec randomises."""
+    return reset_to(params, draw_machine(params, key) if params.spec.randomised else None)
+
+
+@jax.jit
+def step(params: EnvParams, state: EnvState, action, key: jax.Array):
+    """One env step -> (obs, state, reward, done, info); `done` is the time-limit truncation.
+
+    `key` is unused by the deterministic model (kept for the gymnax signature and sensor noise).
+    info: INFO_KEYS (SI units), plus trace_x / trace_volt / trace_cmd when the spec records.
+    """
+    del key
+    spec = params.spec
+    p = machine_of(params, state)
+    s = state.sim
+    action = jnp.clip(jnp.asarray(action, p.dtype), -1.0, 1.0)
+    cmd, dt_sample, freq, duration = _command(spec, p, action)
+    s1, tr = rollout(p, s, cmd, dt_sample, n_sub=spec.n_sub, record=spec.record)
+    advance = jnp.mean(position(s1) - position(s))
+    regress = jnp.sum(backward_travel(s1) - backward_travel(s))
+    energy = jnp.zeros((), p.dtype)
+    if spec.record:  # charge energy C * V * |dV| moved through the stack
+        v = jnp.concatenate([s.volt[None], tr.volt])
+        energy = spec.capacitance * jnp.sum(0.5 * (v[1:] + v[:-1]) * jnp.abs(jnp.diff(v)))
+    reward = step_reward(spec, advance, regress, energy, freq)
+    steps = state.steps + 1
+    info = {"advance_m": advance, "regress_m": regress, "energy_j": energy, "speed_m_s": advance / duration,
+            "reward_speed_m_s": (advance - spec.regress_weight * regress) / duration, "frequency_hz": freq,
+            "duration_s": duration}
+    if spec.record:
+        info.update(trace_x=tr.x, trace_volt=tr.volt, trace_cmd=cmd[1:])
+    obs = observe(spec, p, s1, action, advance, regress, duration * freq)
+    new = EnvState(sim=s1, machine=state.machine, steps=steps)
+    return obs, new, reward, steps >= spec.max_episode_steps, info
+
+
+@jax.jit
+def step_autoreset(params: EnvParams, state: EnvState, action, key: jax.Array):
+    """`step`, and a fresh episode (drawn with `key`) where it ended: SB3's same-step reset.
+
+    info["terminal_obs"] is the observation the ended episode saw last.
+    """
+    k_step, k_reset = jax.random.split(key)
+    obs, state1, reward, done, info = step(params, state, action, k_step)
+    obs0, state0 = reset(params, k_reset)
+    state_out = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state0, state1)
+    return jnp.where(done, obs0, obs), state_out, reward, done, {**info, "terminal_obs": obs}
+
+
+# ---------------------------------------------------------------- host-side checks
+
+
+def check_action(action, act_dim: int) -> np.ndarray:
+    """Float64 action of the right shape, clipped to [-1, 1]; NaN or inf is an error."""
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.shape[0] != act_dim:
+        raise ValueError(f"action must have {act_dim} entries, got shape {np.shape(action)}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action contains NaN or inf: {a.tolist()}")
+    return np.clip(a, -1.0, 1.0)
+
+
+def host_info(info: Mapping) -> dict[str, np.ndarray]:
+    """The INFO_KEYS of a (batched) step's info as float64 NumPy; a diverged run is an error."""
+    out = {k: np.asarray(jax.device_get(info[k]), np.float64) for k in INFO_KEYS}
+    if not np.all(np.isfinite(out["advance_m"])):
+        raise FloatingPointError("the simulation diverged (non-finite position)")
+    return out
