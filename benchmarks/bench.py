@@ -77,6 +77,14 @@ def measure_throughput(batch: int, dtype, cycles: int = CYCLES, repeats: int = 3
     """Compile time and best-of-`repeats` sub-steps per second for one batch size and dtype."""
     import jax
 
+    from worm_env.precision import scope
+
+    with scope(dtype):
+        return _measure(jax, batch, dtype, cycles, repeats)
+
+
+def _measure(jax, batch: int, dtype, cycles: int, repeats: int) -> dict:
+
     fn, args, substeps, ndev, check = _batched_runner(batch, dtype, cycles)
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(args))

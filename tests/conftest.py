@@ -1,4 +1,4 @@
-"""Shared fixtures. Importing worm_env enables float64 in JAX before any test builds arrays."""
+"""Shared fixtures. float64 runs choose x64 per call (worm_env.precision); importing worm_env changes nothing."""
 
 from pathlib import Path
 

@@ -53,3 +53,11 @@ def with_dtype_scope(fn: Callable) -> Callable:
             return fn(*args, **kwargs)
 
     return wrapper
+
+
+def enable_float64_process() -> None:
+    """Turn x64 on for the whole process: for an application layer that computes in float64 throughout
+    (`sysid` calls it on import). The core never calls it."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import worm_env  # noqa: F401  (enables float64)
+import worm_env  # noqa: F401
 from worm_env.config import MachineConfig, from_dict, load_machine, to_dict
 from worm_env.reference import simulate_event_driven, simulate_lsoda_regularised
 from worm_env.simulate import DEFAULT_MAX_DT, Run, simulate_waveform

@@ -7,6 +7,7 @@ import pytest
 
 from worm_env.config import load_machine
 from worm_env.physics import initial_state, rollout, stack_params
+from worm_env.precision import float64
 from worm_env.simulate import simulate_waveform
 from worm_env.waveforms import sample_table, shape_table
 
@@ -47,6 +48,16 @@ def test_batch_matches_single_runs_and_compiles_once(round_cfg):
 
 
 def test_rollout_does_not_recompile_for_new_values(round_cfg):
+    with float64():
+        _rollout_twice(round_cfg)
+
+
+def test_float64_outside_the_x64_scope_is_an_error(round_cfg):
+    with pytest.raises(RuntimeError, match="x64"):
+        round_cfg.to_params(jnp.float64)
+
+
+def _rollout_twice(round_cfg):
     p = round_cfg.to_params(jnp.float64)
     v = jnp.asarray(sample_table(SINE, 500.0, 1e-5, 100))
     rollout(p, initial_state(p, v[0]), v, 1e-5, n_sub=10)

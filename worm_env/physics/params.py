@@ -87,6 +87,9 @@ def make_params(flat: Mapping[str, object], kind: str = "piezo", dtype=jnp.float
     base model's inner loop lean) when their parameters are present in `flat`.
     """
 
+    if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:  # JAX would truncate silently
+        raise RuntimeError("float64 parameters need JAX's x64 mode: compute inside worm_env.precision.float64()")
+
     def arr(x):
         return jnp.asarray(x, dtype=dtype)
 

@@ -1,0 +1,126 @@
+"""The pure env core: no import side effects, one compile, JAX-key randomisation, every option checked."""
+
+import math
+import subprocess
+import sys
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from worm_env import core
+from worm_env.env import WormPipeEnv
+from worm_env.errors import InputError
+
+CORE_MODULES = ("worm_env", "worm_env.physics", "worm_env.config", "worm_env.waveforms", "worm_env.simulate",
+                "worm_env.metrics", "worm_env.errors", "worm_env.measured_run", "worm_env.core",
+                "worm_env.precision", "worm_env.resources")
+
+
+def _python(code: str) -> str:
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    return res.stdout.strip()
+
+
+def test_importing_the_core_changes_no_jax_config_and_loads_no_rl_stack():
+    out = _python(
+        "import sys\n"
+        + "".join(f"import {m}\n" for m in CORE_MODULES)
+        + "import jax\n"
+        "heavy = sorted(m for m in ('gymnasium', 'stable_baselines3', 'torch') if m in sys.modules)\n"
+        "print(heavy, jax.config.jax_enable_x64)"
+    )
+    assert out == "[] False"
+
+
+@pytest.mark.parametrize("code", [
+    "import gymnasium as gym; import worm_env; gym.make('WormPipe-v0').reset(seed=0)",
+    "import gymnasium as gym; gym.make('worm_env:WormPipe-v0').reset(seed=0)",
+    "import importlib, gymnasium as gym; importlib.import_module('worm_env'); gym.make('WormPipe-v0')",  # rl_zoo3
+    "import worm_env.env, gymnasium as gym; gym.make('WormPipe-v0')",
+])
+def test_registration_rules(code):
+    _python(code + "; print('ok')")
+
+
+def test_float64_env_leaves_x64_off_outside_its_calls():
+    env = WormPipeEnv(dtype="float64")
+    env.reset(seed=0)
+    _, r, *_ = env.step(np.zeros(16))
+    assert env.params.dtype == jnp.float64 and math.isfinite(r)
+    assert not jax.config.jax_enable_x64
+
+
+def test_reset_and_step_compile_once_per_spec():
+    env = WormPipeEnv()
+    env.reset(seed=0)
+    env.step(np.zeros(16))
+    sizes = core.reset._cache_size(), core.step._cache_size()
+    rng = np.random.default_rng(0)
+    for seed in range(3):
+        env.reset(seed=seed)
+        for _ in range(2):
+            env.step(rng.uniform(-1, 1, 16))
+    assert (core.reset._cache_size(), core.step._cache_size()) == sizes
+
+
+def test_step_is_pure_and_randomisation_follows_the_key():
+    params = core.make_env_params(**core.load_env_config("randomised"))
+    obs0, s0 = core.reset(params, jax.random.PRNGKey(3))
+    _, s0b = core.reset(params, jax.random.PRNGKey(3))
+    _, s1 = core.reset(params, jax.random.PRNGKey(4))
+    np.testing.assert_array_equal(s0.machine.m, s0b.machine.m)
+    assert not np.array_equal(s0.machine.m, s1.machine.m)
+    a = jnp.linspace(-1, 1, 16)
+    out1 = core.step(params, s0, a, jax.random.PRNGKey(0))
+    out2 = core.step(params, s0, a, jax.random.PRNGKey(0))
+    jax.tree_util.tree_map(np.testing.assert_array_equal, out1, out2)
+    assert float(s0.sim.pos.sum()) == 0.0 and int(s0.steps) == 0  # the input state is untouched
+    assert obs0.shape == (params.spec.obs_dim,) and obs0.dtype == jnp.float32
+
+
+def test_step_autoreset_starts_a_fresh_episode_when_done():
+    params = core.make_env_params(max_episode_steps=1)
+    obs0, s = core.reset(params, jax.random.PRNGKey(0))
+    obs, s2, _, done, info = core.step_autoreset(params, s, jnp.zeros(16), jax.random.PRNGKey(1))
+    assert bool(done) and int(s2.steps) == 0 and float(jnp.abs(s2.sim.pos).sum()) == 0.0
+    np.testing.assert_array_equal(obs, obs0)
+    assert not np.array_equal(info["terminal_obs"], obs0)
+
+
+@pytest.mark.parametrize("option, value", [
+    ("max_dt", 0.0), ("max_dt", -1e-7), ("max_dt", math.inf), ("n_knots", 1), ("n_knots", 2.5),
+    ("regress_weight", math.nan), ("regress_weight", -1.0), ("energy_weight", math.nan),
+    ("samples_per_cycle", 1), ("max_episode_steps", -1), ("max_episode_steps", 0), ("cycles_per_step", 0),
+    ("frequency_hz", 0.0), ("control_rate_hz", math.inf), ("freq_bounds", (300.0,)),
+    ("freq_bounds", (500.0, 250.0)), ("freq_action", "yes"), ("dtype", "float16"), ("n_knots", True),
+])
+def test_every_option_is_range_checked_at_construction(option, value):
+    with pytest.raises(core.EnvOptionError, match=option) as err:
+        WormPipeEnv(**{option: value})
+    assert isinstance(err.value, InputError)
+
+
+def test_gym_make_max_episode_steps_goes_past_the_default():
+    env = gym.make("WormPipe-v0", max_episode_steps=20)
+    env.reset(seed=0)
+    truncs = [env.step(np.zeros(16))[3] for _ in range(20)]
+    assert truncs == [False] * 19 + [True]
+    default = gym.make("WormPipe-v0")
+    default.reset(seed=0)
+    assert [default.step(np.zeros(16))[3] for _ in range(core.WAVEFORM_EPISODE_STEPS)][-1]
+
+
+def test_reset_options_set_this_episodes_machine():
+    env = WormPipeEnv()
+    env.reset(seed=0, options={"values": {"m1": 0.01}})
+    assert float(env.params.m[0]) == pytest.approx(0.01)
+    env.reset(seed=0)
+    assert float(env.params.m[0]) == pytest.approx(0.005)
+    with pytest.raises(core.EnvOptionError, match="reset options"):
+        env.reset(options={"machine": "rectangular"})
+    with pytest.raises(core.EnvOptionError, match="m1"):
+        env.reset(options={"values": {"m1": -1.0}})
