@@ -1,0 +1,260 @@
+"""PPO end to end in JAX (the PureJaxRL manner) on the pure env core `worm_env.core`.
+
+## Why
+SB3's PPO spends most of its wall-clock in Python and torch between env steps; here rollout, GAE
+and the epochs of minibatch updates are one jitted function (`lax.scan` over rollout steps, epochs
+and minibatches, the envs vmapped), so the machine's physics is nearly all that is left.
+SB3 stays the user-facing default (`worm-train`); `python -m benchmarks.trainers` compares the two.
+
+## Algorithm
+The SB3 defaults of `configs/train/ppo.yaml`: separate tanh MLPs for policy and value (orthogonal
+init), a state-independent log-std, clipped surrogate, advantage normalisation per minibatch, Adam
+(eps 1e-5) with gradient clipping, timeouts bootstrapped with the value of the terminal observation
+(as SB3 does). Rewards are scaled by a fixed `reward_scale` instead of SB3's running normalisation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from worm_env import core
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Hyperparameters (names as SB3's); `n_envs * n_steps` transitions per update."""
+
+    n_envs: int = 16
+    n_steps: int = 64
+    n_epochs: int = 10
+    batch_size: int = 256
+    learning_rate: float = 3e-4
+    gamma: float = 0.5
+    gae_lambda: float = 0.9
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    net_arch: tuple[int, ...] = (64, 64)
+    log_std_init: float = -0.5
+    reward_scale: float = 0.01  # rewards are um per step (~100): scaled to order 1
+
+    @property
+    def n_minibatches(self) -> int:
+        return max(1, self.n_envs * self.n_steps // self.batch_size)
+
+
+# ---------------------------------------------------------------- networks
+
+
+def _dense_init(key, n_in: int, n_out: int, gain: float) -> dict:
+    return {"w": jax.nn.initializers.orthogonal(gain)(key, (n_in, n_out)), "b": jnp.zeros(n_out)}
+
+
+def _mlp_init(key, sizes: tuple[int, ...], out_gain: float) -> list[dict]:
+    keys = jax.random.split(key, len(sizes) - 1)
+    gains = [np.sqrt(2.0)] * (len(sizes) - 2) + [out_gain]
+    return [_dense_init(k, a, b, g) for k, a, b, g in zip(keys, sizes[:-1], sizes[1:], gains, strict=True)]
+
+
+def _mlp(layers: list[dict], x):
+    for layer in layers[:-1]:
+        x = jnp.tanh(x @ layer["w"] + layer["b"])
+    return x @ layers[-1]["w"] + layers[-1]["b"]
+
+
+def init_policy(key, obs_dim: int, act_dim: int, cfg: PPOConfig) -> dict:
+    k_pi, k_vf = jax.random.split(key)
+    hidden = tuple(cfg.net_arch)
+    return {"pi": _mlp_init(k_pi, (obs_dim, *hidden, act_dim), 0.01),
+            "vf": _mlp_init(k_vf, (obs_dim, *hidden, 1), 1.0),
+            "log_std": jnp.full(act_dim, cfg.log_std_init)}
+
+
+def policy_mean(policy: dict, obs):
+    """The deterministic action (the policy's mean; the env clips it to [-1, 1])."""
+    return _mlp(policy["pi"], obs)
+
+
+def value(policy: dict, obs):
+    return _mlp(policy["vf"], obs)[..., 0]
+
+
+def _log_prob(policy: dict, obs, action):
+    mean, log_std = policy_mean(policy, obs), policy["log_std"]
+    z = (action - mean) / jnp.exp(log_std)
+    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * jnp.log(2 * jnp.pi), axis=-1)
+
+
+# ---------------------------------------------------------------- the jitted update
+
+
+class Runner(NamedTuple):
+    policy: dict
+    opt_state: Any
+    env_state: core.EnvState
+    obs: jax.Array
+    key: jax.Array
+
+
+class Transition(NamedTuple):
+    obs: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array  # scaled, timeouts bootstrapped
+    done: jax.Array
+    env_reward: jax.Array  # the env's reward (um per step)
+
+
+def _optimiser(cfg: PPOConfig):
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate, eps=1e-5))
+
+
+def _rollout_step(params: core.EnvParams, cfg: PPOConfig, r: Runner, _):
+    key, k_act, k_env = jax.random.split(r.key, 3)
+    mean = policy_mean(r.policy, r.obs)
+    action = mean + jnp.exp(r.policy["log_std"]) * jax.random.normal(k_act, mean.shape)
+    step = jax.vmap(core.step_autoreset, in_axes=(None, 0, 0, 0))
+    obs, env_state, reward, done, info = step(params, r.env_state, action, jax.random.split(k_env, cfg.n_envs))
+    v_term = value(r.policy, info["terminal_obs"])
+    scaled = reward.astype(jnp.float32) * cfg.reward_scale + cfg.gamma * done * v_term  # SB3's timeout bootstrap
+    tr = Transition(r.obs, action, _log_prob(r.policy, r.obs, action), value(r.policy, r.obs), scaled,
+                    done.astype(jnp.float32), reward.astype(jnp.float32))
+    return r._replace(env_state=env_state, obs=obs, key=key), tr
+
+
+def _gae(cfg: PPOConfig, traj: Transition, last_value):
+    def back(carry, t: Transition):
+        gae, next_value = carry
+        delta = t.reward + cfg.gamma * next_value * (1.0 - t.done) - t.value
+        gae = delta + cfg.gamma * cfg.gae_lambda * (1.0 - t.done) * gae
+        return (gae, t.value), gae
+
+    _, adv = jax.lax.scan(back, (jnp.zeros_like(last_value), last_value), traj, reverse=True)
+    return adv, adv + traj.value
+
+
+def _loss(policy: dict, cfg: PPOConfig, batch):
+    t, adv, target = batch
+    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    ratio = jnp.exp(_log_prob(policy, t.obs, t.action) - t.log_prob)
+    surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range) * adv)
+    v_loss = jnp.mean((value(policy, t.obs) - target) ** 2)
+    entropy = jnp.sum(policy["log_std"] + 0.5 * jnp.log(2 * jnp.pi * jnp.e))
+    return -surrogate.mean() + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
+
+
+def _update(params: core.EnvParams, cfg: PPOConfig, r: Runner, _):
+    """One PPO iteration: a rollout of n_steps in every env, then n_epochs over shuffled minibatches."""
+    r, traj = jax.lax.scan(partial(_rollout_step, params, cfg), r, None, cfg.n_steps)
+    adv, target = _gae(cfg, traj, value(r.policy, r.obs))
+    n = cfg.n_envs * cfg.n_steps
+    flat = jax.tree_util.tree_map(lambda a: a.reshape((n,) + a.shape[2:]), (traj, adv, target))
+    opt = _optimiser(cfg)
+
+    def minibatch(carry, batch):
+        policy, opt_state = carry
+        grads = jax.grad(_loss)(policy, cfg, batch)
+        updates, opt_state = opt.update(grads, opt_state, policy)
+        return (optax.apply_updates(policy, updates), opt_state), None
+
+    def epoch(carry, key):
+        perm = jax.random.permutation(key, n)
+        size = n // cfg.n_minibatches
+        mbs = jax.tree_util.tree_map(
+            lambda a: a[perm[: size * cfg.n_minibatches]].reshape((cfg.n_minibatches, size) + a.shape[1:]), flat)
+        return jax.lax.scan(minibatch, carry, mbs)[0], None
+
+    key, k_epochs = jax.random.split(r.key)
+    (policy, opt_state), _ = jax.lax.scan(epoch, (r.policy, r.opt_state), jax.random.split(k_epochs, cfg.n_epochs))
+    return r._replace(policy=policy, opt_state=opt_state, key=key), traj.env_reward.mean()
+
+
+@partial(jax.jit, static_argnames=("cfg", "n_updates"))
+def train_updates(params: core.EnvParams, cfg: PPOConfig, r: Runner, n_updates: int):
+    """`n_updates` PPO iterations in one call -> (runner, mean env reward per step of each rollout)."""
+    return jax.lax.scan(partial(_update, params, cfg), r, None, n_updates)
+
+
+@partial(jax.jit, static_argnames="cfg")
+def init_runner(params: core.EnvParams, cfg: PPOConfig, key) -> Runner:
+    k_pol, k_env, key = jax.random.split(key, 3)
+    obs, env_state = jax.vmap(core.reset, in_axes=(None, 0))(params, jax.random.split(k_env, cfg.n_envs))
+    policy = init_policy(k_pol, params.spec.obs_dim, params.spec.act_dim, cfg)
+    return Runner(policy, _optimiser(cfg).init(policy), env_state, obs, key)
+
+
+# ---------------------------------------------------------------- host side
+
+
+@dataclass
+class PPOResult:
+    policy: dict
+    history: list[tuple[int, float, float]] = field(default_factory=list)  # (timesteps, seconds, mean reward)
+
+
+def train(
+    env_options: dict,
+    cfg: PPOConfig = PPOConfig(),
+    total_timesteps: int = 100_000,
+    seed: int = 0,
+    chunk_updates: int = 4,
+    callback: Callable[[int, float, float], None] | None = None,
+) -> PPOResult:
+    """Train for `total_timesteps` env steps; the history is logged every `chunk_updates` iterations."""
+    params = core.make_env_params(**env_options)
+    if params.spec.dtype != "float32":
+        raise core.EnvOptionError("the JAX PPO trainer runs float32 envs (dtype='float32')")
+    per_update = cfg.n_envs * cfg.n_steps
+    n_updates = max(1, total_timesteps // per_update)
+    t0 = time.perf_counter()
+    r = init_runner(params, cfg, jax.random.PRNGKey(seed))
+    result = PPOResult(policy=r.policy)
+    done = 0
+    while done < n_updates:
+        k = min(chunk_updates, n_updates - done)
+        r, rewards = train_updates(params, cfg, r, k)
+        rewards = np.asarray(rewards)  # blocks until the chunk is computed
+        done += k
+        entry = (done * per_update, time.perf_counter() - t0, float(rewards[-1]))
+        result.history.append(entry)
+        if callback is not None:
+            callback(*entry)
+    result.policy = jax.device_get(r.policy)
+    return result
+
+
+def mean_episode_reward(policy: dict | None, env_options: dict, episodes: int = 4, seed: int = 0) -> float:
+    """Mean reward per step of the deterministic policy (`None`: uniform random actions) over episodes."""
+    params = core.make_env_params(**env_options)
+    act_dim = params.spec.act_dim
+
+    @jax.jit
+    def episode(key):
+        k_reset, k_act = jax.random.split(key)
+        obs, state = core.reset(params, k_reset)
+
+        def body(carry, k):
+            obs, state = carry
+            if policy is None:
+                a = jax.random.uniform(k, (act_dim,), minval=-1.0, maxval=1.0)
+            else:
+                a = policy_mean(policy, obs)
+            obs, state, reward, _, _ = core.step(params, state, a, k)
+            return (obs, state), reward
+
+        _, rewards = jax.lax.scan(body, (obs, state), jax.random.split(k_act, params.spec.max_episode_steps))
+        return rewards.mean()
+
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    return float(np.mean([float(episode(k)) for k in keys]))

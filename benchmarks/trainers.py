@@ -1,0 +1,132 @@
+"""Wall-clock to the same reward: SB3 PPO (the `worm-train` path) against the JAX PPO of `agents.ppo_jax`.
+
+    python -m benchmarks.trainers --timesteps 100000 --json
+
+Both train on the same env options (`configs/env/default.yaml` unless `--env-config`) with the
+hyperparameters of `configs/train/ppo.yaml` (the JAX trainer runs 64 envs x 16 steps: the same 1024
+transitions per update). Both log the mean env reward per step of their training rollouts
+(stochastic policy); the target is the lower of the two final rewards (mean of the last three
+logs), and each trainer's time is when its running mean of three logs first reaches it, compile
+and set-up included. Timing is never asserted by a test; the README quotes this command's output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+
+JAX_ENVS, JAX_STEPS = 64, 16
+
+
+def time_to_reward(history: Sequence[tuple[int, float, float]], target: float, window: int = 3):
+    """(timesteps, seconds) when the running mean of `window` logged rewards first reaches `target`."""
+    for i in range(len(history)):
+        recent = [h[2] for h in history[max(0, i - window + 1): i + 1]]
+        if sum(recent) / len(recent) >= target:
+            return history[i][0], history[i][1]
+    return None, None
+
+
+def final_reward(history: Sequence[tuple[int, float, float]], window: int = 3) -> float:
+    tail = [h[2] for h in history[-window:]]
+    return sum(tail) / len(tail)
+
+
+def run_sb3(env_opts: dict, timesteps: int, seed: int) -> list[tuple[int, float, float]]:
+    """SB3 PPO on JaxVecEnv + VecMonitor + VecNormalize, as worm-train builds it; history per rollout."""
+    import numpy as np
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from agents.sb3 import load_hyperparams, make_model
+    from worm_env.vec_env import JaxVecEnv
+
+    torch.set_num_threads(1)  # worm-train's default
+    hp = load_hyperparams("ppo")
+    t0 = time.perf_counter()
+    venv = VecMonitor(JaxVecEnv(hp["n_envs"], **env_opts))
+    venv.seed(seed)
+    if hp.get("normalize"):
+        venv = VecNormalize(venv, gamma=hp.get("gamma", 0.99))
+    model = make_model("ppo", venv, hp, seed)
+    history: list[tuple[int, float, float]] = []
+
+    class Log(BaseCallback):
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            eps = list(self.model.ep_info_buffer)[-hp["n_envs"]:]
+            if eps:
+                per_step = float(np.mean([e["r"] / e["l"] for e in eps]))
+                history.append((self.num_timesteps, time.perf_counter() - t0, per_step))
+
+    model.learn(timesteps, callback=Log())
+    return history
+
+
+def run_jax(env_opts: dict, timesteps: int, seed: int) -> list[tuple[int, float, float]]:
+    from agents.ppo_jax import PPOConfig, train
+    from agents.sb3 import load_hyperparams
+
+    hp = load_hyperparams("ppo")
+    arch = hp.get("policy_kwargs", {})
+    cfg = PPOConfig(n_envs=JAX_ENVS, n_steps=JAX_STEPS, n_epochs=hp["n_epochs"], batch_size=hp["batch_size"],
+                    learning_rate=hp["learning_rate"], gamma=hp["gamma"], gae_lambda=hp["gae_lambda"],
+                    clip_range=hp["clip_range"], ent_coef=hp["ent_coef"],
+                    net_arch=tuple(arch.get("net_arch", (64, 64))), log_std_init=arch.get("log_std_init", 0.0))
+    return train(env_opts, cfg, total_timesteps=timesteps, seed=seed, chunk_updates=1).history
+
+
+def compare(env_opts: dict, timesteps: int, seed: int = 0) -> dict:
+    """Both trainers for `timesteps` env steps; the wall-clock each needs to the common target reward."""
+    jax_hist = run_jax(env_opts, timesteps, seed)
+    sb3_hist = run_sb3(env_opts, timesteps, seed)
+    target = min(final_reward(sb3_hist), final_reward(jax_hist))
+    out = {"timesteps": timesteps, "env": env_opts, "target_reward_per_step_um": target}
+    for name, hist in (("sb3", sb3_hist), ("jax", jax_hist)):
+        steps, secs = time_to_reward(hist, target)
+        out[name] = {"total_s": hist[-1][1], "final_reward_per_step_um": final_reward(hist),
+                     "first_reward_per_step_um": hist[0][2], "to_target_s": secs, "to_target_timesteps": steps,
+                     "steps_per_s": hist[-1][0] / hist[-1][1]}
+    if out["sb3"]["to_target_s"] and out["jax"]["to_target_s"]:
+        out["speedup_to_target"] = out["sb3"]["to_target_s"] / out["jax"]["to_target_s"]
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.trainers", description=__doc__.splitlines()[0])
+    ap.add_argument("--timesteps", type=int, default=100_000, help="env steps per trainer (default 100000)")
+    ap.add_argument("--env-config", default="default", help="env config name or YAML path (default: default)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+    from worm_env.core import load_env_config
+    from worm_env.errors import InputError
+
+    try:
+        env_opts = load_env_config(args.env_config)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.timesteps < 2048:
+        print("error: --timesteps must be at least 2048", file=sys.stderr)
+        return 2
+    res = compare(env_opts, args.timesteps, args.seed)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        for name in ("sb3", "jax"):
+            r = res[name]
+            print(f"{name}: {r['steps_per_s']:.0f} steps/s, target {res['target_reward_per_step_um']:.1f} um/step "
+                  f"after {r['to_target_s']} s")
+        print(f"speed-up to the target: {res.get('speedup_to_target')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,40 @@
+"""The JAX PPO trainer learns: after a small seeded budget its policy beats random and rest drives."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from agents.ppo_jax import PPOConfig, _gae, mean_episode_reward, train
+from benchmarks.trainers import time_to_reward
+
+ENV = {"cycles_per_step": 2}  # the default machine and drive, half the physics per step
+
+
+@pytest.mark.slow  # about a minute on 2 shared cores
+def test_ppo_beats_random_and_rest_policies():
+    res = train(ENV, PPOConfig(n_envs=32, n_steps=16), total_timesteps=40_000, seed=0, chunk_updates=10)
+    learned = mean_episode_reward(res.policy, ENV, episodes=4, seed=1)
+    random = mean_episode_reward(None, ENV, episodes=4, seed=1)
+    assert learned > 1.1 * random > 0  # the rest drive (all knots -1) does not move: reward 0
+    assert res.history[-1][2] > res.history[0][2]  # the training rollouts improved too
+
+
+def test_gae_matches_a_hand_computation():
+    cfg = PPOConfig(gamma=0.5, gae_lambda=0.9)
+    from agents.ppo_jax import Transition
+
+    z = jnp.zeros((2, 1))
+    traj = Transition(obs=z, action=z, log_prob=z[:, 0], value=jnp.array([[1.0], [2.0]]),
+                      reward=jnp.array([[1.0], [1.0]]), done=jnp.array([[0.0], [1.0]]), env_reward=z[:, 0])
+    adv, target = _gae(cfg, traj, jnp.array([5.0]))
+    d1 = 1.0 - 2.0  # done: no bootstrap
+    d0 = 1.0 + 0.5 * 2.0 - 1.0
+    np.testing.assert_allclose(np.asarray(adv[:, 0]), [d0 + 0.5 * 0.9 * d1, d1], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(target), np.asarray(adv + traj.value), rtol=1e-6)
+
+
+def test_time_to_reward_uses_a_running_mean():
+    hist = [(1, 1.0, 10.0), (2, 2.0, 30.0), (3, 3.0, 20.0), (4, 4.0, 40.0)]
+    assert time_to_reward(hist, 20.0) == (2, 2.0)
+    assert time_to_reward(hist, 30.0) == (4, 4.0)
+    assert time_to_reward(hist, 99.0) == (None, None)
