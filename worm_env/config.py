@@ -1,4 +1,4 @@
-"""Machine configuration: the one owner of the config schema (DESIGN section 2).
+"""Machine configuration: the one owner of the config schema (docs/formats.md, machine config).
 
 A machine YAML is validated and flattened to canonical dotted names (`actuator.stiffness`,
 `bristles.static_fwd`, `front.kinetic_bwd`, `terms.incline.angle_deg`, ...). Every key is checked:

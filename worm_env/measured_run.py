@@ -1,4 +1,4 @@
-"""The one writer of the measured-run format (DESIGN section 3): ``<stem>.csv`` + ``<stem>.json``.
+"""The one writer of the measured-run format (docs/formats.md, measured runs): ``<stem>.csv`` + ``<stem>.json``.
 
 Used by everything that produces runs (``worm-sim --trace``, ``worm-sysid synth``), so that the
 files the project writes are the files its reader accepts. Both files are written atomically

@@ -1,4 +1,4 @@
-"""Locomotion metrics and the reward: the one place that defines them (DESIGN section 5).
+"""Locomotion metrics and the reward: the one place that defines them (docs/formats.md, metrics and reward).
 
 - advance: net forward motion of the mean block position
 - regress: backward travel of both blocks (sum over the two blocks of the distance moved backward)

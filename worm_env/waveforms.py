@@ -90,7 +90,7 @@ def sample_table(table, freq, dt_sample, n_samples: int, phase0=0.0):
 
 
 def load_waveform_csv(path: str | Path) -> tuple[np.ndarray, float]:
-    """Read a waveform file (DESIGN section 5): columns t,voltage; returns (voltages, period)."""
+    """Read a waveform file (docs/formats.md, waveform files): columns t,voltage; returns (voltages, period)."""
     path = Path(path)
     try:
         with path.open(newline="", encoding="utf-8") as fh:

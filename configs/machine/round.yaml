@@ -1,6 +1,6 @@
 # Default machine: round bristles, three per block (the seed's Figs. 6-8).
 # ESTIMATES, not measured values: the seed paper gives no numbers. Masses, piezo stack and
-# amplifier follow DESIGN.md section 2 (piezo stacks of 0-150 V: 7-40 um stroke, 30-60 N/um).
+# amplifier follow docs/formats.md (machine config) (piezo stacks of 0-150 V: 7-40 um stroke, 30-60 N/um).
 # Friction levels are chosen so that, as the seed reports, round bristles make the machine
 # faster than rectangular ones (stronger forward/backward friction difference).
 name: round

@@ -1,4 +1,4 @@
-"""Waveform tables and the waveform file format (DESIGN section 5)."""
+"""Waveform tables and the waveform file format (docs/formats.md, waveform files)."""
 
 import numpy as np
 import pytest
