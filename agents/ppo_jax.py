@@ -53,6 +53,16 @@ class PPOConfig:
         return max(1, self.n_envs * self.n_steps // self.batch_size)
 
 
+def config_from_hyperparams(hp: dict, n_envs: int = 64, n_steps: int = 16) -> PPOConfig:
+    """The PPOConfig of an SB3 zoo block (`agents.sb3.load_hyperparams("ppo")`), with PureJaxRL's wider batch
+    of envs: `n_envs * n_steps` transitions per update, as SB3's 16 x 64 by default."""
+    arch = hp.get("policy_kwargs", {})
+    return PPOConfig(n_envs=n_envs, n_steps=n_steps, n_epochs=hp["n_epochs"], batch_size=hp["batch_size"],
+                     learning_rate=hp["learning_rate"], gamma=hp["gamma"], gae_lambda=hp["gae_lambda"],
+                     clip_range=hp["clip_range"], ent_coef=hp.get("ent_coef", 0.0),
+                     net_arch=tuple(arch.get("net_arch", (64, 64))), log_std_init=arch.get("log_std_init", 0.0))
+
+
 # ---------------------------------------------------------------- networks
 
 

@@ -70,15 +70,10 @@ def run_sb3(env_opts: dict, timesteps: int, seed: int) -> list[tuple[int, float,
 
 
 def run_jax(env_opts: dict, timesteps: int, seed: int) -> list[tuple[int, float, float]]:
-    from agents.ppo_jax import PPOConfig, train
+    from agents.ppo_jax import config_from_hyperparams, train
     from agents.sb3 import load_hyperparams
 
-    hp = load_hyperparams("ppo")
-    arch = hp.get("policy_kwargs", {})
-    cfg = PPOConfig(n_envs=JAX_ENVS, n_steps=JAX_STEPS, n_epochs=hp["n_epochs"], batch_size=hp["batch_size"],
-                    learning_rate=hp["learning_rate"], gamma=hp["gamma"], gae_lambda=hp["gae_lambda"],
-                    clip_range=hp["clip_range"], ent_coef=hp["ent_coef"],
-                    net_arch=tuple(arch.get("net_arch", (64, 64))), log_std_init=arch.get("log_std_init", 0.0))
+    cfg = config_from_hyperparams(load_hyperparams("ppo"), JAX_ENVS, JAX_STEPS)
     return train(env_opts, cfg, total_timesteps=timesteps, seed=seed, chunk_updates=1).history
 
 

@@ -55,6 +55,7 @@ WAVEFORM_EPISODE_STEPS = 16  # default truncation, waveform mode
 VOLTAGE_EPISODE_STEPS = 400  # default truncation, voltage mode (20 ms at 20 kHz)
 INFO_KEYS = ("advance_m", "regress_m", "energy_j", "speed_m_s", "reward_speed_m_s", "frequency_hz", "duration_s")
 RESET_OPTIONS = ("values",)
+MIN_CYCLES = 1e-12  # floor of the cycles per step in the observation (voltage mode has none)
 
 DEFAULTS: dict[str, Any] = {
     "machine": "round",
@@ -346,7 +347,7 @@ def observe(spec: EnvSpec, p: MachineParams, s: MachineState, action, advance, r
     vn = 2.0 * (s.volt - p.v_min) / (p.v_max - p.v_min) - 1.0
     a = jnp.asarray(action, vn.dtype)
     if spec.action_mode == "waveform":
-        cyc = jnp.maximum(cycles, 1e-12)
+        cyc = jnp.maximum(cycles, MIN_CYCLES)
         per = MICRO / UM_SCALE / cyc
         obs = jnp.concatenate([a, jnp.stack([advance * per, regress * per, vn])])
     else:

@@ -38,7 +38,7 @@ def spaces_of(spec: core.EnvSpec) -> tuple[spaces.Box, spaces.Box]:
 
 def _seed_key(rng: np.random.Generator) -> jax.Array:
     """A JAX key drawn from Gymnasium's seeded generator (so reset(seed=...) fixes every draw)."""
-    return jax.random.PRNGKey(int(rng.integers(0, 2**31 - 1)))
+    return jax.random.PRNGKey(int(rng.integers(0, np.iinfo(np.int32).max)))
 
 
 class WormPipeEnv(gym.Env):

@@ -18,7 +18,8 @@ import numpy as np
 from worm_env.errors import InputError
 
 SHAPES = ("sine", "sawtooth", "trapezoid", "square")
-TABLE_SIZE = 256
+TABLE_SIZE = 256  # voltages per period of a drive table (phases k / TABLE_SIZE)
+MIN_FILE_ROWS = TABLE_SIZE  # a waveform file resolves a period at least as finely as a table
 
 
 class WaveformError(InputError):
@@ -103,8 +104,8 @@ def load_waveform_csv(path: str | Path) -> tuple[np.ndarray, float]:
         data = np.array([[float(r[0]), float(r[1])] for r in rows[1:]], dtype=float)
     except (ValueError, IndexError):
         raise WaveformError(f"{path}: every row needs numeric t and voltage") from None
-    if len(data) < 256:
-        raise WaveformError(f"{path}: needs at least 256 rows for one period, found {len(data)}")
+    if len(data) < MIN_FILE_ROWS:
+        raise WaveformError(f"{path}: needs at least {MIN_FILE_ROWS} rows for one period, found {len(data)}")
     t, v = data[:, 0], data[:, 1]
     if abs(t[0]) > 1e-12:
         raise WaveformError(f"{path}: the period must start at t = 0, found t = {t[0]:g}")
@@ -121,8 +122,8 @@ def load_waveform_csv(path: str | Path) -> tuple[np.ndarray, float]:
 def save_waveform_csv(path: str | Path, table, period: float) -> None:
     """Write one period as `t,voltage` rows (at least 256; tables are resampled up if shorter)."""
     table = np.asarray(table, dtype=float)
-    if len(table) < 256:
-        table = np.asarray(sample_table(jnp.asarray(table), 1.0, 1.0 / 256, 255))
+    if len(table) < MIN_FILE_ROWS:
+        table = np.asarray(sample_table(jnp.asarray(table), 1.0, 1.0 / MIN_FILE_ROWS, MIN_FILE_ROWS - 1))
     n = len(table)
     t = np.arange(n) * (period / n)
     with Path(path).open("w", newline="", encoding="utf-8") as fh:

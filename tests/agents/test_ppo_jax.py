@@ -38,3 +38,15 @@ def test_time_to_reward_uses_a_running_mean():
     assert time_to_reward(hist, 20.0) == (2, 2.0)
     assert time_to_reward(hist, 30.0) == (4, 4.0)
     assert time_to_reward(hist, 99.0) == (None, None)
+
+
+def test_hyperparameters_follow_the_sb3_config():
+    from agents.ppo_jax import config_from_hyperparams
+    from agents.sb3 import load_hyperparams
+
+    hp = load_hyperparams("ppo")
+    cfg = config_from_hyperparams(hp)
+    assert cfg.n_envs * cfg.n_steps == hp["n_envs"] * hp["n_steps"]  # same transitions per update
+    assert (cfg.gamma, cfg.gae_lambda, cfg.n_epochs, cfg.batch_size) == (hp["gamma"], hp["gae_lambda"],
+                                                                         hp["n_epochs"], hp["batch_size"])
+    assert cfg.net_arch == tuple(hp["policy_kwargs"]["net_arch"])

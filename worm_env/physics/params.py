@@ -18,6 +18,7 @@ from worm_env.physics.actuator import effective_actuator
 
 GRAVITY = 9.80665  # m/s^2
 
+FRICTION_KEYS = ("static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd")  # the adhesive levels per bristle
 BRISTLE_KEYS = (
     "count",
     "static_fwd",
