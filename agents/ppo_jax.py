@@ -268,3 +268,25 @@ def mean_episode_reward(policy: dict | None, env_options: dict, episodes: int = 
 
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     return float(np.mean([float(episode(k)) for k in keys]))
+
+
+def save_policy(path, policy: dict) -> None:
+    """The policy as an .npz of named arrays (`pi.0.w`, ..., `log_std`): no pickle, readable anywhere."""
+    arrays = {"log_std": np.asarray(policy["log_std"])}
+    for net in ("pi", "vf"):
+        for i, layer in enumerate(policy[net]):
+            arrays.update({f"{net}.{i}.{k}": np.asarray(v) for k, v in layer.items()})
+    np.savez(path, **arrays)
+
+
+def load_policy(path) -> dict:
+    """The inverse of `save_policy`."""
+    with np.load(path) as z:
+        arrays = {k: jnp.asarray(z[k]) for k in z.files}
+    policy: dict = {"log_std": arrays.pop("log_std"), "pi": [], "vf": []}
+    for name in sorted(arrays, key=lambda n: (n.split(".")[0], int(n.split(".")[1]))):
+        net, i, k = name.split(".")
+        while len(policy[net]) <= int(i):
+            policy[net].append({})
+        policy[net][int(i)][k] = arrays[name]
+    return policy

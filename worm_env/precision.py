@@ -57,7 +57,12 @@ def with_dtype_scope(fn: Callable) -> Callable:
 
 def enable_float64_process() -> None:
     """Turn x64 on for the whole process: for an application layer that computes in float64 throughout
-    (`sysid` calls it on import). The core never calls it."""
-    import jax
+    (`sysid` calls it on import). The core never calls it. Before JAX is imported this only sets
+    JAX_ENABLE_X64 (so a command's `--help` need not load JAX)."""
+    import os
+    import sys
 
-    jax.config.update("jax_enable_x64", True)
+    if "jax" in sys.modules:
+        sys.modules["jax"].config.update("jax_enable_x64", True)
+    else:
+        os.environ["JAX_ENABLE_X64"] = "1"

@@ -50,3 +50,16 @@ def test_hyperparameters_follow_the_sb3_config():
     assert (cfg.gamma, cfg.gae_lambda, cfg.n_epochs, cfg.batch_size) == (hp["gamma"], hp["gae_lambda"],
                                                                          hp["n_epochs"], hp["batch_size"])
     assert cfg.net_arch == tuple(hp["policy_kwargs"]["net_arch"])
+
+
+def test_policy_round_trips_through_npz(tmp_path):
+    import jax
+
+    from agents.ppo_jax import init_policy, load_policy, policy_mean, save_policy
+
+    policy = init_policy(jax.random.PRNGKey(0), 19, 16, PPOConfig(net_arch=(8, 8)))
+    save_policy(tmp_path / "p.npz", policy)
+    back = load_policy(tmp_path / "p.npz")
+    obs = jnp.linspace(-1, 1, 19)
+    np.testing.assert_array_equal(policy_mean(back, obs), policy_mean(policy, obs))
+    assert len(back["vf"]) == 3 and back["log_std"].shape == (16,)

@@ -1,6 +1,7 @@
 """The pure env core: no import side effects, one compile, JAX-key randomisation, every option checked."""
 
 import math
+import os
 import subprocess
 import sys
 
@@ -20,7 +21,9 @@ CORE_MODULES = ("worm_env", "worm_env.physics", "worm_env.config", "worm_env.wav
 
 
 def _python(code: str) -> str:
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    """Run `code` in a fresh interpreter (x64 off: nothing else in it, e.g. sysid, switched it on)."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert res.returncode == 0, res.stderr
     return res.stdout.strip()
 
@@ -47,11 +50,31 @@ def test_registration_rules(code):
 
 
 def test_float64_env_leaves_x64_off_outside_its_calls():
-    env = WormPipeEnv(dtype="float64")
-    env.reset(seed=0)
-    _, r, *_ = env.step(np.zeros(16))
-    assert env.params.dtype == jnp.float64 and math.isfinite(r)
-    assert not jax.config.jax_enable_x64
+    out = _python(
+        "import math, jax, numpy as np\n"
+        "from worm_env.env import WormPipeEnv\n"
+        "env = WormPipeEnv(dtype='float64')\n"
+        "env.reset(seed=0)\n"
+        "_, r, *_ = env.step(np.zeros(16))\n"
+        "print(env.params.dtype, math.isfinite(r), jax.config.jax_enable_x64)"
+    )
+    assert out == "float64 True False"
+
+
+def test_float64_outside_the_x64_scope_is_an_error():
+    out = _python(
+        "import jax.numpy as jnp\n"
+        "from worm_env.config import load_machine\n"
+        "from worm_env.precision import float64\n"
+        "cfg = load_machine('round')\n"
+        "with float64():\n"
+        "    print(cfg.to_params(jnp.float64).dtype)\n"
+        "try:\n"
+        "    cfg.to_params(jnp.float64)\n"
+        "except RuntimeError as exc:\n"
+        "    print('x64' in str(exc))"
+    )
+    assert out == "float64\nTrue"
 
 
 def test_reset_and_step_compile_once_per_spec():

@@ -52,11 +52,6 @@ def test_rollout_does_not_recompile_for_new_values(round_cfg):
         _rollout_twice(round_cfg)
 
 
-def test_float64_outside_the_x64_scope_is_an_error(round_cfg):
-    with pytest.raises(RuntimeError, match="x64"):
-        round_cfg.to_params(jnp.float64)
-
-
 def _rollout_twice(round_cfg):
     p = round_cfg.to_params(jnp.float64)
     v = jnp.asarray(sample_table(SINE, 500.0, 1e-5, 100))
