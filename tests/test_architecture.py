@@ -13,7 +13,8 @@ RL_STACK = ("gymnasium", "stable_baselines3", "torch", "matplotlib")
 CORE = {"worm_env", "worm_env.errors", "worm_env.precision", "worm_env.resources", "worm_env.metrics",
         "worm_env.waveforms", "worm_env.config", "worm_env.simulate", "worm_env.measured_run", "worm_env.core",
         "worm_env.reference"}
-ENV_LAYER = {"worm_env.registration", "worm_env.env", "worm_env.vec_env", "worm_env.render"}
+ENV_LAYER = {"worm_env.registration", "worm_env.env", "worm_env.batch", "worm_env.vec_env", "worm_env.vector_env",
+             "worm_env.render"}
 FORBIDDEN = {  # layer -> what it may never import (each imports only layers below it)
     "worm_env": ("agents", "train", "eval", "sysid", "benchmarks", "sweep"),
     "agents": ("train", "eval", "sysid", "benchmarks", "sweep"),

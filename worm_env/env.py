@@ -12,9 +12,9 @@ from collections.abc import Mapping
 import gymnasium as gym
 import jax
 import numpy as np
-from gymnasium import spaces
 
 from worm_env import core, precision
+from worm_env.batch import spaces_of
 from worm_env.core import (  # noqa: F401  (re-exported: the env's public option helpers)
     DEFAULTS,
     OBS_BOUND,
@@ -28,12 +28,6 @@ from worm_env.physics import MachineParams, position
 from worm_env.registration import register_envs
 
 RENDER_HISTORY = 8  # steps drawn by render()
-
-
-def spaces_of(spec: core.EnvSpec) -> tuple[spaces.Box, spaces.Box]:
-    """(action space, observation space) of one env, float32 as SB3 expects."""
-    return (spaces.Box(-1.0, 1.0, (spec.act_dim,), np.float32),
-            spaces.Box(-OBS_BOUND, OBS_BOUND, (spec.obs_dim,), np.float32))
 
 
 def _seed_key(rng: np.random.Generator) -> jax.Array:

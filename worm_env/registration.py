@@ -15,6 +15,6 @@ def register_envs() -> None:
         register(
             id=ENV_ID,
             entry_point="worm_env.env:WormPipeEnv",
-            vector_entry_point="worm_env.vec_env:WormPipeVectorEnv",
+            vector_entry_point="worm_env.vector_env:WormPipeVectorEnv",
             max_episode_steps=WAVEFORM_EPISODE_STEPS,
         )

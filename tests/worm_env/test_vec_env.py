@@ -5,7 +5,8 @@ import pytest
 
 from benchmarks.vec_env import measure_vec_env
 from worm_env.env import WormPipeEnv
-from worm_env.vec_env import JaxVecEnv, WormPipeVectorEnv
+from worm_env.vec_env import JaxVecEnv
+from worm_env.vector_env import WormPipeVectorEnv
 
 
 def test_batch_matches_single_env():
@@ -64,7 +65,7 @@ def test_make_vec_with_the_vector_entry_point():
     import gymnasium as gym
 
     spec = gym.spec("WormPipe-v0")
-    assert spec.vector_entry_point == "worm_env.vec_env:WormPipeVectorEnv"
+    assert spec.vector_entry_point == "worm_env.vector_env:WormPipeVectorEnv"
     venv = gym.make_vec("WormPipe-v0", num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=2)
     obs, _ = venv.reset(seed=0)
     assert obs.shape == (2, 19)
