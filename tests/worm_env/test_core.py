@@ -147,3 +147,17 @@ def test_reset_options_set_this_episodes_machine():
         env.reset(options={"machine": "rectangular"})
     with pytest.raises(core.EnvOptionError, match="m1"):
         env.reset(options={"values": {"m1": -1.0}})
+
+
+def test_vector_envs_compile_their_batched_step_once():
+    from worm_env import batch
+    from worm_env.vec_env import JaxVecEnv
+
+    venv = JaxVecEnv(3, max_episode_steps=2)
+    venv.reset()
+    acts = np.zeros((3, 16))
+    venv.step(acts)
+    size = batch._b_step_autoreset._cache_size()
+    for _ in range(4):  # two auto-resets
+        venv.step(np.random.default_rng(0).uniform(-1, 1, (3, 16)))
+    assert batch._b_step_autoreset._cache_size() == size
