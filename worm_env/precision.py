@@ -3,7 +3,8 @@
 Importing `worm_env` leaves JAX's global config alone. A float64 computation runs inside
 `float64()` (JAX's own `jax.enable_x64` context, thread-local), so float32 RL code and float64
 evaluation or identification can share one process. jit caches key on the x64 state, so each
-function compiles at most once per mode (`tests/worm_env/test_precision.py` checks it).
+function compiles at most once per mode (`tests/worm_env/test_precision.py` checks it). Entering
+and leaving the scope costs about 10 us (timeit, 2 shared cores), nothing next to a jitted step.
 """
 
 from __future__ import annotations
