@@ -1,4 +1,4 @@
-"""Machine configuration: the one owner of the config schema (DESIGN section 2).
+"""Machine configuration: the one owner of the config schema (docs/formats.md, machine config).
 
 A machine YAML is validated and flattened to canonical dotted names (`actuator.stiffness`,
 `bristles.static_fwd`, `front.kinetic_bwd`, `terms.incline.angle_deg`, ...). Every key is checked:
@@ -19,8 +19,9 @@ import yaml
 from worm_env.errors import InputError
 from worm_env.physics.actuator import ACTUATOR_KEYS, ACTUATOR_KINDS
 from worm_env.physics.params import BRISTLE_KEYS, MachineParams, make_params
+from worm_env.resources import config_dir
 
-MACHINE_DIR = Path(__file__).resolve().parent.parent / "configs" / "machine"
+MACHINE_DIR = config_dir("machine")
 BRISTLE_TYPES = ("round", "rectangular", "double_round")
 DEFAULT_MACHINE = "round"
 

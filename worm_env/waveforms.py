@@ -18,7 +18,8 @@ import numpy as np
 from worm_env.errors import InputError
 
 SHAPES = ("sine", "sawtooth", "trapezoid", "square")
-TABLE_SIZE = 256
+TABLE_SIZE = 256  # voltages per period of a drive table (phases k / TABLE_SIZE)
+MIN_FILE_ROWS = TABLE_SIZE  # a waveform file resolves a period at least as finely as a table
 
 
 class WaveformError(InputError):
@@ -69,6 +70,11 @@ def knots_table(knots, v_min, v_max, n: int = TABLE_SIZE):
     return v_min + (v_max - v_min) * 0.5 * (u + 1.0)
 
 
+def log_frequency(u, lo: float, hi: float):
+    """u in [-1, 1] -> a frequency in [lo, hi] on a log scale (octaves equally likely); jnp or NumPy in."""
+    return lo * (hi / lo) ** (0.5 * (jnp.clip(u, -1.0, 1.0) + 1.0))
+
+
 @partial(jax.jit, static_argnames="n_samples")
 def sample_table(table, freq, dt_sample, n_samples: int, phase0=0.0):
     """Command samples at t_j = j * dt_sample, j = 0..n_samples (n_samples + 1 values).
@@ -85,7 +91,7 @@ def sample_table(table, freq, dt_sample, n_samples: int, phase0=0.0):
 
 
 def load_waveform_csv(path: str | Path) -> tuple[np.ndarray, float]:
-    """Read a waveform file (DESIGN section 5): columns t,voltage; returns (voltages, period)."""
+    """Read a waveform file (docs/formats.md, waveform files): columns t,voltage; returns (voltages, period)."""
     path = Path(path)
     try:
         with path.open(newline="", encoding="utf-8") as fh:
@@ -98,8 +104,8 @@ def load_waveform_csv(path: str | Path) -> tuple[np.ndarray, float]:
         data = np.array([[float(r[0]), float(r[1])] for r in rows[1:]], dtype=float)
     except (ValueError, IndexError):
         raise WaveformError(f"{path}: every row needs numeric t and voltage") from None
-    if len(data) < 256:
-        raise WaveformError(f"{path}: needs at least 256 rows for one period, found {len(data)}")
+    if len(data) < MIN_FILE_ROWS:
+        raise WaveformError(f"{path}: needs at least {MIN_FILE_ROWS} rows for one period, found {len(data)}")
     t, v = data[:, 0], data[:, 1]
     if abs(t[0]) > 1e-12:
         raise WaveformError(f"{path}: the period must start at t = 0, found t = {t[0]:g}")
@@ -116,8 +122,8 @@ def load_waveform_csv(path: str | Path) -> tuple[np.ndarray, float]:
 def save_waveform_csv(path: str | Path, table, period: float) -> None:
     """Write one period as `t,voltage` rows (at least 256; tables are resampled up if shorter)."""
     table = np.asarray(table, dtype=float)
-    if len(table) < 256:
-        table = np.asarray(sample_table(jnp.asarray(table), 1.0, 1.0 / 256, 255))
+    if len(table) < MIN_FILE_ROWS:
+        table = np.asarray(sample_table(jnp.asarray(table), 1.0, 1.0 / MIN_FILE_ROWS, MIN_FILE_ROWS - 1))
     n = len(table)
     t = np.arange(n) * (period / n)
     with Path(path).open("w", newline="", encoding="utf-8") as fh:

@@ -18,6 +18,7 @@ from worm_env.physics.actuator import effective_actuator
 
 GRAVITY = 9.80665  # m/s^2
 
+FRICTION_KEYS = ("static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd")  # the adhesive levels per bristle
 BRISTLE_KEYS = (
     "count",
     "static_fwd",
@@ -86,6 +87,9 @@ def make_params(flat: Mapping[str, object], kind: str = "piezo", dtype=jnp.float
     `piezo_hysteresis` and `tether_drag` are switched on (static, compile-time choices that keep the
     base model's inner loop lean) when their parameters are present in `flat`.
     """
+
+    if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:  # JAX would truncate silently
+        raise RuntimeError("float64 parameters need JAX's x64 mode: compute inside worm_env.precision.float64()")
 
     def arr(x):
         return jnp.asarray(x, dtype=dtype)
