@@ -17,6 +17,8 @@ from typing import Any
 import yaml
 
 from worm_env.errors import InputError
+from worm_env.files import exists, load_yaml
+from worm_env.measured_run import atomic_write_text
 from worm_env.physics.actuator import ACTUATOR_KEYS, ACTUATOR_KINDS
 from worm_env.physics.params import BRISTLE_KEYS, MachineParams, make_params
 
@@ -176,38 +178,41 @@ def _validate_bristles(where: str, block: str, raw: Any, need_all: bool) -> dict
 def _preset_bristles(where: str, btype: str) -> dict[str, float]:
     if btype not in BRISTLE_TYPES:
         raise ConfigError(f"{where}: bristles.type: unknown type {btype!r}; expected one of {BRISTLE_TYPES}")
-    raw = yaml.safe_load((MACHINE_DIR / f"{btype}.yaml").read_text())["bristles"]
+    raw = load_yaml(MACHINE_DIR / f"{btype}.yaml", "machine YAML", ConfigError)["bristles"]
     return _validate_bristles(str(MACHINE_DIR / f"{btype}.yaml"), "bristles", raw, True)
 
 
-def from_dict(raw: Any, source: str = "<dict>") -> MachineConfig:
-    """Validate a machine mapping (as read from YAML) and flatten it."""
-    where = source
+def _check_top(where: str, raw: Any) -> None:
     if not isinstance(raw, Mapping):
         raise ConfigError(f"{where}: expected a mapping at the top level")
     for key in raw:
         if key not in _TOP_KEYS:
             raise ConfigError(f"{where}: {key}: unknown key; expected one of {_TOP_KEYS}")
-    flat: dict[str, float] = {}
+
+
+def _masses(where: str, raw: Mapping) -> dict[str, float]:
+    out = {}
     for m in ("m1", "m2"):
         if m not in raw:
             raise ConfigError(f"{where}: {m}: missing (block mass in kg)")
-        flat[m] = _number(where, m, raw[m])
+        out[m] = _number(where, m, raw[m])
+    return out
 
-    act = raw.get("actuator")
+
+def _actuator(where: str, act: Any) -> tuple[str, dict[str, float]]:
+    """The actuator kind and its `actuator.*` values (every key of the kind, v_min below v_max)."""
     if not isinstance(act, Mapping):
         raise ConfigError(f"{where}: actuator: missing or not a mapping")
     kind = act.get("kind", "piezo")
-    if kind not in ACTUATOR_KINDS:
+    if not isinstance(kind, str) or kind not in ACTUATOR_KINDS:
         raise ConfigError(f"{where}: actuator.kind: unknown kind {kind!r}; expected one of {ACTUATOR_KINDS}")
     allowed = ACTUATOR_KEYS[kind]
+    flat: dict[str, float] = {}
     for key, value in act.items():
         if key == "kind":
             continue
         if key not in allowed:
-            raise ConfigError(
-                f"{where}: actuator.{key}: unknown key for kind {kind}; expected one of {allowed}"
-            )
+            raise ConfigError(f"{where}: actuator.{key}: unknown key for kind {kind}; expected one of {allowed}")
         flat[f"actuator.{key}"] = _number(where, f"actuator.{key}", value)
     missing = [k for k in allowed if f"actuator.{k}" not in flat]
     if missing:
@@ -217,14 +222,17 @@ def from_dict(raw: Any, source: str = "<dict>") -> MachineConfig:
             f"{where}: actuator.v_min = {flat['actuator.v_min']:g} must be below "
             f"actuator.v_max = {flat['actuator.v_max']:g}"
         )
+    return kind, flat
 
+
+def _all_bristles(where: str, raw: Mapping) -> tuple[str | None, dict[str, float]]:
+    """The bristle type and the `bristles.*`, `front.*`, `rear.*` values (kinetic <= static)."""
     bristles = raw.get("bristles")
     if not isinstance(bristles, Mapping):
         raise ConfigError(f"{where}: bristles: missing or not a mapping")
     btype = bristles.get("type")
-    shared = _preset_bristles(where, btype) if btype is not None else {}
-    shared.update(_validate_bristles(where, "bristles", bristles, need_all=btype is None))
-    flat.update(shared)
+    flat = _preset_bristles(where, btype) if btype is not None else {}
+    flat.update(_validate_bristles(where, "bristles", bristles, need_all=btype is None))
     for block in ("front", "rear"):
         if block in raw:
             flat.update(_validate_bristles(where, block, raw[block], need_all=False))
@@ -235,44 +243,72 @@ def from_dict(raw: Any, source: str = "<dict>") -> MachineConfig:
             k = flat.get(k_key, flat[f"bristles.kinetic_{direction}"])
             if k > s:
                 raise ConfigError(f"{where}: {k_key} = {k:g} must not exceed {s_key} = {s:g}")
+    return btype, flat
 
+
+def _term(where: str, term: Any, tparams: Any) -> dict[str, float]:
+    if not isinstance(term, str) or term not in TERMS or term == "viscous_friction":
+        names = [t for t in TERMS if t != "viscous_friction"]
+        hint = " (set bristles.viscous instead)" if term == "viscous_friction" else ""
+        raise ConfigError(f"{where}: terms.{term}: unknown term{hint}; expected one of {names}")
+    if not isinstance(tparams, Mapping):
+        raise ConfigError(f"{where}: terms.{term}: expected a mapping of its parameters")
+    allowed = TERMS[term]
+    flat: dict[str, float] = {}
+    for key, value in tparams.items():
+        name = f"terms.{term}.{key}"
+        if name not in allowed:
+            raise ConfigError(f"{where}: {name}: unknown key; expected one of {allowed}")
+        flat[name] = _number(where, name, value)
+    missing = [k for k in allowed if k not in flat]
+    if missing:
+        raise ConfigError(f"{where}: terms.{term}: missing {', '.join(missing)}")
+    return flat
+
+
+def _terms(where: str, raw: Mapping) -> dict[str, float]:
     terms = raw.get("terms") or {}
     if not isinstance(terms, Mapping):
         raise ConfigError(f"{where}: terms: expected a mapping of term name to its parameters")
+    flat: dict[str, float] = {}
     for term, tparams in terms.items():
-        if term not in TERMS or term == "viscous_friction":
-            names = [t for t in TERMS if t != "viscous_friction"]
-            hint = " (set bristles.viscous instead)" if term == "viscous_friction" else ""
-            raise ConfigError(f"{where}: terms.{term}: unknown term{hint}; expected one of {names}")
-        if not isinstance(tparams, Mapping):
-            raise ConfigError(f"{where}: terms.{term}: expected a mapping of its parameters")
-        allowed = TERMS[term]
-        for key, value in tparams.items():
-            name = f"terms.{term}.{key}"
-            if name not in allowed:
-                raise ConfigError(f"{where}: {name}: unknown key; expected one of {allowed}")
-            flat[name] = _number(where, name, value)
-        missing = [k for k in allowed if k not in flat]
-        if missing:
-            raise ConfigError(f"{where}: terms.{term}: missing {', '.join(missing)}")
-    name = str(raw.get("name", Path(source).stem if source != "<dict>" else "machine"))
-    return MachineConfig(flat, kind, name, btype, source, str(raw.get("notes", "")))
+        flat.update(_term(where, term, tparams))
+    return flat
+
+
+def _text(where: str, raw: Mapping, key: str, default: str) -> str:
+    value = raw.get(key, default)
+    if not isinstance(value, str | int | float) or isinstance(value, bool):
+        raise ConfigError(f"{where}: {key}: expected a string, got {type(value).__name__}")
+    return str(value)
+
+
+def from_dict(raw: Any, source: str = "<dict>") -> MachineConfig:
+    """Validate a machine mapping (as read from YAML) and flatten it."""
+    where = source
+    _check_top(where, raw)
+    flat = _masses(where, raw)
+    kind, actuator = _actuator(where, raw.get("actuator"))
+    btype, bristles = _all_bristles(where, raw)
+    flat.update(actuator)
+    flat.update(bristles)
+    flat.update(_terms(where, raw))
+    name = _text(where, raw, "name", Path(source).stem if source != "<dict>" else "machine")
+    return MachineConfig(flat, kind, name, btype, source, _text(where, raw, "notes", ""))
 
 
 def load_machine(spec: str | Path | None = None) -> MachineConfig:
     """Load a preset name (`round`, `rectangular`, `double_round`) or a YAML file path."""
     spec = DEFAULT_MACHINE if spec is None else spec
+    presets = sorted(p.stem for p in MACHINE_DIR.glob("*.yaml"))
+    if str(spec).strip() == "":
+        raise ConfigError(f"--machine: empty name; expected a preset {presets} or a machine YAML file")
     path = Path(spec)
-    if not path.suffix and (MACHINE_DIR / f"{spec}.yaml").exists():
+    if not path.suffix and exists(MACHINE_DIR / f"{spec}.yaml"):
         path = MACHINE_DIR / f"{spec}.yaml"
-    if not path.exists():
-        presets = sorted(p.stem for p in MACHINE_DIR.glob("*.yaml"))
+    if not exists(path):
         raise ConfigError(f"{spec}: no such machine file or preset; presets are {presets}")
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}".splitlines()[0]) from None
-    return from_dict(raw, source=str(path))
+    return from_dict(load_yaml(path, "machine YAML", ConfigError), source=str(path))
 
 
 def to_dict(cfg: MachineConfig) -> dict[str, Any]:
@@ -295,4 +331,4 @@ def save_machine(cfg: MachineConfig, path: str | Path, header: str = "") -> None
     """Write a machine YAML that `load_machine` reads back (exponents keep their sign)."""
     text = yaml.safe_dump(to_dict(cfg), sort_keys=False)
     prefix = "".join(f"# {line}\n" for line in header.splitlines())
-    Path(path).write_text(prefix + text, encoding="utf-8")
+    atomic_write_text(path, prefix + text)

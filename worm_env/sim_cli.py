@@ -4,89 +4,148 @@
     worm-sim --waveform my_drive.csv --freq 800 --trace out/run.csv --plot out/run.png
     worm-sim paper --out out/paper      # the seed's Figures 6-9
 
-Bad input (unknown preset, invalid config, unreadable waveform, non-positive frequency) prints one
-line and exits with status 2.
+Arguments are parsed and checked before JAX is imported; the run's cost (samples x sub-steps) is
+estimated before it starts and refused above --max-substeps. Bad input prints one line and exits 2;
+Ctrl-C stops a long run between chunks (exit 130).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
-from worm_env.config import ConfigError, MachineConfig, load_machine, to_dict
+from worm_env.cli_common import Parser, add_common_flags, check_output_file, cli_main, positive, print_json
 from worm_env.errors import InputError
-from worm_env.measured_run import write_run
-from worm_env.simulate import DEFAULT_MAX_DT, DEFAULT_SAMPLES_PER_CYCLE, Run, simulate_waveform
-from worm_env.waveforms import SHAPES, WaveformError, load_waveform_csv, shape_table
+
+SHAPES = ("sine", "sawtooth", "trapezoid", "square")  # = worm_env.waveforms.SHAPES (tested), without JAX
+DEFAULT_MAX_DT = 5e-7  # = worm_env.simulate.DEFAULT_MAX_DT (tested)
+DEFAULT_SAMPLES_PER_CYCLE = 200
+MAX_SUBSTEPS = 1_000_000_000  # ~1.5 min at 1.1e7 sub-steps/s (float64, one trajectory)
+MAX_SAMPLES = 10_000_000  # the trace holds ~100 bytes per sample: 1 GB
+TRACE_FLOOR_M = 1e-12  # noise_std_m of an exact (noise-free) trace: below any real sensor, inside the reader's range
+USAGE = """worm-sim [-h] [--machine M] [--waveform W] [--freq HZ] [--cycles N] [options]
+       worm-sim paper [-h] [--out DIR] [--overwrite] [--json]"""
 
 
 class UsageError(InputError):
     """Bad command-line input: reported as one line, exit status 2."""
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="worm-sim",
+def build_parser() -> Parser:
+    p = Parser(
+        prog="worm-sim", usage=USAGE,
         description="Simulate the bristled in-pipe machine under a periodic drive. "
-        "Run `worm-sim paper --help` for the seed-figure reproduction.",
+        "`worm-sim paper --out DIR` reproduces the seed's Figures 6-9 (see `worm-sim paper --help`).",
     )
     p.add_argument("--machine", default="round", help="preset name (round, rectangular, double_round, "
                    "linear_motor) or a machine YAML file (default: round)")
     p.add_argument("--waveform", default="sine",
                    help=f"{', '.join(SHAPES)} or a waveform CSV (t,voltage; one period) (default: sine)")
-    p.add_argument("--freq", type=float, default=None,
+    p.add_argument("--freq", type=positive(float), default=None,
                    help="drive frequency in Hz (default: 1000; for a CSV waveform: 1 / its period)")
-    p.add_argument("--cycles", type=int, default=20, help="drive periods to simulate (> 2; default 20)")
+    p.add_argument("--cycles", type=positive(int), default=20, help="drive periods to simulate (>= 3; default 20)")
     p.add_argument("--duty", type=float, default=None, help="shape parameter of sawtooth/trapezoid/square")
-    p.add_argument("--samples-per-cycle", type=int, default=DEFAULT_SAMPLES_PER_CYCLE,
-                   help=f"output samples per period (default {DEFAULT_SAMPLES_PER_CYCLE})")
-    p.add_argument("--max-dt", type=float, default=DEFAULT_MAX_DT,
+    p.add_argument("--samples-per-cycle", type=positive(int), default=DEFAULT_SAMPLES_PER_CYCLE,
+                   help=f"output samples per period (>= 16; default {DEFAULT_SAMPLES_PER_CYCLE})")
+    p.add_argument("--max-dt", type=positive(float), default=DEFAULT_MAX_DT,
                    help=f"largest integrator step in s (default {DEFAULT_MAX_DT:g})")
     p.add_argument("--integrator", choices=("stick", "regularised"), default="stick",
                    help="set-valued stick/slip (default) or the seed's regularised friction")
-    p.add_argument("--eps", type=float, nargs=2, default=(1e-5, 1e-5), metavar=("EPS1", "EPS2"),
-                   help="regularisation interval (-eps1, eps2) in m/s (regularised integrator only)")
+    p.add_argument("--eps", type=positive(float), nargs=2, default=None, metavar=("EPS1", "EPS2"),
+                   help="regularisation interval (-eps1, eps2) in m/s (regularised integrator only; "
+                   "default 1e-5 1e-5)")
     p.add_argument("--float32", action="store_true", help="integrate in float32 (default float64)")
-    p.add_argument("--json", action="store_true", help="print one JSON object with the summary")
     p.add_argument("--trace", type=Path, help="write the run as a measured-run pair FILE.csv + FILE.json")
+    p.add_argument("--noise", type=positive(float, allow_zero=True), default=0.0,
+                   help="Gaussian position noise (m) added to the trace's x1, x2 (default 0: exact; the "
+                   f"trace then declares noise_std_m = {TRACE_FLOOR_M:g}, the file's floor)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the trace noise (default 0)")
     p.add_argument("--plot", type=Path, help="write a PNG of paths, velocities and voltage")
+    p.add_argument("--max-substeps", type=positive(float), default=MAX_SUBSTEPS,
+                   help=f"refuse a run above this many integrator sub-steps (default {MAX_SUBSTEPS:.0e}, "
+                   "about 1.5 min); raise it to run longer")
+    add_common_flags(p, overwrite=True)
     return p
 
 
-def _drive(args, cfg: MachineConfig) -> tuple[np.ndarray, float, str]:
+def check_args(args) -> None:
+    """Every check that needs no file and no JAX."""
+    if args.cycles < 3:
+        raise UsageError(f"--cycles must be at least 3 (metrics skip the first two), got {args.cycles}")
+    if args.samples_per_cycle < 16:
+        raise UsageError(f"--samples-per-cycle must be at least 16, got {args.samples_per_cycle}")
+    if args.eps is not None and args.integrator != "regularised":
+        raise UsageError("--eps applies to --integrator regularised only; the stick integrator has no eps")
+    if args.noise > 1e-3:
+        raise UsageError(f"--noise is in metres; {args.noise:g} m is larger than the machine (wrong units?)")
+    if args.trace is not None:
+        stem = Path(args.trace)
+        for suffix in (".csv", ".json"):
+            check_output_file(stem.with_suffix(suffix), "--trace", args.overwrite)
+    check_output_file(args.plot, "--plot", args.overwrite)
+
+
+def _drive(args, cfg):
+    """The waveform table, its frequency and a label (reads a waveform CSV)."""
+    from worm_env.waveforms import load_waveform_csv, shape_table
+
     v_min, v_max = cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"]
     if args.waveform in SHAPES:
         table = shape_table(args.waveform, v_min, v_max, duty=args.duty)
-        freq = 1000.0 if args.freq is None else args.freq
-        label = args.waveform
-    else:
-        path = Path(args.waveform)
-        if not path.suffix == ".csv":
-            raise UsageError(f"--waveform: {args.waveform!r} is neither a shape {SHAPES} nor a .csv file")
-        table, period = load_waveform_csv(path)  # rows are uniform in t, so they are the table
-        freq = 1.0 / period if args.freq is None else args.freq
-        label = str(path)
-    if not np.isfinite(freq) or freq <= 0:
-        raise UsageError(f"--freq must be a positive number of Hz, got {freq}")
-    return table, freq, label
+        return table, (1000.0 if args.freq is None else args.freq), args.waveform
+    path = Path(args.waveform)
+    if not path.suffix == ".csv":
+        raise UsageError(f"--waveform: {args.waveform!r} is neither a shape {SHAPES} nor a .csv file")
+    if args.duty is not None:
+        raise UsageError("--duty applies to the named shapes only, not to a waveform file")
+    table, period = load_waveform_csv(path)  # rows are uniform in t, so they are the table
+    return table, (1.0 / period if args.freq is None else args.freq), str(path)
 
 
-def write_trace(path: Path, run: Run, cfg: MachineConfig, notes: str) -> None:
-    """Write a run in the measured-run format (DESIGN section 3): `<stem>.csv` + `<stem>.json`."""
-    columns = {"t": run.t, "voltage": run.volt, "x1": run.x[:, 0], "x2": run.x[:, 1],
+def check_cost(args, freq: float) -> dict:
+    """The run's cost, refused before it starts when it is above the limits."""
+    from worm_env.simulate import run_cost
+
+    cost = run_cost(freq, args.cycles, args.samples_per_cycle, args.max_dt)
+    what = (f"{args.cycles} cycles at {freq:g} Hz ({cost['simulated_s']:g} s simulated) x "
+            f"{args.samples_per_cycle} samples x {cost['substeps_per_sample']} sub-steps = "
+            f"{cost['substeps']:.3g} sub-steps")
+    if args.verbose:
+        print(f"worm-sim: cost: {what}", file=sys.stderr)
+    if cost["samples"] > MAX_SAMPLES:
+        raise UsageError(f"{what}: {cost['samples']:.3g} samples exceed the memory limit of {MAX_SAMPLES:.0e} "
+                         "(about 1 GB of trace); fewer --cycles or --samples-per-cycle")
+    if cost["substeps"] > args.max_substeps:
+        raise UsageError(f"{what}: above --max-substeps {args.max_substeps:.3g} (about "
+                         f"{cost['substeps'] / 1.1e7:.0f} s of compute); check --freq and the waveform's period, "
+                         "or raise --max-substeps")
+    return cost
+
+
+def write_trace(path: Path, run, cfg, notes: str, noise: float = 0.0, seed: int = 0) -> None:
+    """Write a run in the measured-run format (DESIGN section 3): `<stem>.csv` + `<stem>.json`.
+
+    `noise` (m) is added to x1, x2 and declared; an exact trace declares TRACE_FLOOR_M, so that
+    `worm-sysid identify` (which needs a positive sensor noise) accepts the simulator's own runs."""
+    import numpy as np
+
+    from worm_env.config import to_dict
+    from worm_env.measured_run import write_run
+
+    x = run.x + np.random.default_rng(seed).normal(0.0, noise, run.x.shape) if noise > 0 else run.x
+    columns = {"t": run.t, "voltage": run.volt, "x1": x[:, 0], "x2": x[:, 1],
                "v1": run.v[:, 0], "v2": run.v[:, 1], "command": run.command}
     machine = {k: v for k, v in to_dict(cfg).items() if k not in ("name", "notes")}
-    meta = {"machine": machine, "known": [], "sensor": {"noise_std_m": 0.0}, "notes": notes}
+    declared = max(noise, TRACE_FLOOR_M)
+    if noise == 0:
+        notes += f"; exact (noise-free) positions, noise_std_m = {TRACE_FLOOR_M:g} is the file's floor"
+    meta = {"machine": machine, "known": [], "sensor": {"noise_std_m": declared}, "notes": notes}
     write_run(path, columns, meta)
 
 
-def plot_run(path: Path, run: Run, title: str) -> None:
+def plot_run(path: Path, run, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -109,46 +168,55 @@ def plot_run(path: Path, run: Run, title: str) -> None:
     ax[2].legend(loc="upper left")
     fig.suptitle(title)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    _save_png(fig, path)
     plt.close(fig)
 
 
+def _save_png(fig, path: Path) -> None:
+    """Save a figure atomically (a temporary file beside `path`, then a rename)."""
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+
+
 def run_sim(args) -> int:
+    check_args(args)
+    start = time.perf_counter()
     import jax.numpy as jnp
 
-    if args.cycles < 3:
-        raise UsageError(f"--cycles must be at least 3 (metrics skip the first two), got {args.cycles}")
-    if args.samples_per_cycle < 16:
-        raise UsageError(f"--samples-per-cycle must be at least 16, got {args.samples_per_cycle}")
-    if not args.max_dt > 0:
-        raise UsageError(f"--max-dt must be positive, got {args.max_dt}")
-    start = time.perf_counter()
+    from worm_env.config import load_machine
+    from worm_env.simulate import simulate_waveform
+
     cfg = load_machine(args.machine)
     table, freq, label = _drive(args, cfg)
+    cost = check_cost(args, freq)
     run = simulate_waveform(
         cfg, table, freq, args.cycles, samples_per_cycle=args.samples_per_cycle, max_dt=args.max_dt,
-        integrator=args.integrator, eps=tuple(args.eps), dtype=jnp.float32 if args.float32 else jnp.float64,
+        integrator=args.integrator, eps=tuple(args.eps or (1e-5, 1e-5)),
+        dtype=jnp.float32 if args.float32 else jnp.float64, progress=not args.no_progress,
     )
     summary = {
-        "machine": cfg.name,
-        "waveform": label,
-        "frequency_hz": freq,
-        "cycles": args.cycles,
-        "integrator": args.integrator,
-        "dtype": "float32" if args.float32 else "float64",
-        **run.metrics,
-        "wall_s": round(time.perf_counter() - start, 3),
+        "machine": cfg.name, "waveform": label, "frequency_hz": freq, "cycles": args.cycles,
+        "integrator": args.integrator, "dtype": "float32" if args.float32 else "float64",
+        **run.metrics, "substeps": cost["substeps"], "wall_s": round(time.perf_counter() - start, 3),
     }
     if args.trace:
         notes = f"simulated by worm-sim: {label} at {freq:g} Hz, {args.cycles} cycles"
-        write_trace(args.trace, run, cfg, notes)
+        write_trace(args.trace, run, cfg, notes, args.noise, args.seed)
         summary["trace"] = str(args.trace.with_suffix(".csv"))
     if args.plot:
         plot_run(args.plot, run, f"{cfg.name}: {label} at {freq:g} Hz")
         summary["plot"] = str(args.plot)
     if args.json:
-        print(json.dumps(summary))
+        print_json(summary)
     else:
         print(f"{cfg.name}, {label} at {freq:g} Hz: speed {run.metrics['speed_m_s'] * 1e3:.3f} mm/s, "
               f"advance {run.metrics['advance_per_cycle_m'] * 1e6:.3f} um/cycle, "
@@ -158,15 +226,11 @@ def run_sim(args) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        if argv and argv[0] == "paper":
-            from worm_env.paper import main as paper_main
+    if argv and argv[0] == "paper":
+        from worm_env.paper import main as paper_main
 
-            return paper_main(argv[1:])
-        return run_sim(build_parser().parse_args(argv))
-    except (UsageError, ConfigError, WaveformError) as exc:
-        print(f"worm-sim: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
+        return paper_main(argv[1:])
+    return cli_main("worm-sim", build_parser(), run_sim, argv)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ trace to NumPy and the per-cycle metrics.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -46,6 +47,37 @@ def _params(machine: MachineConfig | MachineParams, dtype) -> MachineParams:
     return machine.to_params(dtype) if isinstance(machine, MachineConfig) else machine
 
 
+CHUNK_SUBSTEPS = 2_000_000  # sub-steps per jitted call in a long run (~0.1-0.2 s: Ctrl-C is seen between calls)
+
+
+def _rollout_chunked(p, s0, cmd, dt_sample, n_sub, integrator, eps, progress: bool):
+    """`rollout` over `cmd` in equal chunks (the last padded, one compile), so a long run can be
+    interrupted between chunks and shows a progress bar. Returns the trace as NumPy arrays."""
+    n = int(cmd.shape[0]) - 1
+    per = max(1, CHUNK_SUBSTEPS // n_sub)
+    if n <= per:
+        _, tr = rollout(p, s0, cmd, dt_sample, n_sub=n_sub, integrator=integrator, eps=eps)
+        return {k: np.asarray(getattr(tr, k), float) for k in TRACE_FIELDS}
+    from tqdm import tqdm
+
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in TRACE_FIELDS}
+    s = s0
+    with tqdm(total=n, unit="sample", disable=not progress, file=sys.stderr, leave=False) as bar:
+        for start in range(0, n, per):
+            piece = cmd[start:start + per + 1]
+            used = int(piece.shape[0]) - 1
+            if used < per:  # pad with the last command: same shape, no recompilation; extra rows dropped
+                piece = jnp.concatenate([piece, jnp.repeat(piece[-1:], per - used)])
+            s, tr = rollout(p, s, piece, dt_sample, n_sub=n_sub, integrator=integrator, eps=eps)
+            for k in TRACE_FIELDS:
+                parts[k].append(np.asarray(getattr(tr, k), float)[:used])
+            bar.update(used)
+    return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+TRACE_FIELDS = ("x", "v", "volt", "force", "friction", "back")
+
+
 def simulate_samples(
     machine: MachineConfig | MachineParams,
     command,
@@ -55,27 +87,37 @@ def simulate_samples(
     integrator: str = "stick",
     eps: tuple[float, float] = (1e-5, 1e-5),
     dtype=jnp.float64,
+    progress: bool = False,
 ) -> Run:
     """Drive with voltage samples at a fixed rate (a measured run's `voltage` column, say)."""
     p = _params(machine, dtype)
     cmd = jnp.asarray(np.asarray(command, dtype=float), p.dtype)
     n_sub = substeps_for(dt_sample, max_dt)
     s0 = initial_state(p, cmd[0])
-    _, tr = rollout(p, s0, cmd, dt_sample, n_sub=n_sub, integrator=integrator, eps=eps)
-    first = lambda a, row: np.concatenate([row[None], np.asarray(a, float)])  # noqa: E731
+    tr = _rollout_chunked(p, s0, cmd, dt_sample, n_sub, integrator, eps, progress)
+    first = lambda a, row: np.concatenate([row[None], a])  # noqa: E731
     z2 = np.zeros(2)
     fa0 = 0.0  # the stack starts relaxed at the first command
     return Run(
         t=np.arange(len(cmd)) * dt_sample,
         command=np.asarray(command, float),
-        volt=first(tr.volt, np.asarray(float(s0.volt))),
-        x=first(tr.x, z2),
-        v=first(tr.v, z2),
-        force=first(tr.force, np.asarray(fa0)),
-        friction=first(tr.friction, z2),
-        back=first(tr.back, z2),
+        volt=first(tr["volt"], np.asarray(float(s0.volt))),
+        x=first(tr["x"], z2),
+        v=first(tr["v"], z2),
+        force=first(tr["force"], np.asarray(fa0)),
+        friction=first(tr["friction"], z2),
+        back=first(tr["back"], z2),
         metrics={},
     )
+
+
+def run_cost(freq: float, cycles: int, samples_per_cycle: int, max_dt: float = DEFAULT_MAX_DT) -> dict:
+    """What a periodic run costs before it starts: samples, sub-steps per sample, sub-steps in all."""
+    dt_sample = 1.0 / (freq * samples_per_cycle)
+    n_sub = substeps_for(dt_sample, max_dt)
+    samples = samples_per_cycle * cycles
+    return {"samples": samples, "substeps_per_sample": n_sub, "substeps": samples * n_sub,
+            "simulated_s": cycles / freq}
 
 
 def simulate_waveform(
@@ -89,13 +131,14 @@ def simulate_waveform(
     integrator: str = "stick",
     eps: tuple[float, float] = (1e-5, 1e-5),
     dtype=jnp.float64,
+    progress: bool = False,
 ) -> Run:
     """Drive `cycles` periods of a waveform table at `freq`; metrics after the first two cycles."""
     dt_sample = 1.0 / (freq * samples_per_cycle)
     n = samples_per_cycle * cycles
     cmd = np.asarray(sample_table(jnp.asarray(np.asarray(table, float)), freq, dt_sample, n))
     run = simulate_samples(
-        machine, cmd, dt_sample, max_dt=max_dt, integrator=integrator, eps=eps, dtype=dtype
+        machine, cmd, dt_sample, max_dt=max_dt, integrator=integrator, eps=eps, dtype=dtype, progress=progress
     )
     if cycles > 2:
         run.metrics = cycle_metrics(run.x[1:], run.back[1:], samples_per_cycle, freq)

@@ -84,20 +84,39 @@ def sample_table(table, freq, dt_sample, n_samples: int, phase0=0.0):
     return table[..., i0 % n] * (1.0 - w) + table[..., (i0 + 1) % n] * w
 
 
+def _waveform_rows(path: Path) -> np.ndarray:
+    """The (t, voltage) rows of a waveform file as floats, header checked exactly."""
+    from worm_env.files import read_text
+
+    try:
+        rows = [r for r in csv.reader(read_text(path, "waveform CSV (t,voltage)", WaveformError).splitlines())
+                if any(c.strip() for c in r)]
+    except csv.Error as exc:
+        raise WaveformError(f"{path}: not a CSV file ({exc})") from None
+    head = [c.strip().lstrip("\ufeff") for c in rows[0][:2]] if rows else []
+    if head != ["t", "voltage"]:
+        hint = " (column names are case-sensitive)" if [c.lower() for c in head] == ["t", "voltage"] else ""
+        raise WaveformError(f"{path}: expected a header row starting with 't,voltage', found {head}{hint}")
+    data = np.empty((len(rows) - 1, 2))
+    for i, r in enumerate(rows[1:]):
+        try:
+            data[i] = float(r[0]), float(r[1])
+        except (ValueError, IndexError):
+            raise WaveformError(f"{path}: row {i + 2}: expected numeric t and voltage, got {r[:2]}") from None
+    if not np.all(np.isfinite(data)):
+        row = int(np.argmax(~np.all(np.isfinite(data), axis=1))) + 2
+        raise WaveformError(f"{path}: row {row}: t and voltage must be finite numbers")
+    return data
+
+
 def load_waveform_csv(path: str | Path) -> tuple[np.ndarray, float]:
-    """Read a waveform file (DESIGN section 5): columns t,voltage; returns (voltages, period)."""
+    """Read a waveform file (DESIGN section 5): columns t,voltage; returns (voltages, period).
+
+    Every problem is a `WaveformError` naming the file (and the row): a folder, a binary or non-UTF-8
+    file, a wrong header, a non-numeric or non-finite cell, too few rows, time not from 0, not
+    increasing or not uniform. The period's cost is the caller's check (worm-sim refuses a long run)."""
     path = Path(path)
-    try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except OSError as exc:
-        raise WaveformError(f"{path}: cannot read: {exc.strerror}") from None
-    if not rows or [c.strip() for c in rows[0][:2]] != ["t", "voltage"]:
-        raise WaveformError(f"{path}: expected a header row starting with 't,voltage'")
-    try:
-        data = np.array([[float(r[0]), float(r[1])] for r in rows[1:]], dtype=float)
-    except (ValueError, IndexError):
-        raise WaveformError(f"{path}: every row needs numeric t and voltage") from None
+    data = _waveform_rows(path)
     if len(data) < 256:
         raise WaveformError(f"{path}: needs at least 256 rows for one period, found {len(data)}")
     t, v = data[:, 0], data[:, 1]
@@ -108,20 +127,28 @@ def load_waveform_csv(path: str | Path) -> tuple[np.ndarray, float]:
         raise WaveformError(f"{path}: row {int(np.argmax(step <= 0)) + 3}: t must increase strictly")
     if np.ptp(step) > 0.01 * step.mean():
         raise WaveformError(f"{path}: the time step must be uniform within 1 %")
-    if not np.all(np.isfinite(v)):
-        raise WaveformError(f"{path}: voltage has non-finite values")
-    return v, float(t[-1] + step.mean())
+    if np.max(np.abs(v)) > 1e6:
+        raise WaveformError(f"{path}: voltage {np.max(np.abs(v)):g} V is not a drive voltage (wrong units?)")
+    period = float(t[-1] + step.mean())
+    if not np.isfinite(1.0 / period):
+        raise WaveformError(f"{path}: period {period:g} s is not usable")
+    return v, period
 
 
 def save_waveform_csv(path: str | Path, table, period: float) -> None:
-    """Write one period as `t,voltage` rows (at least 256; tables are resampled up if shorter)."""
+    """Write one period as `t,voltage` rows (at least 256; tables are resampled up if shorter), atomically."""
+    import io
+
+    from worm_env.measured_run import atomic_write_text
+
     table = np.asarray(table, dtype=float)
     if len(table) < 256:
         table = np.asarray(sample_table(jnp.asarray(table), 1.0, 1.0 / 256, 255))
     n = len(table)
     t = np.arange(n) * (period / n)
-    with Path(path).open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t", "voltage"])
-        for ti, vi in zip(t, table, strict=True):
-            w.writerow([f"{ti:.9e}", f"{vi:.6f}"])
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["t", "voltage"])
+    for ti, vi in zip(t, table, strict=True):
+        w.writerow([f"{ti:.9e}", f"{vi:.6f}"])
+    atomic_write_text(path, buf.getvalue())

@@ -59,7 +59,7 @@ def test_trace_is_a_measured_run(capsys, tmp_path):
     ("argv", "message"),
     [
         (["--machine", "nope"], "no such machine file or preset"),
-        (["--freq", "-5"], "--freq must be a positive number"),
+        (["--freq", "-5"], "--freq: must be positive"),
         (["--cycles", "2"], "--cycles must be at least 3"),
         (["--waveform", "triangle"], "neither a shape"),
         (["--waveform", "missing.csv"], "cannot read"),

@@ -1,0 +1,193 @@
+"""What every command shares: the common flags, the one-line error exit, Ctrl-C, safe output paths.
+
+Conventions (README "What each command refuses, and why"):
+
+- ``--json``: print exactly one JSON object (the command's result) on stdout and nothing else there;
+  human-readable lines, progress bars and notices go to stderr. Files are written by options that
+  name them (``--out``, ``--results``, ``--trace``, ...), never by ``--json``.
+- ``-v/--verbose``: more detail on stderr (repeat for more). ``--no-progress``: no tqdm bar.
+- ``--overwrite``: allow replacing existing outputs (a run folder is cleared first, so nothing of the
+  old run is left beside the new one). Without it, an existing output is refused before any work.
+- Bad input: ``worm_env.errors.InputError`` -> ``<prog>: error: <one line>``, exit 2. Ctrl-C or
+  SIGTERM -> ``<prog>: interrupted``, exit 130.
+
+A leaf module (standard library and `worm_env.errors` only), so a command can parse and check its
+arguments before JAX, torch or SB3 are imported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+
+from worm_env.errors import EXIT_USAGE, InputError, one_line
+
+EXIT_INTERRUPTED = 130
+
+
+def add_common_flags(p: argparse.ArgumentParser, *, json_flag: bool = True, progress: bool = True,
+                     overwrite: bool = False) -> None:
+    """The flags every command spells the same way."""
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more detail on stderr (repeatable)")
+    if json_flag:
+        p.add_argument("--json", action="store_true",
+                       help="print one JSON object (the result) on stdout and nothing else there")
+    if progress:
+        p.add_argument("--no-progress", action="store_true", help="no progress bar (tqdm, on stderr)")
+    if overwrite:
+        p.add_argument("--overwrite", action="store_true",
+                       help="replace existing outputs (default: refuse to touch them)")
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, except that a usage error is one line (`prog: error: ... (see --help)`), exit 2."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {one_line(message)} (see --help)\n")
+
+
+def _number(text: str, kind: type):
+    if kind is int:
+        try:
+            return int(text)
+        except ValueError:
+            value = float(text)  # "2e8" is the whole number meant
+            if value != int(value):
+                raise ValueError(text) from None
+            return int(value)
+    return kind(text)
+
+
+def positive(kind: type = int, allow_zero: bool = False) -> Callable[[str], float]:
+    """An argparse `type` for a finite positive number (or >= 0): a bad value is argparse's exit 2."""
+
+    def parse(text: str):
+        try:
+            value = _number(text, kind)
+        except (ValueError, OverflowError):
+            raise argparse.ArgumentTypeError(
+                f"expected a {'whole ' if kind is int else ''}number, got {text!r}") from None
+        ok = value >= 0 if allow_zero else value > 0
+        if not ok or value != value or value in (float("inf"), float("-inf")):
+            raise argparse.ArgumentTypeError(f"must be {'>= 0' if allow_zero else 'positive'}, got {text}")
+        return value
+
+    parse.__name__ = f"positive {kind.__name__}"
+    return parse
+
+
+def run_main(prog: str, fn: Callable[[], int]) -> int:
+    """Run a command body: InputError -> one line + exit 2; Ctrl-C / SIGTERM -> one line + exit 130."""
+    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        return fn()
+    except InputError as exc:
+        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def cli_main(prog: str, parser: argparse.ArgumentParser, body: Callable[[argparse.Namespace], int],
+             argv: Sequence[str] | None) -> int:
+    """Parse (before anything heavy is imported), then `run_main` the body; returns the exit status
+    (argparse's own exits, --help included, become return values too)."""
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    return run_main(prog, lambda: body(args))
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def interruptible() -> Iterator[None]:
+    """SIGINT raises KeyboardInterrupt inside the block even if the shell started us with it ignored."""
+    old = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def print_json(obj) -> None:
+    print(json.dumps(obj))
+
+
+def check_output_file(path: str | Path | None, option: str, overwrite: bool = False) -> Path | None:
+    """Refuse, before any work, an output file that cannot be written or would replace another."""
+    if path is None:
+        return None
+    if str(path).strip() == "":
+        raise InputError(f"{option}: empty path")
+    p = Path(path)
+    if "\x00" in str(path):
+        raise InputError(f"{option}: {path!r} is not a valid path")
+    if p.is_dir():
+        raise InputError(f"{option}: {p} is a folder; expected a file name")
+    if p.exists() and not overwrite:
+        raise InputError(f"{option}: {p} exists; pass --overwrite to replace it")
+    _check_parent(p, option)
+    return p
+
+
+def _check_parent(p: Path, option: str) -> None:
+    for parent in (p.parent, *p.parent.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{option}: {parent} is a file, so {p} cannot be created")
+            if not os.access(parent, os.W_OK):
+                raise InputError(f"{option}: {parent} is not writable")
+            return
+
+
+def check_out_folder(out: str | Path, option: str, *, marker: str, resume: bool = False,
+                     overwrite: bool = False) -> Path:
+    """A run folder that may be written: new, empty, or a run of ours (`marker` inside) with
+    --resume / --overwrite. A non-empty folder that is not such a run is never written into."""
+    if str(out).strip() == "":
+        raise InputError(f"{option}: empty path")
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{option}: {p} is a file; expected a run folder")
+    _check_parent(p / "x", option)
+    if resume and overwrite:
+        raise InputError(f"{option}: --resume and --overwrite exclude each other")
+    contents = sorted(q.name for q in p.iterdir()) if p.is_dir() else []
+    if resume:
+        if marker not in contents:
+            raise InputError(f"--resume: {p / marker} does not exist; nothing to resume")
+        return p
+    if not contents:
+        return p
+    if marker not in contents:
+        raise InputError(f"{option}: {p} is not empty and holds no run ({', '.join(contents[:5])}); "
+                         "choose a new or empty folder")
+    if not overwrite:
+        raise InputError(f"{option}: {p} holds another run; pass --resume to continue it or --overwrite "
+                         "to replace it")
+    return p
+
+
+def clear_folder(p: Path) -> None:
+    """Remove everything inside a run folder (called only after --overwrite was checked)."""
+    import shutil
+
+    for q in p.iterdir():
+        if q.is_dir() and not q.is_symlink():
+            shutil.rmtree(q)
+        else:
+            q.unlink()
