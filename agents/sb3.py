@@ -1,38 +1,178 @@
-"""SB3 factories: hyperparameters from `configs/train/<algo>.yaml`, the model built from them."""
+"""SB3 factories: hyperparameters from `configs/train/<algo>.yaml`, the model built from them.
+
+The files are in rl-baselines3-zoo's format (one block per env id), so the same file trains through
+`python -m rl_zoo3.train --gym-packages worm_env --env WormPipe-v0 --algo sac --conf-file
+configs/train/sac.yaml`. The zoo's conventions are read the zoo's way: `lin_0.001` is a schedule
+falling linearly to 0, `policy_kwargs` may be a Python-like string such as
+`"dict(net_arch=[256, 256], activation_fn=nn.ReLU)"` (evaluated here without `eval`: only literals,
+`dict(...)` and `nn.<name>`), `normalize` may be true/false, a mapping or such a string,
+`noise_type: normal` with `noise_std`. Anything else is a `TrainConfigError` naming the key.
+"""
 
 from __future__ import annotations
 
+import ast
+import inspect
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from worm_env.errors import InputError
+from worm_env.files import load_yaml
 
 ALGOS = ("ppo", "sac", "td3")
+OFF_POLICY = ("sac", "td3")  # these keep a replay buffer (saved beside the model, restored on --resume)
 TRAIN_CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "train"
 ENV_ID = "WormPipe-v0"
-# keys of the YAML that are not constructor arguments of the SB3 algorithm
+# keys of the YAML that are not constructor arguments of the SB3 algorithm (rl_zoo3's meta keys)
 _META = ("policy", "n_envs", "n_timesteps", "normalize", "noise_type", "noise_std")
+_SCHEDULED = ("learning_rate", "clip_range", "clip_range_vf")
+_STRING_KWARGS = ("policy_kwargs", "replay_buffer_kwargs")
 
 
 class TrainConfigError(InputError):
     """A train config that cannot be used."""
 
 
+class LinearSchedule:
+    """rl_zoo3's `lin_<v>`: v * progress_remaining (v at the start, 0 at the end); picklable."""
+
+    def __init__(self, initial_value: float) -> None:
+        self.initial_value = float(initial_value)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return progress_remaining * self.initial_value
+
+    def __repr__(self) -> str:
+        return f"lin_{self.initial_value:g}"
+
+
 def load_hyperparams(algo: str, path: str | Path | None = None) -> dict[str, Any]:
-    """The zoo-style block for WormPipe-v0 of `configs/train/<algo>.yaml` (or `path`)."""
+    """The zoo-style block for WormPipe-v0 of `configs/train/<algo>.yaml` (or `path`), as written."""
     if algo not in ALGOS:
         raise TrainConfigError(f"unknown algorithm {algo!r}; expected one of {ALGOS}")
     path = Path(path) if path else TRAIN_CONFIG_DIR / f"{algo}.yaml"
+    raw = load_yaml(path, "train config", TrainConfigError)
+    if not isinstance(raw, dict) or ENV_ID not in raw or not isinstance(raw[ENV_ID], dict):
+        raise TrainConfigError(f"{path}: expected a mapping with a {ENV_ID!r} block (rl_zoo3 layout)")
+    hp = dict(raw[ENV_ID])
+    check_hyperparams(algo, hp, str(path))
+    return hp
+
+
+def _schedule(where: str, key: str, value: Any):
+    if isinstance(value, bool):
+        raise TrainConfigError(f"{where}: {key}: expected a number or lin_<number>, got {value!r}")
+    if isinstance(value, int | float):
+        if not np.isfinite(value) or value < 0:
+            raise TrainConfigError(f"{where}: {key}: expected a finite number >= 0, got {value!r}")
+        return float(value)
+    if isinstance(value, str) and value.startswith("lin_"):
+        try:
+            v = float(value[4:])
+        except ValueError:
+            v = float("nan")
+        if np.isfinite(v) and v >= 0:
+            return LinearSchedule(v)
+    raise TrainConfigError(f"{where}: {key}: expected a number or lin_<number> (rl_zoo3 schedule), got {value!r}")
+
+
+def _literal(node: ast.AST):
+    """A Python-literal subset: constants, lists, tuples, dicts, dict(k=v), nn.<Module>, -x."""
+    if isinstance(node, ast.Constant):
+        return node.value
+    if isinstance(node, ast.List | ast.Tuple):
+        items = [_literal(e) for e in node.elts]
+        return items if isinstance(node, ast.List) else tuple(items)
+    if isinstance(node, ast.Dict):
+        return {_literal(k): _literal(v) for k, v in zip(node.keys, node.values, strict=True)}
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+        return -_literal(node.operand)
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args:
+        return {kw.arg: _literal(kw.value) for kw in node.keywords}
+    if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+            and node.value.id in ("nn", "th.nn", "torch.nn")):
+        from torch import nn
+
+        if isinstance(getattr(nn, node.attr, None), type):
+            return getattr(nn, node.attr)
+    raise ValueError(ast.dump(node)[:60])
+
+
+def parse_kwargs_string(where: str, key: str, text: str) -> dict:
+    """rl_zoo3's string form of a kwargs mapping, e.g. "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"."""
     try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
-        raise TrainConfigError(f"{path}: cannot read train config: {exc}".splitlines()[0]) from None
-    if not isinstance(raw, dict) or ENV_ID not in raw:
-        raise TrainConfigError(f"{path}: expected a mapping with a {ENV_ID!r} block")
-    return dict(raw[ENV_ID])
+        value = _literal(ast.parse(text.strip(), mode="eval").body)
+    except (SyntaxError, ValueError, TypeError, RecursionError) as exc:
+        raise TrainConfigError(f"{where}: {key}: cannot read {text!r} as a mapping (literals, dict(...), "
+                               f"nn.<Module> only): {type(exc).__name__}") from None
+    if not isinstance(value, dict):
+        raise TrainConfigError(f"{where}: {key}: expected a mapping, got {text!r}")
+    return value
+
+
+def _normalize(where: str, value: Any) -> dict | None:
+    """VecNormalize keyword arguments, or None when not normalising."""
+    if value is None or value is False:
+        return None
+    if value is True:
+        return {}
+    if isinstance(value, str):
+        value = parse_kwargs_string(where, "normalize", value)
+    if not isinstance(value, dict):
+        raise TrainConfigError(f"{where}: normalize: expected true/false, a mapping or a dict(...) string")
+    allowed = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "epsilon")
+    bad = sorted(set(value) - set(allowed))
+    if bad:
+        raise TrainConfigError(f"{where}: normalize: unknown key(s) {bad}; expected some of {allowed}")
+    return dict(value)
+
+
+def normalize_kwargs(hp: dict[str, Any]) -> dict | None:
+    """The run's VecNormalize keyword arguments (None: no normalisation)."""
+    return _normalize("hyperparams", hp.get("normalize"))
+
+
+def check_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparams") -> None:
+    """Every key known to rl_zoo3 or to the SB3 constructor, and the zoo's special values readable."""
+    params = inspect.signature(algo_class(algo).__init__).parameters
+    for key in hp:
+        if key not in _META and key not in params:
+            raise TrainConfigError(f"{where}: {key}: not a hyperparameter of {algo.upper()} (nor an rl_zoo3 key)")
+    for key in ("n_envs", "n_timesteps"):
+        if key in hp and (isinstance(hp[key], bool) or not isinstance(hp[key], int) or hp[key] < 1):
+            raise TrainConfigError(f"{where}: {key}: expected a positive whole number, got {hp[key]!r}")
+    for key in _SCHEDULED:
+        if key in hp:
+            _schedule(where, key, hp[key])
+    for key in _STRING_KWARGS:
+        if isinstance(hp.get(key), str):
+            parse_kwargs_string(where, key, hp[key])
+        elif key in hp and not isinstance(hp[key], dict):
+            raise TrainConfigError(f"{where}: {key}: expected a mapping or a dict(...) string")
+    _normalize(where, hp.get("normalize"))
+    if hp.get("noise_type") not in (None, "normal"):
+        raise TrainConfigError(f"{where}: noise_type: only 'normal' is supported, got {hp['noise_type']!r}")
+
+
+def constructor_kwargs(hp: dict[str, Any], action_dim: int) -> dict[str, Any]:
+    """The SB3 constructor's keyword arguments from a (checked) zoo block."""
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    kwargs = {k: v for k, v in hp.items() if k not in _META}
+    for key in _SCHEDULED:
+        if key in kwargs:
+            kwargs[key] = _schedule("hyperparams", key, kwargs[key])
+    for key in _STRING_KWARGS:
+        if isinstance(kwargs.get(key), str):
+            kwargs[key] = parse_kwargs_string("hyperparams", key, kwargs[key])
+    if isinstance(kwargs.get("train_freq"), list):
+        kwargs["train_freq"] = tuple(kwargs["train_freq"])
+    if hp.get("noise_type") == "normal":
+        std = float(hp.get("noise_std", 0.1))
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(action_dim), std * np.ones(action_dim))
+    return kwargs
 
 
 def algo_class(algo: str):
@@ -41,22 +181,43 @@ def algo_class(algo: str):
     return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
 
 
-def make_model(algo: str, venv, hp: dict[str, Any], seed: int, tensorboard_log: str | None = None):
+def make_model(algo: str, venv, hp: dict[str, Any], seed: int, tensorboard_log: str | None = None,
+               verbose: int = 0):
     """A fresh SB3 model for `venv` with the YAML hyperparameters `hp`."""
-    from stable_baselines3.common.noise import NormalActionNoise
-
-    kwargs = {k: v for k, v in hp.items() if k not in _META}
-    if hp.get("noise_type") == "normal":
-        dim = venv.action_space.shape[0]
-        kwargs["action_noise"] = NormalActionNoise(np.zeros(dim), hp.get("noise_std", 0.1) * np.ones(dim))
-    elif hp.get("noise_type") is not None:
-        raise TrainConfigError(f"noise_type: only 'normal' is supported, got {hp['noise_type']!r}")
+    check_hyperparams(algo, hp)
+    kwargs = constructor_kwargs(hp, venv.action_space.shape[0])
     try:
-        return algo_class(algo)(hp.get("policy", "MlpPolicy"), venv, seed=seed, verbose=0,
+        return algo_class(algo)(hp.get("policy", "MlpPolicy"), venv, seed=seed, verbose=verbose,
                                 tensorboard_log=tensorboard_log, device="cpu", **kwargs)
-    except TypeError as exc:
-        raise TrainConfigError(f"{algo}: bad hyperparameter: {exc}") from None
+    except (TypeError, ValueError, AssertionError, KeyError) as exc:
+        raise TrainConfigError(f"{algo}: bad hyperparameter: {' '.join(str(exc).split())}") from None
 
 
-def load_model(algo: str, path: str | Path):
-    return algo_class(algo).load(str(path), device="cpu")
+def load_model(algo: str, path: str | Path, env=None):
+    """A saved model; a missing, empty, truncated or foreign file is a TrainConfigError, not a traceback."""
+    import zipfile
+
+    path = Path(path)
+    if not path.is_file():
+        raise TrainConfigError(f"{path}: no such model file")
+    if path.stat().st_size == 0 or not zipfile.is_zipfile(path):
+        raise TrainConfigError(f"{path}: not an SB3 model (empty, truncated or not a zip file)")
+    try:
+        return algo_class(algo).load(str(path), env=env, device="cpu")
+    except (zipfile.BadZipFile, EOFError, KeyError, ValueError, RuntimeError, OSError, TypeError,
+            AttributeError) as exc:
+        raise TrainConfigError(f"{path}: cannot load a {algo.upper()} model: {type(exc).__name__}: "
+                               f"{' '.join(str(exc).split())[:200]}") from None
+
+
+def load_vec_normalize(path: str | Path, venv):
+    """VecNormalize statistics saved by a run (`VecNormalize.load`), one line on a broken file."""
+    import pickle
+
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    try:
+        return VecNormalize.load(str(path), venv)
+    except (pickle.UnpicklingError, EOFError, AttributeError, ValueError, TypeError, KeyError, ImportError,
+            AssertionError) as exc:
+        raise TrainConfigError(f"{path}: cannot load the normalisation statistics: {type(exc).__name__}") from None

@@ -93,6 +93,9 @@ def run_main(prog: str, fn: Callable[[], int]) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # `... --json | head`: the reader left; not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     finally:
         signal.signal(signal.SIGTERM, old)
 
@@ -155,7 +158,7 @@ def _check_parent(p: Path, option: str) -> None:
 
 
 def check_out_folder(out: str | Path, option: str, *, marker: str, resume: bool = False,
-                     overwrite: bool = False) -> Path:
+                     overwrite: bool = False, resumable: bool = False) -> Path:
     """A run folder that may be written: new, empty, or a run of ours (`marker` inside) with
     --resume / --overwrite. A non-empty folder that is not such a run is never written into."""
     if str(out).strip() == "":
@@ -177,8 +180,8 @@ def check_out_folder(out: str | Path, option: str, *, marker: str, resume: bool 
         raise InputError(f"{option}: {p} is not empty and holds no run ({', '.join(contents[:5])}); "
                          "choose a new or empty folder")
     if not overwrite:
-        raise InputError(f"{option}: {p} holds another run; pass --resume to continue it or --overwrite "
-                         "to replace it")
+        how = "--resume to continue it or --overwrite" if resumable else "--overwrite"
+        raise InputError(f"{option}: {p} holds another run ({marker}); pass {how} to replace it")
     return p
 
 

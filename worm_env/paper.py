@@ -12,7 +12,6 @@ some regressive motion appears. Fig. 8 adds a viscous part of 0.05 N*s/m per bri
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from collections.abc import Sequence
@@ -62,10 +61,12 @@ def reproduce(out: Path | None = None) -> dict:
             base.metrics["speed_m_s"] / runs["rectangular"].metrics["speed_m_s"]
         ),
     }
-    if out is not None:
+    if out is not None:  # the figures, then paper.json (last, atomically: it marks a complete folder)
+        from worm_env.measured_run import atomic_write_text
+
         out.mkdir(parents=True, exist_ok=True)
         _figures(out, runs)
-        (out / "paper.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
+        atomic_write_text(out / "paper.json", json.dumps(summary, indent=2))
     return summary
 
 
@@ -117,14 +118,25 @@ def _figures(out: Path, runs: dict[str, Run]) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="worm-sim paper", description="Reproduce the seed paper's Figures 6-9 (PNG) and paper.json."
-    )
-    parser.add_argument(
-        "--out", type=Path, default=Path("out/paper"), help="output folder (default: out/paper)"
-    )
-    args = parser.parse_args(argv)
-    summary = reproduce(args.out)
+    from worm_env.cli_common import Parser, add_common_flags, cli_main
+
+    parser = Parser(prog="worm-sim paper",
+                    description="Reproduce the seed paper's Figures 6-9 (PNG) and paper.json.")
+    parser.add_argument("--out", type=Path, default=Path("out/paper"), help="output folder (default: out/paper)")
+    add_common_flags(parser, progress=False, overwrite=True)
+    return cli_main("worm-sim paper", parser, _run, argv)
+
+
+def _run(args) -> int:
+    from worm_env.cli_common import check_out_folder, clear_folder, print_json
+
+    out = check_out_folder(args.out, "--out", marker="paper.json", overwrite=args.overwrite)
+    if out.exists() and args.overwrite:
+        clear_folder(out)
+    summary = reproduce(out)
+    if args.json:
+        print_json(summary)
+        return 0
     c = summary["cases"]
     print(f"wrote {args.out}/fig6..fig9 and paper.json: round {c['round']['speed_m_s'] * 1e3:.2f} mm/s "
           f"(regress {c['round']['regress_per_cycle_m'] * 1e6:.3f} um/cycle), rectangular "

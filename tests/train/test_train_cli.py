@@ -19,14 +19,15 @@ def test_help_exits_zero():
     (["--algo", "a2c", "--out", "x"], "invalid choice"),
     (["--algo", "sac", "--out", "x", "--env-config", "/nonexistent.yaml"], "nonexistent"),
     (["--algo", "sac", "--out", "x", "--timesteps", "-5"], "--timesteps"),
+    (["--algo", "sac", "--out", "x", "--checkpoint-freq", "0"], "--checkpoint-freq: must be positive"),
+    (["--algo", "sac", "--out", "x", "--env-config", "/"], "is a folder"),
 ])
 def test_bad_input_exits_two_with_one_line(argv, needle, capsys, tmp_path):
     argv = [a if a != "x" else str(tmp_path / "r") for a in argv]
-    with pytest.raises(SystemExit) if "a2c" in argv else _nothing():
-        code = cli.main(argv)
-        assert code == 2
+    assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert needle in err[-1]
+    assert len(err) == 1 and needle in err[0]
+    assert not (tmp_path / "r").exists()  # nothing written
 
 
 def test_bad_env_option_in_yaml(tmp_path, capsys):
@@ -34,14 +35,6 @@ def test_bad_env_option_in_yaml(tmp_path, capsys):
     bad.write_text("n_knotz: 4\n")
     assert cli.main(["--algo", "sac", "--out", str(tmp_path / "r"), "--env-config", str(bad)]) == 2
     assert "n_knotz" in capsys.readouterr().err
-
-
-class _nothing:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
 
 def test_short_train_then_resume(tmp_path):
@@ -106,5 +99,93 @@ def test_machine_option_takes_a_calibrated_yaml(tmp_path, capsys):
     assert cli.main(["--algo", "td3", "--out", str(out), "--timesteps", "50", "--n-envs", "1", "--no-progress",
                      "--eval-freq", "0", "--machine", str(path)]) == 0
     assert yaml.safe_load((out / "config.yaml").read_text())["env"]["machine"] == str(path)
-    assert cli.main(["--algo", "td3", "--out", str(out), "--machine", str(tmp_path / "nope.yaml")]) == 2
+    assert cli.main(["--algo", "td3", "--out", str(tmp_path / "new"), "--machine", str(tmp_path / "nope.yaml")]) == 2
     assert "no such machine file" in capsys.readouterr().err
+
+
+def _short(out, algo="sac", *extra):
+    return ["--algo", algo, "--out", str(out), "--timesteps", "64", "--n-envs", "1", "--no-progress",
+            "--eval-freq", "0", *extra]
+
+
+@pytest.fixture(scope="module")
+def sac_run(tmp_path_factory):
+    """A short SAC run and its files as written (bytes), to check that refused commands touch nothing."""
+    out = tmp_path_factory.mktemp("sac") / "run"
+    hp = tmp_path_factory.mktemp("hp") / "sac.yaml"
+    hp.write_text("WormPipe-v0:\n  policy: MlpPolicy\n  learning_starts: 16\n  batch_size: 16\n"
+                  "  policy_kwargs: \"dict(net_arch=[32, 32])\"\n  learning_rate: lin_0.001\n  gamma: 0.0\n")
+    assert cli.main(_short(out, "sac", "--train-config", str(hp))) == 0
+    return out
+
+
+def _snapshot(out):
+    return {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+
+
+def test_train_refuses_an_existing_run_and_touches_nothing(sac_run, capsys):
+    before = _snapshot(sac_run)
+    assert cli.main(_short(sac_run, "ppo")) == 2  # issue 10 (2, 3): a new run into an existing one
+    assert "holds another run" in capsys.readouterr().err
+    assert cli.main(_short(sac_run, "ppo", "--resume")) == 2  # --resume with the wrong --algo
+    assert "is a sac run, not ppo" in capsys.readouterr().err
+    assert _snapshot(sac_run) == before
+    assert yaml.safe_load((sac_run / "config.yaml").read_text())["algo"] == "sac"
+
+
+def test_train_bad_hyperparameter_is_one_line_before_any_write(tmp_path, capsys):
+    hp = tmp_path / "hp.yaml"
+    hp.write_text("WormPipe-v0:\n  learning_rate: fast\n")
+    assert cli.main(_short(tmp_path / "r", "sac", "--train-config", str(hp))) == 2
+    assert "learning_rate" in capsys.readouterr().err and not (tmp_path / "r").exists()
+    hp.write_text("WormPipe-v0:\n  gamma: 0.5\n  gamma: 0.9\n")
+    assert cli.main(_short(tmp_path / "r", "sac", "--train-config", str(hp))) == 2
+    assert "duplicate key 'gamma'" in capsys.readouterr().err
+
+
+def test_resume_restores_replay_buffer_and_keeps_segments(sac_run, capsys):
+    from stable_baselines3 import SAC
+
+    (sac_run / "eval.json").write_text("{}")  # a result of the first model
+    assert (sac_run / "replay_buffer.pkl").exists()
+    first = SAC.load(sac_run / "model.zip")
+    first.load_replay_buffer(str(sac_run / "replay_buffer.pkl"))
+    n_before = first.replay_buffer.size()
+    assert n_before == 64
+    assert cli.main(_short(sac_run, "sac", "--resume", "-v")[:4] + ["--timesteps", "96", "--no-progress",
+                                                                     "--eval-freq", "0", "--resume", "-v"]) == 0
+    assert "replay buffer restored (64 transitions)" in capsys.readouterr().err
+    again = SAC.load(sac_run / "model.zip")
+    again.load_replay_buffer(str(sac_run / "replay_buffer.pkl"))
+    assert again.num_timesteps == 96 and again.replay_buffer.size() == 96
+    info = json.loads((sac_run / "train.json").read_text())
+    assert [s["timesteps"] for s in info["segments"]] == [64, 96]
+    assert all(s["train_seconds"] > 0 for s in info["segments"])
+    assert not (sac_run / "eval.json").exists() and (sac_run / "superseded_1" / "eval.json").exists()
+
+
+def test_overwrite_clears_the_old_run(tmp_path):
+    out = tmp_path / "r"
+    assert cli.main(_short(out, "td3")) == 0
+    (out / "eval.png").write_bytes(b"old")
+    assert cli.main(_short(out, "td3", "--overwrite")) == 0
+    assert not (out / "eval.png").exists() and (out / "model.zip").exists()
+
+
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04truncated", b"not a zip"])
+def test_resume_from_a_broken_model_is_one_line(tmp_path, capsys, content, sac_run):
+    out = tmp_path / "broken"
+    out.mkdir()
+    (out / "config.yaml").write_text((sac_run / "config.yaml").read_text())
+    (out / "model.zip").write_bytes(content)
+    assert cli.main(_short(out, "sac", "--resume")[:4] + ["--resume", "--timesteps", "200"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "model.zip" in err[0]
+
+
+def test_help_does_not_import_jax_or_torch():
+    code = ("import sys; from train import cli\n"
+            "try: cli.main(['--help'])\nexcept SystemExit: pass\n"
+            "print('jax' in sys.modules, 'torch' in sys.modules)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.stdout.split()[-2:] == ["False", "False"]  # jax: needs a lazy worm_env/__init__ (issue 8)
