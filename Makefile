@@ -16,11 +16,11 @@ $(STAMP): requirements.lock pyproject.toml
 # seed's figures, train SAC briefly and evaluate it against the sines and the trajectory optimum.
 demo: $(STAMP)
 	$(BIN)/worm-sim --machine round --waveform sine --freq 500 --cycles 20 --plot out/demo/sine_500hz.png \
-		--trace out/demo/sine_500hz.csv
-	$(BIN)/worm-sim paper --out out/demo/paper
-	$(BIN)/worm-train --algo sac --timesteps 8000 --seed 0 --out out/demo/sac --eval-freq 0
+		--trace out/demo/sine_500hz.csv --overwrite
+	$(BIN)/worm-sim paper --out out/demo/paper --overwrite
+	$(BIN)/worm-train --algo sac --timesteps 8000 --seed 0 --out out/demo/sac --eval-freq 0 --overwrite
 	$(BIN)/worm-eval --policy out/demo/sac --episodes 2 --seed 0 --trajopt-budget 3200 --no-robustness \
-		--json out/demo/sac/eval.json --plot out/demo/sac/eval.png --export-waveform out/demo/sac/waveform.csv
+		--results out/demo/sac/eval.json --plot out/demo/sac/eval.png --export-waveform out/demo/sac/waveform.csv --overwrite
 
 # The README's test command: lint plus every test not marked slow (measured from a fresh clone on 2 cores:
 # 3 min 40 s, of which 1.5 min is the install).

@@ -221,3 +221,19 @@ def load_vec_normalize(path: str | Path, venv):
     except (pickle.UnpicklingError, EOFError, AttributeError, ValueError, TypeError, KeyError, ImportError,
             AssertionError) as exc:
         raise TrainConfigError(f"{path}: cannot load the normalisation statistics: {type(exc).__name__}") from None
+
+
+def read_run_config(out: str | Path) -> dict:
+    """OUT/config.yaml of a worm-train run, checked (a broken one is one line, not a KeyError)."""
+    path = Path(out) / "config.yaml"
+    if not path.is_file():
+        raise TrainConfigError(f"{out}: not a worm-train run folder (no config.yaml)")
+    cfg = load_yaml(path, "worm-train config.yaml", TrainConfigError)
+    need = ("algo", "seed", "timesteps", "n_envs", "env", "hyperparams")
+    if not isinstance(cfg, dict) or any(k not in cfg for k in need):
+        raise TrainConfigError(f"{path}: not a worm-train run config; expected the keys {', '.join(need)}")
+    if cfg["algo"] not in ALGOS:
+        raise TrainConfigError(f"{path}: algo: {cfg['algo']!r} is not one of {ALGOS}")
+    if not isinstance(cfg["env"], dict) or not isinstance(cfg["hyperparams"], dict):
+        raise TrainConfigError(f"{path}: env and hyperparams must be mappings")
+    return cfg

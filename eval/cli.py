@@ -1,7 +1,11 @@
 """worm-eval: a trained policy against the sines, the shapes and the trajectory optimum.
 
-    worm-eval --policy runs/NAME --episodes 5 --seed 0 --json out/eval.json --plot out/eval.png \
+    worm-eval --policy runs/NAME --episodes 5 --seed 0 --results out/eval.json --plot out/eval.png \
         --export-waveform out/learned.csv
+
+Every output path is checked before the (minutes of) evaluation starts: an existing file is replaced
+only with --overwrite. `--json` prints the results object on stdout (as every command's --json does);
+`--results FILE` writes it. The 95 % intervals use Student's t (scipy.stats.t) for the episode count.
 
 Every drive is scored by `agents.baselines.evaluate_tables` (from rest, float64, first two cycles
 skipped): `reward_speed_m_s` = (advance - regress_weight * regress) per cycle * frequency.
@@ -11,14 +15,11 @@ command at the dominant frequency (voltage mode); its closed-loop episode speed 
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
-import numpy as np
-import yaml
-
+from worm_env.cli_common import Parser, add_common_flags, check_output_file, cli_main, positive, print_json
 from worm_env.errors import InputError
 
 ROBUSTNESS = {  # name -> machine value changes (relative factors, or absolute for terms)
@@ -38,19 +39,24 @@ class UsageError(InputError):
     """Bad input: one line, exit 2."""
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="worm-eval", description=__doc__.split("\n")[0])
+def build_parser() -> Parser:
+    ap = Parser(prog="worm-eval", description=__doc__.split("\n")[0])
     ap.add_argument("--policy", required=True, help="run folder written by worm-train")
-    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--episodes", type=positive(int), default=5)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", default=None, help="write the results JSON here")
+    ap.add_argument("--results", default=None, help="write the results JSON to this file")
     ap.add_argument("--plot", default=None, help="write paths and voltage, learned vs sine (PNG)")
     ap.add_argument("--export-waveform", default=None, help="write one period of the learned drive (t,voltage)")
-    ap.add_argument("--trajopt-budget", type=int, default=51200,
+    ap.add_argument("--trajopt-budget", type=positive(int, allow_zero=True), default=51200,
                     help="max CMA-ES evaluations for the reference optimum (0: skip it)")
     ap.add_argument("--no-robustness", action="store_true", help="skip the perturbed-machine table")
     ap.add_argument("--model", default="model.zip", help="model file inside the run folder")
-    return ap.parse_args(argv)
+    add_common_flags(ap, progress=False, overwrite=True)
+    return ap
+
+
+def parse_args(argv=None):
+    return build_parser().parse_args(argv)
 
 
 def perturbed(machine, change: dict):
@@ -68,6 +74,8 @@ def perturbed(machine, change: dict):
 
 def policy_episodes(model, run_cfg: dict, episodes: int, seed: int, vecnorm):
     """Closed-loop episodes: per episode (waveform table, frequency, closed-loop metrics, last action)."""
+    import numpy as np
+
     from worm_env.env import WormPipeEnv, action_to_drive
 
     env_opts = dict(run_cfg["env"])
@@ -107,6 +115,8 @@ def reference_optimum(machine, env: dict, last_action, w: float, seed: int, budg
     CMA-ES finds local optima on this multimodal landscape; restarting it at the policy's knots makes
     the reference at least as good as the policy (a policy "above the optimum" would mean a poor one).
     """
+    import numpy as np
+
     from agents.trajopt import optimise_knots
 
     freq = None if env["freq_action"] else env["frequency_hz"]
@@ -123,8 +133,10 @@ def reference_optimum(machine, env: dict, last_action, w: float, seed: int, budg
     return {"trajopt_optimum": best, "trajopt_from_flat": res["flat"]}
 
 
-def voltage_period(cmd_u: np.ndarray, dt: float, env):
+def voltage_period(cmd_u, dt: float, env):
     """One period (256 samples) of a closed-loop voltage command at its dominant frequency."""
+    import numpy as np
+
     v_min, v_max = float(env.params.v_min), float(env.params.v_max)
     volt = v_min + (v_max - v_min) * 0.5 * (np.clip(cmd_u, -1, 1) + 1.0)
     half = volt[len(volt) // 2:]
@@ -138,13 +150,20 @@ def voltage_period(cmd_u: np.ndarray, dt: float, env):
 
 
 def ci95(values) -> dict:
+    """Mean and 95 % interval of the mean with Student's t for n - 1 degrees of freedom (n >= 2;
+    one episode gives a zero-width interval, flagged by n = 1)."""
+    import numpy as np
+    from scipy import stats
+
     v = np.asarray(values, float)
-    half = 1.96 * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
-    return {"mean": float(v.mean()), "ci95": [float(v.mean() - half), float(v.mean() + half)]}
+    half = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+    return {"mean": float(v.mean()), "ci95": [float(v.mean() - half), float(v.mean() + half)], "n": len(v)}
 
 
 def summarise(results: list[dict]) -> dict:
     """Mean metrics plus mean and 95 % interval per episode-level quantity."""
+    import numpy as np
+
     keys = ("reward_speed_m_s", "speed_m_s", "regress_per_cycle_m", "advance_per_cycle_m", "frequency_hz")
     out = {k: float(np.mean([r[k] for r in results])) for k in keys}
     out["interval95"] = {k: ci95([r[k] for r in results])["ci95"] for k in keys[:3]}
@@ -153,46 +172,43 @@ def summarise(results: list[dict]) -> dict:
 
 
 def main(argv=None) -> int:
-    args = parse_args(argv)
-    try:
-        return run(args)
-    except UsageError as exc:
-        print(f"worm-eval: error: {exc}", file=sys.stderr)
-        return 2
+    return cli_main("worm-eval", build_parser(), run, argv)
 
 
 def load_run(run_dir: Path, model_name: str):
-    cfg_path = run_dir / "config.yaml"
-    if not cfg_path.exists():
-        raise UsageError(f"{run_dir}: not a worm-train run folder (no config.yaml)")
-    run_cfg = yaml.safe_load(cfg_path.read_text(encoding="utf-8"))
-    model_path = run_dir / model_name
-    if not model_path.exists():
-        raise UsageError(f"{model_path}: no such model file")
-    from agents.sb3 import load_model
+    """The run's config, its model and its VecNormalize statistics (`VecNormalize.load`), checked."""
+    from agents.sb3 import load_model, load_vec_normalize, read_run_config
 
-    model = load_model(run_cfg["algo"], model_path)
+    if not Path(run_dir).is_dir():
+        raise UsageError(f"--policy: {run_dir} is not a folder; expected a worm-train run folder")
+    run_cfg = read_run_config(run_dir)
+    model = load_model(run_cfg["algo"], Path(run_dir) / model_name)
     vecnorm = None
-    stats = run_dir / "vecnormalize.pkl"
+    stats = Path(run_dir) / "vecnormalize.pkl"
     if stats.exists():
-        import pickle
+        from worm_env.vec_env import JaxVecEnv
 
-        with stats.open("rb") as fh:
-            vecnorm = pickle.load(fh)
+        env = dict(run_cfg["env"])
+        env["freq_bounds"] = tuple(env["freq_bounds"])
+        vecnorm = load_vec_normalize(stats, JaxVecEnv(1, **env))
         vecnorm.training = False
+        vecnorm.norm_reward = False
     return run_cfg, model, vecnorm
 
 
-def run(args: argparse.Namespace) -> int:
-    import torch
+def _check_outputs(args) -> None:
+    for option, path in (("--results", args.results), ("--plot", args.plot),
+                         ("--export-waveform", args.export_waveform)):
+        check_output_file(path, option, args.overwrite)
+    paths = [Path(p).resolve() for p in (args.results, args.plot, args.export_waveform) if p]
+    if len(set(paths)) != len(paths):
+        raise UsageError("--results, --plot and --export-waveform must name different files")
 
-    torch.set_num_threads(1)
-    if args.episodes < 1:
-        raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
-    run_cfg, model, vecnorm = load_run(Path(args.policy), args.model)
 
-    from agents.baselines import all_baselines, evaluate_table, evaluate_tables
-    from worm_env.waveforms import save_waveform_csv
+def _policy_result(args, run_cfg, model, vecnorm):
+    import numpy as np
+
+    from agents.baselines import evaluate_table, evaluate_tables
 
     w = float(run_cfg["env"].get("regress_weight", 1.0))
     eps, machine = policy_episodes(model, run_cfg, args.episodes, args.seed, vecnorm)
@@ -202,6 +218,21 @@ def run(args: argparse.Namespace) -> int:
         evaluate_table(machine, t, f, regress_weight=w) for t, f in zip(tables, freqs, strict=True)]
     policy = summarise(pol)
     policy["closed_loop"] = {k: ci95([e[2][k] for e in eps]) for k in ("speed_m_s", "reward_speed_m_s")}
+    return policy, eps, machine, tables, w
+
+
+def run(args) -> int:
+    _check_outputs(args)
+    import torch
+
+    torch.set_num_threads(1)
+    run_cfg, model, vecnorm = load_run(Path(args.policy), args.model)
+
+    from agents.baselines import all_baselines
+    from worm_env.measured_run import atomic_write_text
+    from worm_env.waveforms import save_waveform_csv
+
+    policy, eps, machine, tables, w = _policy_result(args, run_cfg, model, vecnorm)
     freq = policy["frequency_hz"]
     baselines = all_baselines(machine, freq, regress_weight=w)
     env = run_cfg["env"]
@@ -217,12 +248,13 @@ def run(args: argparse.Namespace) -> int:
               "ratios": ratios, "waveform": {"frequency_hz": freq, "table_v": [float(v) for v in tables[0]]}}
     if not args.no_robustness:
         result["robustness"] = robustness(machine, tables[0], freq, baselines, w)
-    print_table(result)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=2), encoding="utf-8")
+        print_json(result)
+    else:
+        print_table(result)
+    if args.results:
+        atomic_write_text(args.results, json.dumps(result, indent=2))
     if args.export_waveform:
-        Path(args.export_waveform).parent.mkdir(parents=True, exist_ok=True)
         save_waveform_csv(args.export_waveform, tables[0], 1.0 / freq)
     if args.plot:
         plot(args.plot, machine, tables[0], freq, baselines["sine_best_tuned"]["frequency_hz"])
@@ -234,6 +266,8 @@ def robustness(machine, table, freq: float, baselines: dict, w: float) -> dict:
 
     Drives are fixed as found on the nominal machine (frequencies included): how much gain survives.
     """
+    import numpy as np
+
     from agents.baselines import evaluate_table
     from worm_env.waveforms import shape_table
 
@@ -310,8 +344,9 @@ def plot(path: str, machine, table, freq: float, f_sine: float) -> None:
     ax1.legend(fontsize=8)
     ax1.set_title("two periods of drive, after the slew limit (cf. seed Fig. 9)")
     fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
+    from worm_env.cli_common import save_figure
+
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
 
 

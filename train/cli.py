@@ -97,21 +97,8 @@ def _fresh_plan(args) -> dict:
             "env_opts": env_opts}
 
 
-def read_run_config(out: Path) -> dict:
-    """OUT/config.yaml of an existing run, checked (a broken one is one line, not a KeyError)."""
-    from worm_env.files import load_yaml
-
-    cfg = load_yaml(out / "config.yaml", "worm-train config.yaml", UsageError)
-    need = ("algo", "seed", "timesteps", "n_envs", "env", "hyperparams")
-    if not isinstance(cfg, dict) or any(k not in cfg for k in need):
-        raise UsageError(f"{out / 'config.yaml'}: not a worm-train run config; expected the keys {', '.join(need)}")
-    if not isinstance(cfg["env"], dict) or not isinstance(cfg["hyperparams"], dict):
-        raise UsageError(f"{out / 'config.yaml'}: env and hyperparams must be mappings")
-    return cfg
-
-
 def _resume_plan(args, out: Path) -> dict:
-    from agents.sb3 import check_hyperparams
+    from agents.sb3 import check_hyperparams, read_run_config
 
     cfg = read_run_config(out)
     if cfg["algo"] != args.algo:

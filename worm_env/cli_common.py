@@ -194,3 +194,18 @@ def clear_folder(p: Path) -> None:
             shutil.rmtree(q)
         else:
             q.unlink()
+
+
+def save_figure(fig, path: str | Path, dpi: int = 110) -> None:
+    """Save a figure atomically (a temporary file beside `path`, then a rename)."""
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)

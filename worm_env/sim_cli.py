@@ -16,7 +16,15 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from worm_env.cli_common import Parser, add_common_flags, check_output_file, cli_main, positive, print_json
+from worm_env.cli_common import (
+    Parser,
+    add_common_flags,
+    check_output_file,
+    cli_main,
+    positive,
+    print_json,
+    save_figure,
+)
 from worm_env.errors import InputError
 
 SHAPES = ("sine", "sawtooth", "trapezoid", "square")  # = worm_env.waveforms.SHAPES (tested), without JAX
@@ -168,23 +176,8 @@ def plot_run(path: Path, run, title: str) -> None:
     ax[2].legend(loc="upper left")
     fig.suptitle(title)
     fig.tight_layout()
-    _save_png(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
-
-
-def _save_png(fig, path: Path) -> None:
-    """Save a figure atomically (a temporary file beside `path`, then a rename)."""
-    import os
-    import tempfile
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
 
 
 def run_sim(args) -> int:

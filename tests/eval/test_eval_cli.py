@@ -26,6 +26,8 @@ def test_help_exits_zero():
 
 def test_missing_run_is_exit_two(tmp_path, capsys):
     assert eval_cli.main(["--policy", str(tmp_path / "nope")]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    assert eval_cli.main(["--policy", str(tmp_path)]) == 2
     assert "config.yaml" in capsys.readouterr().err
 
 
@@ -36,7 +38,7 @@ def test_bad_episodes_is_exit_two(run_dir, capsys):
 
 def test_eval_end_to_end(run_dir, tmp_path):
     js, png, csv = tmp_path / "e.json", tmp_path / "e.png", tmp_path / "w.csv"
-    code = eval_cli.main(["--policy", str(run_dir), "--episodes", "2", "--seed", "3", "--json", str(js),
+    code = eval_cli.main(["--policy", str(run_dir), "--episodes", "2", "--seed", "3", "--results", str(js),
                           "--plot", str(png), "--export-waveform", str(csv), "--trajopt-budget", "64"])
     assert code == 0
     res = json.loads(js.read_text())
@@ -49,3 +51,49 @@ def test_eval_end_to_end(run_dir, tmp_path):
     assert len(volt) >= 256 and period == pytest.approx(1 / 500.0, rel=1e-6)
     assert volt.min() >= 0.0 and volt.max() <= 150.0
     assert png.stat().st_size > 10_000
+    # the same outputs again: refused before any evaluation, then replaced with --overwrite
+    again = ["--policy", str(run_dir), "--episodes", "1", "--results", str(js), "--trajopt-budget", "0",
+             "--no-robustness"]
+    assert eval_cli.main(again) == 2
+    assert eval_cli.main([*again, "--overwrite"]) == 0
+    assert json.loads(js.read_text())["episodes"] == 1
+
+
+def test_json_flag_prints_one_object(run_dir, capsys):
+    assert eval_cli.main(["--policy", str(run_dir), "--episodes", "1", "--trajopt-budget", "0",
+                          "--no-robustness", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)  # nothing else on stdout
+    assert res["episodes"] == 1 and res["policy"]["closed_loop"]["speed_m_s"]["n"] == 1
+
+
+def test_output_that_is_a_folder_is_refused_before_evaluating(run_dir, tmp_path, capsys):
+    import time
+
+    t0 = time.perf_counter()
+    assert eval_cli.main(["--policy", str(run_dir), "--results", str(tmp_path)]) == 2  # issue 10: --json DIR
+    assert "is a folder" in capsys.readouterr().err
+    assert time.perf_counter() - t0 < 20  # refused up front, not after minutes of evaluation
+
+
+@pytest.mark.parametrize("config", ["", "algo: sac\n", "{{{", "a: 1\na: 2\n"])
+def test_bad_config_yaml_is_one_line(tmp_path, capsys, config):
+    (tmp_path / "config.yaml").write_text(config)
+    (tmp_path / "model.zip").write_bytes(b"")
+    assert eval_cli.main(["--policy", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "config.yaml" in err[0]
+
+
+def test_broken_model_is_one_line(run_dir, tmp_path, capsys):
+    (tmp_path / "config.yaml").write_text((run_dir / "config.yaml").read_text())
+    (tmp_path / "model.zip").write_bytes((run_dir / "model.zip").read_bytes()[:500])
+    assert eval_cli.main(["--policy", str(tmp_path)]) == 2
+    assert "model.zip" in capsys.readouterr().err
+
+
+def test_t_quantile_interval():
+    from scipy import stats
+
+    r = eval_cli.ci95([1.0, 2.0, 3.0])
+    half = stats.t.ppf(0.975, 2) * 1.0 / 3 ** 0.5  # 4.30 for 2 dof, not the normal 1.96
+    assert r["ci95"] == pytest.approx([2.0 - half, 2.0 + half])
