@@ -89,6 +89,11 @@ class Dataset:
     def known(self) -> tuple[str, ...]:
         return self.runs[0].known
 
+    @property
+    def filled_voltage(self) -> int:
+        """Empty voltage cells filled by interpolation, over every run (the report should say so)."""
+        return sum(r.filled_voltage for r in self.runs)
+
     def run(self, name: str) -> Run:
         return next(r for r in self.runs if r.name == name)
 
@@ -124,6 +129,7 @@ def _read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray], dict[str, l
     header = [c.strip().lstrip("\ufeff") for c in rows[0]]
     seen: set[str] = set()
     for c in header:
+        _check_name_case(path, c)
         if not c:
             raise DatasetError(f"{path}: row 1 (header): empty column name")
         if c in seen:
@@ -153,6 +159,16 @@ def _read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray], dict[str, l
             except ValueError:
                 text_cols[name] = cells
     return header, cols, text_cols
+
+
+def _check_name_case(path: Path, name: str) -> None:
+    """`X1` is not `x1`: a column that differs from a known one only in case or spaces is refused
+    (kept as an extra column it would leave that block silently unfitted)."""
+    known = (*REQUIRED_COLUMNS, *POSITION_COLUMNS)
+    folded = name.replace(" ", "").lower()
+    if name not in known and folded in known:
+        raise DatasetError(f"{path}: row 1 (header): column {name!r} is not {folded!r}; column names are "
+                           "exact (case-sensitive); rename it")
 
 
 def _check_time(path: Path, t: np.ndarray) -> None:
@@ -197,7 +213,13 @@ def _fill_voltage(path: Path, v: np.ndarray) -> tuple[np.ndarray, int]:
     return out, int(gaps.sum())
 
 
-def _check_positions(path: Path, x: np.ndarray, has: tuple[bool, bool]) -> None:
+STROKE_FACTOR = 50.0  # motion this many times the machine's stroke (or stroke rate) is not in metres
+
+
+def _check_positions(path: Path, x: np.ndarray, has: tuple[bool, bool], cfg: MachineConfig | None = None,
+                     noise: float | None = None, dt: float | None = None) -> None:
+    """Every measured column has samples, spans less than MAX_POSITION_SPAN_M, keeps its digits under its
+    offset, and (with a machine) moves in steps and elongations of the order of its free stroke."""
     for b, name in enumerate(POSITION_COLUMNS):
         if not has[b]:
             continue
@@ -210,6 +232,50 @@ def _check_positions(path: Path, x: np.ndarray, has: tuple[bool, bool]) -> None:
             raise DatasetError(
                 f"{path}: column {name}: positions span {span:.6g} m within one run; expected metres "
                 f"(a span above {MAX_POSITION_SPAN_M} m suggests mm or um; wrong units?)"
+            )
+        _check_offset(path, name, col[ok], noise)
+    if cfg is not None and dt is not None:
+        _check_stroke(path, x, has, cfg, dt)
+
+
+def _check_offset(path: Path, name: str, col: np.ndarray, noise: float | None) -> None:
+    """A constant offset is allowed, but not one so large that float64 has lost the motion's digits."""
+    offset = float(col[0])
+    resolution = float(np.spacing(abs(offset)))
+    limit = 0.1 * (noise if noise else 1e-8)
+    if resolution > limit:
+        raise DatasetError(
+            f"{path}: column {name}: offset {offset:.6g} m leaves a resolution of {resolution:.2g} m, coarser "
+            f"than {limit:.2g} m (a tenth of the sensor noise); remove the offset before writing the file"
+        )
+
+
+def _check_stroke(path: Path, x: np.ndarray, has: tuple[bool, bool], cfg: MachineConfig, dt: float) -> None:
+    """Units against the machine: the free stroke g * (v_max - v_min) sets the scale of the elongation,
+    and the stroke rate g * (slew limit) the scale of the blocks' speed (mm written as m is 1000x)."""
+    flat = cfg.flat
+    gain = abs(flat["actuator.gain"])
+    stroke = gain * (flat["actuator.v_max"] - flat["actuator.v_min"])
+    slew = flat.get("actuator.max_slew_rate")
+    if slew is None and "actuator.capacitance" in flat:
+        slew = flat["actuator.max_current"] / flat["actuator.capacitance"]
+    checks = []
+    if all(has):
+        d = x[:, 0] - x[:, 1]
+        d = d[np.isfinite(d)]
+        if d.size > 1:
+            checks.append(("x1 - x2 (the elongation) spans", float(np.ptp(d)), stroke, "free stroke", "m"))
+    for b, name in enumerate(POSITION_COLUMNS):
+        speed = np.abs(np.diff(x[:, b])) / dt
+        speed = speed[np.isfinite(speed)]
+        if has[b] and speed.size and slew:
+            checks.append((f"column {name} moves at (99th percentile)", float(np.percentile(speed, 99)),
+                           gain * slew, "stroke rate (gain x slew limit)", "m/s"))
+    for what, value, scale, name, unit in checks:
+        if value > STROKE_FACTOR * scale:
+            raise DatasetError(
+                f"{path}: {what} {value:.3g} {unit}, {value / scale:.0f}x the machine's {name} {scale:.3g} {unit}; "
+                "expected metres (mm or um written as m?)"
             )
 
 
@@ -292,7 +358,7 @@ def load_run(csv_path: str | Path) -> Run:
     for b, c in enumerate(POSITION_COLUMNS):
         if has[b]:
             x[:, b] = cols[c]
-    _check_positions(csv_path, x, has)
+    _check_positions(csv_path, x, has, cfg, noise, float(np.median(np.diff(t))))
     extra: dict = {c: cols[c] for c in header if c not in (*REQUIRED_COLUMNS, *POSITION_COLUMNS) and c in cols}
     extra.update({c: np.array(v, dtype=object) for c, v in text_cols.items()})
     return Run(
