@@ -15,3 +15,17 @@ def round_cfg():
     from worm_env.config import load_machine
 
     return load_machine("round")
+
+
+try:  # property tests (hypothesis): modest example counts so `make test` stays fast; no deadline (JAX compiles)
+    from hypothesis import HealthCheck, settings
+
+    settings.register_profile("project", max_examples=25, deadline=None,
+                              suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+    settings.register_profile("thorough", max_examples=500, deadline=None,
+                              suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+    import os
+
+    settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "project"))  # thorough: a longer search
+except ImportError:  # pragma: no cover
+    pass

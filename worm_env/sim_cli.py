@@ -30,7 +30,7 @@ from worm_env.errors import InputError
 SHAPES = ("sine", "sawtooth", "trapezoid", "square")  # = worm_env.waveforms.SHAPES (tested), without JAX
 DEFAULT_MAX_DT = 5e-7  # = worm_env.simulate.DEFAULT_MAX_DT (tested)
 DEFAULT_SAMPLES_PER_CYCLE = 200
-MAX_SUBSTEPS = 1_000_000_000  # ~1.5 min at 1.1e7 sub-steps/s (float64, one trajectory)
+MAX_SUBSTEPS = 200_000_000  # ~20 s at 1.1e7 sub-steps/s (float64, one trajectory, idle machine)
 MAX_SAMPLES = 10_000_000  # the trace holds ~100 bytes per sample: 1 GB
 TRACE_FLOOR_M = 1e-12  # noise_std_m of an exact (noise-free) trace: below any real sensor, inside the reader's range
 USAGE = """worm-sim [-h] [--machine M] [--waveform W] [--freq HZ] [--cycles N] [options]
@@ -73,7 +73,7 @@ def build_parser() -> Parser:
     p.add_argument("--plot", type=Path, help="write a PNG of paths, velocities and voltage")
     p.add_argument("--max-substeps", type=positive(float), default=MAX_SUBSTEPS,
                    help=f"refuse a run above this many integrator sub-steps (default {MAX_SUBSTEPS:.0e}, "
-                   "about 1.5 min); raise it to run longer")
+                   "about 20 s); raise it to run longer")
     add_common_flags(p, overwrite=True)
     return p
 

@@ -48,6 +48,7 @@ def _params(machine: MachineConfig | MachineParams, dtype) -> MachineParams:
 
 
 CHUNK_SUBSTEPS = 2_000_000  # sub-steps per jitted call in a long run (~0.1-0.2 s: Ctrl-C is seen between calls)
+MAX_SUBSTEPS_PER_SAMPLE = 100_000  # above this a slow drive is integrated on finer samples, then decimated
 
 
 def _rollout_chunked(p, s0, cmd, dt_sample, n_sub, integrator, eps, progress: bool):
@@ -113,11 +114,11 @@ def simulate_samples(
 
 def run_cost(freq: float, cycles: int, samples_per_cycle: int, max_dt: float = DEFAULT_MAX_DT) -> dict:
     """What a periodic run costs before it starts: samples, sub-steps per sample, sub-steps in all."""
-    dt_sample = 1.0 / (freq * samples_per_cycle)
-    n_sub = substeps_for(dt_sample, max_dt)
-    samples = samples_per_cycle * cycles
-    return {"samples": samples, "substeps_per_sample": n_sub, "substeps": samples * n_sub,
-            "simulated_s": cycles / freq}
+    k = oversampling(freq, samples_per_cycle, max_dt)
+    n_sub = substeps_for(1.0 / (freq * samples_per_cycle * k), max_dt)
+    samples = samples_per_cycle * cycles * k
+    return {"samples": samples, "substeps_per_sample": n_sub * k, "substeps": samples * n_sub,
+            "simulated_s": cycles / freq, "oversampling": k}
 
 
 def simulate_waveform(
@@ -133,13 +134,35 @@ def simulate_waveform(
     dtype=jnp.float64,
     progress: bool = False,
 ) -> Run:
-    """Drive `cycles` periods of a waveform table at `freq`; metrics after the first two cycles."""
-    dt_sample = 1.0 / (freq * samples_per_cycle)
-    n = samples_per_cycle * cycles
+    """Drive `cycles` periods of a waveform table at `freq`; metrics after the first two cycles.
+
+    A slow drive (more than MAX_SUBSTEPS_PER_SAMPLE sub-steps per output sample) is integrated on
+    `k` times finer samples of the same table and decimated, so no single jitted sample runs for
+    seconds (Ctrl-C is seen between chunks) and the command follows the table more closely."""
+    k = oversampling(freq, samples_per_cycle, max_dt)
+    dt_sample = 1.0 / (freq * samples_per_cycle * k)
+    n = samples_per_cycle * cycles * k
     cmd = np.asarray(sample_table(jnp.asarray(np.asarray(table, float)), freq, dt_sample, n))
     run = simulate_samples(
         machine, cmd, dt_sample, max_dt=max_dt, integrator=integrator, eps=eps, dtype=dtype, progress=progress
     )
+    if k > 1:
+        run = _decimate(run, k)
     if cycles > 2:
         run.metrics = cycle_metrics(run.x[1:], run.back[1:], samples_per_cycle, freq)
     return run
+
+
+def oversampling(freq: float, samples_per_cycle: int, max_dt: float = DEFAULT_MAX_DT) -> int:
+    """Internal samples per output sample (1 unless a sample would need more than MAX_SUBSTEPS_PER_SAMPLE)."""
+    n_sub = substeps_for(1.0 / (freq * samples_per_cycle), max_dt)
+    return max(1, math.ceil(n_sub / MAX_SUBSTEPS_PER_SAMPLE))
+
+
+def _decimate(run: Run, k: int) -> Run:
+    """Every k-th sample (states at sample ends); the friction is the mean over the k fine samples."""
+    fr = run.friction[1:]
+    friction = np.concatenate([run.friction[:1], fr.reshape(-1, k, *fr.shape[1:]).mean(axis=1)])
+    pick = lambda a: a[::k]  # noqa: E731
+    return Run(t=pick(run.t), command=pick(run.command), volt=pick(run.volt), x=pick(run.x), v=pick(run.v),
+               force=pick(run.force), friction=friction, back=pick(run.back), metrics={})

@@ -62,7 +62,7 @@ def test_trace_is_a_measured_run(capsys, tmp_path):
         (["--freq", "-5"], "--freq: must be positive"),
         (["--cycles", "2"], "--cycles must be at least 3"),
         (["--waveform", "triangle"], "neither a shape"),
-        (["--waveform", "missing.csv"], "cannot read"),
+        (["--waveform", "missing.csv"], "no such file"),
         (["--waveform", "sawtooth", "--duty", "1.5"], "duty must lie in"),
     ],
 )
@@ -76,3 +76,131 @@ def test_help_and_console_script():
     for argv in (["--help"], ["paper", "--help"]):
         res = subprocess.run([sys.executable, "-m", "worm_env.sim_cli", *argv], capture_output=True, text=True)
         assert res.returncode == 0 and "usage: worm-sim" in res.stdout
+
+
+def _one_line_error(capsys, argv, needle):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and needle in err, err
+    return err
+
+
+def test_long_runs_are_refused_before_they_start(capsys, tmp_path):
+    # issue 10 (1): an 11-minute hang and an XLA abort, now refused up front with the cost
+    _one_line_error(capsys, ["--freq", "0.01", "--cycles", "3", "--samples-per-cycle", "16", "--json"],
+                    "--max-substeps")
+    _one_line_error(capsys, ["--cycles", "2e8"], "memory limit")
+    slow = tmp_path / "slow.csv"
+    save_waveform_csv(slow, shape_table("sine", 0.0, 150.0), period=1000.0)
+    err = _one_line_error(capsys, ["--waveform", str(slow)], "--max-substeps")
+    assert "1000 s" not in err or "simulated" in err
+
+
+@pytest.mark.parametrize("kind", ["empty", "folder", "binary", "latin1", "dupkey"])
+def test_bad_machine_files_are_one_line(capsys, tmp_path, kind):
+    from worm_env.config import MACHINE_DIR
+
+    path = tmp_path / "m.yaml"
+    if kind == "empty":
+        arg = ""
+    elif kind == "folder":
+        path.mkdir()
+        arg = str(path)
+    else:
+        text = (MACHINE_DIR / "round.yaml").read_text()
+        data = {"binary": b"\x00\x01" + text.encode(), "latin1": ("# caf\u00e9\n" + text).encode("latin-1"),
+                "dupkey": (text + "\nm1: 0.006\n").encode()}[kind]
+        path.write_bytes(data)
+        arg = str(path)
+    needle = {"empty": "empty name", "folder": "is a folder", "binary": "binary file", "latin1": "not UTF-8",
+              "dupkey": "duplicate key 'm1'"}[kind]
+    _one_line_error(capsys, ["--machine", arg], needle)
+
+
+@pytest.mark.parametrize("kind", ["folder", "binary", "latin1", "header"])
+def test_bad_waveform_files_are_one_line(capsys, tmp_path, kind):
+    path = tmp_path / "w.csv"
+    save_waveform_csv(path, shape_table("sine", 0.0, 150.0), period=1.0 / 400.0)
+    text = path.read_text()
+    if kind == "folder":
+        path.unlink()
+        path.mkdir()
+    else:
+        path.write_bytes({"binary": b"\x00" + text.encode(), "latin1": ("t,voltage\n0,\u00e9\n").encode("latin-1"),
+                          "header": text.replace("t,voltage", "T,Voltage").encode()}[kind])
+    needle = {"folder": "is a folder", "binary": "binary", "latin1": "not UTF-8", "header": "case-sensitive"}[kind]
+    _one_line_error(capsys, ["--waveform", str(path)], needle)
+
+
+def test_eps_without_the_regularised_integrator_is_refused(capsys):
+    _one_line_error(capsys, ["--eps", "1e-4", "1e-4"], "--integrator regularised only")
+    assert main(["--integrator", "regularised", "--eps", "1e-4", "1e-4", "--cycles", "3", "--freq", "500",
+                 "--json"]) == 0
+
+
+def test_outputs_are_not_overwritten_without_the_flag(capsys, tmp_path):
+    argv = ["--freq", "500", "--cycles", "3", "--trace", str(tmp_path / "run"), "--json"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    before = (tmp_path / "run.csv").read_bytes()
+    _one_line_error(capsys, [*argv[:-1], "--freq", "400"], "--overwrite")
+    assert (tmp_path / "run.csv").read_bytes() == before
+    assert main([*argv, "--overwrite", "--freq", "400"]) == 0
+    (tmp_path / "file").write_text("x")
+    _one_line_error(capsys, ["--plot", str(tmp_path / "file" / "p.png")], "is a file")
+
+
+def test_ctrl_c_stops_a_long_run_within_seconds(tmp_path):
+    import signal
+    import time
+
+    cmd = [sys.executable, "-m", "worm_env.sim_cli", "--freq", "0.01", "--cycles", "3", "--max-substeps", "1e12",
+           "--no-progress", "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(8)  # imports and the first chunk's compile; the run itself needs about a minute
+    assert proc.poll() is None
+    sent = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    rc = proc.wait(timeout=30)
+    waited = time.perf_counter() - sent
+    assert rc == 130 and "interrupted" in proc.stderr.read()
+    assert waited < 5, waited  # between chunks (~0.2 s each), not after the whole run
+
+
+def test_help_names_paper_and_does_not_import_jax():
+    res = subprocess.run([sys.executable, "-m", "worm_env.sim_cli", "--help"], capture_output=True, text=True)
+    assert "worm-sim paper" in res.stdout.split("options:")[0]  # the usage line names the subcommand
+    code = ("import sys; from worm_env.sim_cli import main\nmain(['--help'])\n"
+            "print('jax' in sys.modules)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.stdout.split()[-1] == "False"  # needs a worm_env/__init__ that does not import JAX (issue 8)
+
+
+def test_shared_constants_match_the_modules_they_mirror():
+    from worm_env import sim_cli, simulate, waveforms
+
+    assert sim_cli.SHAPES == waveforms.SHAPES
+    assert sim_cli.DEFAULT_MAX_DT == simulate.DEFAULT_MAX_DT
+    assert sim_cli.DEFAULT_SAMPLES_PER_CYCLE == simulate.DEFAULT_SAMPLES_PER_CYCLE
+
+
+def test_paper_refuses_an_existing_folder(capsys, tmp_path):
+    (tmp_path / "paper.json").write_text("{}")
+    assert main(["paper", "--out", str(tmp_path)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    (tmp_path / "other").mkdir()
+    assert main(["paper", "--out", str(tmp_path / "other" / "..")]) == 2
+
+
+def test_slow_drive_is_oversampled_then_decimated_exactly():
+    from worm_env.config import load_machine
+    from worm_env.simulate import oversampling, run_cost, simulate_waveform
+
+    cfg, table = load_machine("round"), shape_table("sine", 0.0, 150.0)
+    assert oversampling(0.5, 16) == 3  # 250000 sub-steps per output sample would block Ctrl-C for seconds
+    coarse = simulate_waveform(cfg, table, 0.5, 3, samples_per_cycle=16)
+    fine = simulate_waveform(cfg, table, 0.5, 3, samples_per_cycle=48)
+    assert coarse.x.shape == (49, 2)
+    np.testing.assert_array_equal(coarse.x, fine.x[::3])
+    assert coarse.metrics["advance_per_cycle_m"] == pytest.approx(fine.metrics["advance_per_cycle_m"], rel=1e-12)
+    assert run_cost(0.5, 3, 16)["substeps"] == 3 * 48 * 83334
