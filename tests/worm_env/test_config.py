@@ -95,3 +95,69 @@ def test_to_dict_is_canonical_layout(round_cfg):
     d = to_dict(round_cfg)
     assert d["actuator"]["kind"] == "piezo"
     assert set(d["bristles"]) >= {"count", "static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd"}
+
+
+# ---------------------------------------------------------------- issue 10: YAML and property tests
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from worm_env.errors import InputError  # noqa: E402
+from worm_env.files import parse_yaml  # noqa: E402
+
+
+def test_duplicate_keys_are_refused(tmp_path):
+    text = yaml.safe_dump(_raw()) + "m1: 0.5\n"
+    assert yaml.safe_load(text)["m1"] == 0.5  # what PyYAML alone does: the last value, silently
+    (tmp_path / "m.yaml").write_text(text)
+    with pytest.raises(ConfigError, match="duplicate key 'm1'"):
+        load_machine(tmp_path / "m.yaml")
+    with pytest.raises(InputError, match="duplicate key 'stiffness'"):
+        parse_yaml("actuator:\n  stiffness: 1\n  stiffness: 2\n")
+
+
+@pytest.mark.parametrize("spec", ["", "   ", "a\x00b", "x" * 5000])
+def test_unusable_machine_names_are_config_errors(spec):
+    with pytest.raises(ConfigError):
+        load_machine(spec)
+
+
+_scalar = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True),
+                    st.text(max_size=8), st.sampled_from(["5.0e7", "round", "piezo", "1e-3", "nan"]))
+_keys = st.sampled_from(["m1", "m2", "actuator", "bristles", "front", "rear", "terms", "name", "notes", "kind",
+                         "stiffness", "gain", "v_min", "v_max", "type", "count", "static_fwd", "incline",
+                         "angle_deg", "bogus"])
+_tree = st.recursive(_scalar, lambda kids: st.one_of(st.lists(kids, max_size=3),
+                                                     st.dictionaries(_keys, kids, max_size=5)), max_leaves=20)
+
+
+@given(raw=_tree)
+def test_arbitrary_mappings_give_a_config_or_a_config_error(raw):
+    try:
+        cfg = from_dict(raw)
+    except ConfigError:
+        return
+    assert all(isinstance(v, float) for v in cfg.flat.values())
+
+
+@given(edits=st.dictionaries(st.sampled_from(["m1", "m2"]), _scalar, max_size=2),
+       act=st.dictionaries(st.sampled_from(["stiffness", "gain", "v_min", "v_max", "damping", "kind", "bogus"]),
+                           _scalar, max_size=3))
+def test_perturbed_presets_give_a_config_or_a_config_error(edits, act):
+    raw = _raw()
+    raw.update(edits)
+    raw["actuator"].update(act)
+    try:
+        cfg = from_dict(raw)
+    except ConfigError:
+        return
+    assert cfg.flat["actuator.v_min"] < cfg.flat["actuator.v_max"]
+
+
+@given(text=st.text(max_size=200))
+def test_arbitrary_yaml_text_gives_a_config_or_an_input_error(tmp_path_factory, text):
+    path = tmp_path_factory.mktemp("y") / "m.yaml"
+    path.write_text(text, encoding="utf-8")
+    try:
+        load_machine(path)
+    except InputError:
+        pass

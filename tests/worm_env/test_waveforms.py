@@ -52,3 +52,37 @@ def test_csv_errors(tmp_path):
     p.write_text("t,voltage\n" + rows + "\n")
     with pytest.raises(WaveformError, match="row 102: t must increase strictly"):
         load_waveform_csv(p)
+
+
+# ---------------------------------------------------------------- issue 10: the CSV reader
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from worm_env.errors import InputError  # noqa: E402
+
+
+@given(head=st.sampled_from(["t,voltage", "T,Voltage", "t", "", "voltage,t", "t,voltage,extra"]),
+       rows=st.lists(st.tuples(st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True)),
+                     max_size=300),
+       tail=st.binary(max_size=20), uniform=st.booleans())
+def test_arbitrary_waveform_files_give_a_table_or_an_input_error(tmp_path_factory, head, rows, tail, uniform):
+    from worm_env.waveforms import load_waveform_csv
+
+    if uniform and rows:
+        rows = [(i * 1e-5, v) for i, (_, v) in enumerate(rows)]
+    path = tmp_path_factory.mktemp("w") / "w.csv"
+    path.write_bytes(("\n".join([head, *(f"{t!r},{v!r}" for t, v in rows)]) + "\n").encode() + tail)
+    try:
+        table, period = load_waveform_csv(path)
+    except InputError:
+        return
+    assert len(table) >= 256 and period > 0 and np.all(np.isfinite(table))
+
+
+def test_waveform_with_a_1000_s_period_loads_but_its_cost_is_known(tmp_path):
+    from worm_env.simulate import run_cost
+    from worm_env.waveforms import load_waveform_csv, save_waveform_csv, shape_table
+
+    save_waveform_csv(tmp_path / "w.csv", shape_table("sine", 0.0, 150.0), period=1000.0)
+    _, period = load_waveform_csv(tmp_path / "w.csv")
+    assert run_cost(1.0 / period, 20, 200)["substeps"] > 1e10  # what worm-sim refuses up front

@@ -1,0 +1,56 @@
+"""Env option checks through the public constructors (issue 10): arbitrary options give an env or
+the project's one error (`worm_env.errors.InputError`) naming the option, never another exception.
+
+The checks themselves live in worm_env/env.py (issue 8); several cases below fail until they land
+there (max_dt=0 ZeroDivisionError, negative max_dt, n_knots=1, regress_weight=nan, samples_per_cycle=1,
+max_episode_steps=-1)."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import worm_env  # noqa: F401  (registers WormPipe-v0)
+from worm_env.env import WormPipeEnv
+from worm_env.errors import InputError
+
+BAD = [
+    ("max_dt", 0.0), ("max_dt", -1e-6), ("max_dt", math.nan), ("n_knots", 1), ("n_knots", 0),
+    ("regress_weight", math.nan), ("regress_weight", math.inf), ("samples_per_cycle", 1),
+    ("max_episode_steps", -1), ("max_episode_steps", 0), ("frequency_hz", 0.0), ("frequency_hz", -5.0),
+    ("cycles_per_step", 0), ("control_rate_hz", 0.0), ("freq_bounds", (100.0, 50.0)), ("energy_weight", math.nan),
+    ("dtype", "float16"), ("action_mode", "torque"), ("machine", ""),
+]
+
+
+@pytest.mark.parametrize(("option", "value"), BAD)
+def test_each_bad_option_is_an_input_error_naming_it(option, value):
+    with pytest.raises(InputError, match=option if option != "machine" else "machine|empty"):
+        WormPipeEnv(**{option: value})
+
+
+def test_gym_make_passes_max_episode_steps():
+    env = gym.make("WormPipe-v0", max_episode_steps=2)
+    env.reset(seed=0)
+    done = [env.step(env.action_space.sample())[3] for _ in range(2)]
+    assert done == [False, True]
+
+
+_values = st.one_of(st.none(), st.booleans(), st.integers(-3, 70), st.floats(allow_nan=True, allow_infinity=True),
+                    st.text(max_size=6), st.tuples(st.floats(-10, 3000), st.floats(-10, 3000)))
+_options = st.dictionaries(st.sampled_from(sorted(set(worm_env.env.DEFAULTS) - {"randomise", "render_mode"})),
+                           _values, max_size=3)
+
+
+@given(opts=_options)
+def test_arbitrary_options_give_an_env_or_an_input_error(opts):
+    try:
+        env = WormPipeEnv(**opts)
+    except InputError:
+        return
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
