@@ -1,0 +1,86 @@
+"""The hyperparameter files in rl_zoo3's format: rl_zoo3 itself trains WormPipe-v0 from them, and
+worm-train reads the zoo's conventions (lin_ schedules, string policy_kwargs, normalize) the same way."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from agents.sb3 import (
+    ALGOS, LinearSchedule, TrainConfigError, check_hyperparams, constructor_kwargs, load_hyperparams,
+    load_model, parse_kwargs_string,
+)
+
+ZOO_FILE = """WormPipe-v0:
+  policy: MlpPolicy
+  n_envs: 1
+  n_timesteps: 64
+  learning_rate: lin_0.001
+  learning_starts: 16
+  batch_size: 16
+  gamma: 0.0
+  policy_kwargs: "dict(net_arch=[32, 32], activation_fn=nn.Tanh)"
+"""
+
+
+def test_rl_zoo3_trains_the_env_from_a_project_style_file(tmp_path):
+    conf = tmp_path / "sac.yml"
+    conf.write_text(ZOO_FILE)
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--gym-packages", "worm_env", "--env", "WormPipe-v0",
+           "--algo", "sac", "--conf-file", str(conf), "-n", "64", "--log-folder", str(tmp_path / "logs"),
+           "--seed", "0", "--eval-freq", "-1", "--device", "cpu"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    saved = list((tmp_path / "logs" / "sac").glob("WormPipe-v0_*/WormPipe-v0.zip"))
+    assert len(saved) == 1
+    model = load_model("sac", saved[0])
+    assert model.num_timesteps == 64
+    assert model.policy.net_arch == [32, 32]
+    assert model.lr_schedule(1.0) == pytest.approx(1e-3) and model.lr_schedule(0.5) == pytest.approx(5e-4)
+    # the same file through our loader gives the same constructor arguments
+    hp = load_hyperparams("sac", conf)
+    kw = constructor_kwargs(hp, action_dim=16)
+    assert isinstance(kw["learning_rate"], LinearSchedule) and kw["learning_rate"](0.5) == pytest.approx(5e-4)
+    import torch
+
+    assert kw["policy_kwargs"] == {"net_arch": [32, 32], "activation_fn": torch.nn.Tanh}
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_project_files_are_in_the_zoo_layout(algo):
+    hp = load_hyperparams(algo)
+    assert {"policy", "n_envs", "n_timesteps"} <= set(hp)
+
+
+@pytest.mark.parametrize(("key", "value", "needle"), [
+    ("learning_rate", "fast", "lin_<number>"), ("learning_rate", "lin_x", "lin_<number>"),
+    ("learning_rate", -1.0, ">= 0"), ("policy_kwargs", "__import__('os').system('true')", "cannot read"),
+    ("policy_kwargs", "[1, 2]", "expected a mapping"), ("normalize", "dict(norm_obz=True)", "norm_obz"),
+    ("n_envs", 0, "positive whole"), ("learnin_rate", 0.1, "not a hyperparameter"),
+    ("noise_type", "ornstein", "only 'normal'"),
+])
+def test_bad_hyperparameters_name_the_key(key, value, needle):
+    with pytest.raises(TrainConfigError, match=needle):
+        check_hyperparams("sac", {key: value})
+
+
+def test_kwargs_strings_accept_the_zoo_forms():
+    import torch
+
+    assert parse_kwargs_string("f", "policy_kwargs", "dict(log_std_init=-0.5, net_arch=dict(pi=[64], vf=[64]))") == {
+        "log_std_init": -0.5, "net_arch": {"pi": [64], "vf": [64]}}
+    assert parse_kwargs_string("f", "k", "{'activation_fn': nn.ReLU}") == {"activation_fn": torch.nn.ReLU}
+
+
+@pytest.mark.slow
+def test_rl_zoo3_trains_from_the_projects_own_sac_file(tmp_path):
+    from agents.sb3 import TRAIN_CONFIG_DIR
+
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--gym-packages", "worm_env", "--env", "WormPipe-v0",
+           "--algo", "sac", "--conf-file", str(TRAIN_CONFIG_DIR / "sac.yaml"), "-n", "64", "--log-folder",
+           str(tmp_path / "logs"), "--eval-freq", "-1", "--device", "cpu"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "Using 4 environments" in res.stdout
