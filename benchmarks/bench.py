@@ -12,7 +12,6 @@ already set.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -177,13 +176,18 @@ def run(quick: bool = False, vec_env: bool = True, scipy: bool = True) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="worm-bench", description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    _prepare_devices()  # before anything imports JAX (worm_env does)
+    from worm_env.cli_common import Parser, add_common_flags, cli_main
+
+    parser = Parser(prog="worm-bench", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes (a smoke test, not a measurement)")
     parser.add_argument("--no-vec-env", action="store_true", help="skip the VecEnv comparison")
     parser.add_argument("--no-scipy", action="store_true", help="skip the SciPy comparison")
-    args = parser.parse_args(argv)
-    _prepare_devices()
+    add_common_flags(parser, progress=False)
+    return cli_main("worm-bench", parser, _run, argv)
+
+
+def _run(args) -> int:
     result = run(quick=args.quick, vec_env=not args.no_vec_env, scipy=not args.no_scipy)
     if args.json:
         print(json.dumps(result))

@@ -13,7 +13,6 @@ model are then scored on the true machine with the common evaluator (`agents.bas
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from collections.abc import Sequence
@@ -21,7 +20,7 @@ from pathlib import Path
 
 from agents.baselines import best_tuned, evaluate_table
 from agents.trajopt import optimise_knots
-from worm_env.config import ConfigError, MachineConfig, from_dict, load_machine
+from worm_env.config import MachineConfig, from_dict, load_machine
 from worm_env.errors import InputError
 
 
@@ -34,7 +33,15 @@ def nominal_of(dataset: Path) -> MachineConfig:
     runs = sorted(dataset.glob("*.json"))
     if not runs:
         raise PayoffError(f"{dataset}: no run (<stem>.json) found")
-    return from_dict(json.loads(runs[0].read_text())["machine"], source=str(runs[0]))
+    from worm_env.files import read_text
+
+    try:
+        meta = json.loads(read_text(runs[0], "measured-run JSON", PayoffError))
+    except json.JSONDecodeError as exc:
+        raise PayoffError(f"{runs[0]}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(meta, dict) or "machine" not in meta:
+        raise PayoffError(f"{runs[0]}: no machine block")
+    return from_dict(meta["machine"], source=str(runs[0]))
 
 
 def payoff(nominal: MachineConfig, calibrated: MachineConfig, true: MachineConfig, *, budget: int, seed: int) -> dict:
@@ -73,27 +80,37 @@ def _sine_table(machine: MachineConfig):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m eval.payoff", description=__doc__.splitlines()[0])
+    from worm_env.cli_common import Parser, add_common_flags, cli_main, positive
+
+    parser = Parser(prog="python -m eval.payoff", description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", type=Path, required=True, help="a `worm-sysid synth` output folder")
     parser.add_argument("--calibrated", type=Path, required=True, help="calibrated.yaml from `worm-sysid identify`")
     parser.add_argument("--true", type=Path, default=None, help="true machine (default: DATASET/true_machine.yaml)")
-    parser.add_argument("--budget", type=int, default=1600, help="first CMA-ES budget in evaluations (default 1600)")
+    parser.add_argument("--budget", type=positive(int), default=1600,
+                        help="first CMA-ES budget in evaluations (default 1600)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=None, help="write the result JSON here")
-    args = parser.parse_args(argv)
-    try:
-        if not args.dataset.is_dir():
-            raise PayoffError(f"--dataset: {args.dataset} is not a folder")
-        true = load_machine(args.true or args.dataset / "true_machine.yaml")
-        result = payoff(nominal_of(args.dataset), load_machine(args.calibrated), true,
-                        budget=args.budget, seed=args.seed)
-    except (PayoffError, ConfigError) as exc:
-        print(f"payoff: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
-    text = json.dumps(result, indent=2)
+    parser.add_argument("--out", type=Path, default=None, help="write the result JSON to this file")
+    add_common_flags(parser, progress=False, overwrite=True)
+    return cli_main("payoff", parser, _run, argv)
+
+
+def _run(args) -> int:
+    from worm_env.cli_common import check_output_file, print_json
+    from worm_env.measured_run import atomic_write_text
+
+    check_output_file(args.out, "--out", args.overwrite)  # before minutes of optimisation, not after
+    if not args.dataset.is_dir():
+        raise PayoffError(f"--dataset: {args.dataset} is not a folder")
+    true = load_machine(args.true or args.dataset / "true_machine.yaml")
+    result = payoff(nominal_of(args.dataset), load_machine(args.calibrated), true, budget=args.budget, seed=args.seed)
     if args.out:
-        args.out.write_text(text, encoding="utf-8")
-    print(text)
+        atomic_write_text(args.out, json.dumps(result, indent=2))
+    if args.json:
+        print_json(result)
+    else:
+        for name, d in result["drives"].items():
+            print(f"{name:28s} {d['frequency_hz']:8.1f} Hz  own model {d['reward_speed_on_own_model_m_s'] * 1e3:7.2f}"
+                  f" mm/s  true machine {d['reward_speed_on_true_m_s'] * 1e3:7.2f} mm/s")
     return 0
 
 

@@ -9,8 +9,14 @@ import sys
 import pytest
 
 from agents.sb3 import (
-    ALGOS, LinearSchedule, TrainConfigError, check_hyperparams, constructor_kwargs, load_hyperparams,
-    load_model, parse_kwargs_string,
+    ALGOS,
+    LinearSchedule,
+    TrainConfigError,
+    check_hyperparams,
+    constructor_kwargs,
+    load_hyperparams,
+    load_model,
+    parse_kwargs_string,
 )
 
 ZOO_FILE = """WormPipe-v0:

@@ -24,3 +24,9 @@ def test_cli_prints_one_json_object(capsys):
     assert main(["--quick", "--json", "--no-vec-env", "--no-scipy"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["batched_substeps_per_s"] > 0
+
+
+def test_bad_flag_is_one_line(capsys):
+    assert main(["--quik"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unrecognized arguments" in err

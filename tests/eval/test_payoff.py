@@ -34,3 +34,24 @@ def test_bad_input_exits_2(tmp_path, capsys):
     save_machine(load_machine("round"), tmp_path / "cal.yaml")
     assert main(["--dataset", str(run), "--calibrated", str(tmp_path / "cal.yaml")]) == 2
     assert "true_machine.yaml" in capsys.readouterr().err
+
+
+def test_out_is_checked_before_any_optimisation(tmp_path, capsys):
+    import time
+
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    (ds / "r.json").write_text(json.dumps({"machine": to_dict(load_machine("round"))}))
+    save_machine(load_machine("round"), ds / "true_machine.yaml")
+    save_machine(load_machine("round"), tmp_path / "cal.yaml")
+    t0 = time.perf_counter()
+    assert main(["--dataset", str(ds), "--calibrated", str(tmp_path / "cal.yaml"), "--out", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err  # issue 10: --out checked up front, not after the work
+    (tmp_path / "old.json").write_text("{}")
+    assert main(["--dataset", str(ds), "--calibrated", str(tmp_path / "cal.yaml"),
+                 "--out", str(tmp_path / "old.json")]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert time.perf_counter() - t0 < 30
+    (ds / "r.json").write_bytes(b"\xff\xfe")
+    assert main(["--dataset", str(ds), "--calibrated", str(tmp_path / "cal.yaml")]) == 2
+    assert "not UTF-8" in capsys.readouterr().err
