@@ -17,11 +17,12 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from agents.baselines import best_tuned, evaluate_table
-from agents.trajopt import optimise_knots
-from worm_env.config import MachineConfig, from_dict, load_machine
 from worm_env.errors import InputError
+
+if TYPE_CHECKING:
+    from worm_env.config import MachineConfig
 
 
 class PayoffError(InputError):
@@ -30,6 +31,7 @@ class PayoffError(InputError):
 
 def nominal_of(dataset: Path) -> MachineConfig:
     """The nominal machine a dataset declares (the `machine` block of its first run)."""
+    from worm_env.config import from_dict
     runs = sorted(dataset.glob("*.json"))
     if not runs:
         raise PayoffError(f"{dataset}: no run (<stem>.json) found")
@@ -45,6 +47,9 @@ def nominal_of(dataset: Path) -> MachineConfig:
 
 
 def payoff(nominal: MachineConfig, calibrated: MachineConfig, true: MachineConfig, *, budget: int, seed: int) -> dict:
+    from agents.baselines import best_tuned, evaluate_table
+    from agents.trajopt import optimise_knots
+
     models = {"nominal": nominal, "calibrated": calibrated, "true": true}
     out: dict = {"scored_on": "true machine", "optimiser": "agents.trajopt (CMA-ES, 16 knots + frequency)",
                  "drives": {}}
@@ -96,6 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(args) -> int:
     from worm_env.cli_common import check_output_file, print_json
+    from worm_env.config import load_machine
     from worm_env.measured_run import atomic_write_text
 
     check_output_file(args.out, "--out", args.overwrite)  # before minutes of optimisation, not after

@@ -16,12 +16,10 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from worm_env.config import load_machine
-from worm_env.simulate import Run, simulate_waveform
-from worm_env.waveforms import shape_table
+if TYPE_CHECKING:  # imported where used: `worm-sim paper --help` must not start JAX
+    from worm_env.simulate import Run
 
 OPERATING_FREQ_HZ = 500.0
 OPERATING_CYCLES = 20
@@ -29,6 +27,9 @@ FIG8_VISCOUS = 0.05  # N*s/m per bristle
 
 
 def _sine_run(machine, cycles: int = OPERATING_CYCLES) -> Run:
+    from worm_env.simulate import simulate_waveform
+    from worm_env.waveforms import shape_table
+
     return simulate_waveform(
         machine, shape_table("sine", machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]),
         OPERATING_FREQ_HZ, cycles,
@@ -37,6 +38,10 @@ def _sine_run(machine, cycles: int = OPERATING_CYCLES) -> Run:
 
 def reproduce(out: Path | None = None) -> dict:
     """Run the four cases; write the figures to `out` if given; return the numbers behind them."""
+    import numpy as np
+
+    from worm_env.config import load_machine
+
     round_cfg = load_machine("round")
     runs = {
         "round": _sine_run(round_cfg),
