@@ -266,7 +266,7 @@ def run(args) -> int:
     try:
         with interruptible():
             model.learn(plan["timesteps"] - start_steps, callback=_callbacks(args, plan, eval_env, out),
-                        progress_bar=not args.no_progress, reset_num_timesteps=not args.resume,
+                        progress_bar=not (args.no_progress or args.json), reset_num_timesteps=not args.resume,
                         tb_log_name=plan["algo"])
     except KeyboardInterrupt:
         interrupted = True

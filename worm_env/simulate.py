@@ -47,7 +47,7 @@ def _params(machine: MachineConfig | MachineParams, dtype) -> MachineParams:
     return machine.to_params(dtype) if isinstance(machine, MachineConfig) else machine
 
 
-CHUNK_SUBSTEPS = 2_000_000  # sub-steps per jitted call in a long run (~0.1-0.2 s: Ctrl-C is seen between calls)
+CHUNK_SUBSTEPS = 500_000  # sub-steps per jitted call in a long run (~0.05 s idle, 0.6 s on a loaded machine)
 MAX_SUBSTEPS_PER_SAMPLE = 100_000  # above this a slow drive is integrated on finer samples, then decimated
 
 

@@ -189,3 +189,28 @@ def test_help_does_not_import_jax_or_torch():
             "print('jax' in sys.modules, 'torch' in sys.modules)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.stdout.split()[-2:] == ["False", "False"]  # jax: needs a lazy worm_env/__init__ (issue 8)
+
+
+def test_failed_overwrite_leaves_the_old_run_untouched(sac_run, tmp_path, capsys):
+    hp = tmp_path / "hp.yaml"
+    hp.write_text("WormPipe-v0:\n  learning_rate: fast\n")
+    before = _snapshot(sac_run)
+    assert cli.main(_short(sac_run, "sac", "--overwrite", "--train-config", str(hp))) == 2
+    assert "learning_rate" in capsys.readouterr().err
+    assert _snapshot(sac_run) == before  # validated before the folder was cleared
+
+
+def test_out_that_is_a_file_or_a_foreign_folder_is_refused(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert cli.main(_short(tmp_path / "file")) == 2
+    assert "is a file" in capsys.readouterr().err
+    (tmp_path / "photos").mkdir()
+    (tmp_path / "photos" / "cat.jpg").write_bytes(b"\xff")
+    assert cli.main(_short(tmp_path / "photos", "sac", "--overwrite")) == 2
+    assert "holds no run" in capsys.readouterr().err and (tmp_path / "photos" / "cat.jpg").exists()
+
+
+def test_json_prints_one_object_with_the_segments(tmp_path, capsys):
+    assert cli.main(_short(tmp_path / "j", "td3", "--json")) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["timesteps"] == 64 and len(out["segments"]) == 1

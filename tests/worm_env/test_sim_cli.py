@@ -164,7 +164,7 @@ def test_ctrl_c_stops_a_long_run_within_seconds(tmp_path):
     rc = proc.wait(timeout=30)
     waited = time.perf_counter() - sent
     assert rc == 130 and "interrupted" in proc.stderr.read()
-    assert waited < 5, waited  # between chunks (~0.2 s each), not after the whole run
+    assert waited < 5, waited  # between chunks (5e5 sub-steps each), not after the whole run
 
 
 def test_help_names_paper_and_does_not_import_jax():
