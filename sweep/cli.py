@@ -1,0 +1,186 @@
+"""worm-sweep: design and training studies as Ray Tune trials.
+
+    worm-sweep configs/sweep/bristles_2x2.yaml --out out/sweep            # local embedded Ray
+    worm-sweep SPEC.yaml --out DIR --address auto                         # join a running cluster
+    worm-sweep SPEC.yaml --out DIR --resume                               # continue an interrupted sweep
+
+Writes DIR/results.csv and DIR/results.parquet (one row per trial), DIR/best_machine.yaml and
+DIR/best_drive.csv, DIR/heatmap.png (2-D grids), DIR/pareto.png, DIR/summary.json, the resolved
+SPEC DIR/sweep_spec.yaml, Tune's experiment DIR/tune/ and the per-trial markers DIR/trials/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from worm_env.errors import EXIT_USAGE, InputError, one_line
+
+OURS = ("sweep_spec.yaml", "tune", "trials", "results.csv", "results.parquet", "summary.json", "best_machine.yaml",
+        "best_drive.csv", "heatmap.png", "pareto.png")
+EXPERIMENT = "tune"
+ASHA_MAX_T = 1000  # reports per trial at most (ASHA's top rung); SB3 trials report ~8 times
+
+
+class UsageError(InputError):
+    """Bad input: one line, exit 2."""
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="worm-sweep", description=__doc__.split("\n")[0])
+    ap.add_argument("spec", help="the SPEC YAML (see configs/sweep/)")
+    ap.add_argument("--out", required=True, help="output folder (refused if it holds another sweep)")
+    ap.add_argument("--address", default=None,
+                    help="join a Ray cluster: 'auto' (this node's cluster) or 'ray://HOST:10001' (default: local Ray)")
+    ap.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray (default: all cores)")
+    ap.add_argument("--max-concurrent", type=int, default=None, help="trials at once at most (default: as CPUs allow)")
+    group = ap.add_mutually_exclusive_group()
+    group.add_argument("--resume", action="store_true", help="continue the sweep in --out; finished trials are kept")
+    group.add_argument("--overwrite", action="store_true", help="delete the sweep in --out and start over")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        return run(args)
+    except InputError as exc:
+        print(f"worm-sweep: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def prepare_out(out: Path, resolved: dict, resume: bool, overwrite: bool) -> None:
+    """Check DIR: a resume needs the same SPEC there; a new sweep needs it empty (or --overwrite)."""
+    saved = out / "sweep_spec.yaml"
+    if resume:
+        if not saved.exists():
+            raise UsageError(f"--resume: {out} holds no sweep ({saved.name} is missing)")
+        if yaml.safe_load(saved.read_text(encoding="utf-8")) != resolved:
+            raise UsageError(f"--resume: {saved} is another SPEC than the one given; resume with that SPEC "
+                             "or start over with --overwrite")
+        return
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} is a file")
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise UsageError(f"--out: {out} is not empty; --resume continues the sweep there, --overwrite starts over")
+        if not saved.exists():
+            raise UsageError(f"--overwrite: {out} holds no sweep ({saved.name} is missing); refusing to delete it")
+        for name in OURS:
+            path = out / name
+            shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    saved.write_text(yaml.safe_dump(resolved, sort_keys=False), encoding="utf-8")
+
+
+def start_ray(address: str | None, num_cpus: int | None) -> None:
+    """Local embedded Ray (no server to start), or a connection to a running cluster."""
+    import ray
+
+    quiet = {"logging_level": logging.ERROR, "log_to_driver": False}
+    if address:
+        ray.init(address=address, **quiet)
+    else:
+        ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False, **quiet)
+
+
+def make_tuner(spec, out: Path, resume: bool, max_concurrent: int | None, progress: bool):
+    """A Tuner for the SPEC, or the one restored from DIR/tune (finished trials kept, errored ones not rerun)."""
+    from ray import tune
+
+    from sweep.progress import Progress
+    from sweep.spec import tune_space
+    from sweep.trial import run_trial
+
+    trainable = tune.with_resources(tune.with_parameters(run_trial, spec=spec.resolved(), out_dir=str(out)),
+                                    {"cpu": spec.resources["cpu"], "gpu": spec.resources["gpu"]})
+    space = tune_space(spec)
+    path = str(out / EXPERIMENT)
+    if resume and tune.Tuner.can_restore(path):
+        return tune.Tuner.restore(path, trainable, resume_unfinished=True, resume_errored=False,
+                                  restart_errored=False, param_space=space)
+    tune_config = tune.TuneConfig(metric=spec.metric, mode=spec.mode, search_alg=_searcher(spec),
+                                  scheduler=_scheduler(spec), max_concurrent_trials=max_concurrent,
+                                  num_samples=spec.num_samples * (len(spec.seeds) if spec.search == "optuna" else 1))
+    run_config = tune.RunConfig(name=EXPERIMENT, storage_path=str(out), verbose=0,
+                                callbacks=[Progress(spec.trials_total, spec.metric, spec.mode, enabled=progress)],
+                                failure_config=tune.FailureConfig(max_failures=0, fail_fast=False))
+    return tune.Tuner(trainable, param_space=space, tune_config=tune_config, run_config=run_config)
+
+
+def _searcher(spec):
+    if spec.search != "optuna":
+        return None
+    from ray.tune.search import Repeater
+    from ray.tune.search.optuna import OptunaSearch
+
+    searcher = OptunaSearch(seed=spec.seeds[0])
+    return Repeater(searcher, repeat=len(spec.seeds)) if len(spec.seeds) > 1 else searcher
+
+
+def _scheduler(spec):
+    if spec.early_stopping is None:
+        return None
+    from ray.tune.schedulers import ASHAScheduler
+
+    return ASHAScheduler(time_attr="training_iteration", max_t=ASHA_MAX_T, **spec.early_stopping)
+
+
+def write_outputs(spec, out: Path, results) -> dict:
+    """Table, best machine and drive, plots and summary.json; returns the summary."""
+    from sweep import results as res
+
+    table = res.build_table(spec, out, results)
+    res.write_table(table, out)
+    best = res.best_row(table, spec.metric, spec.mode)
+    files = {"table": "results.csv", "parquet": "results.parquet"}
+    if best is not None:
+        files.update(res.write_best(spec, out, best))
+    if res.plot_heatmap(spec, table, out / "heatmap.png"):
+        files["heatmap"] = "heatmap.png"
+    if res.plot_pareto(spec, table, out / "pareto.png"):
+        files["pareto"] = "pareto.png"
+    info = res.summary(spec, table, best, files)
+    res.write_summary(out, info)
+    return info
+
+
+def run(args: argparse.Namespace) -> int:
+    from sweep.spec import load_spec
+
+    for name, value in (("--num-cpus", args.num_cpus), ("--max-concurrent", args.max_concurrent)):
+        if value is not None and value < 1:
+            raise UsageError(f"{name} must be positive, got {value}")
+    spec = load_spec(args.spec)
+    out = Path(args.out).resolve()
+    prepare_out(out, spec.resolved(), args.resume, args.overwrite)
+    os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "1")  # snapshot the experiment often: resume loses little
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # the legacy output obeys verbose=0: our bar is the display
+    import ray
+
+    t0 = time.perf_counter()
+    start_ray(args.address, args.num_cpus)
+    try:
+        tuner = make_tuner(spec, out, args.resume, args.max_concurrent, progress=not args.no_progress)
+        info = write_outputs(spec, out, tuner.fit())
+    finally:
+        ray.shutdown()
+    best = info["best"]
+    line = f"worm-sweep: {info['trials']} trials ({info['ok']} ok, {info['error']} failed) in " \
+           f"{time.perf_counter() - t0:.1f} s; results in {out / 'results.csv'}"
+    if best is not None:
+        line += f"; best {spec.metric} = {best[spec.metric]:.6g} (trial {best['trial_id']})"
+    print(line)
+    return 0 if info["ok"] or info["early_stopped"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
