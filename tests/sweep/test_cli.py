@@ -1,0 +1,106 @@
+"""worm-sweep end to end on local Ray: a 2x2 design sweep, its outputs, a failed trial, DIR rules."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from sweep.cli import main
+from tests.sweep.conftest import SMALL
+
+
+@pytest.fixture(scope="module")
+def sweep_2x2(tmp_path_factory):
+    """The 2x2 sweep, run once for the module (about 1 min on 2 shared cores)."""
+    import ray
+
+    root = tmp_path_factory.mktemp("sweep")
+    spec = root / "spec.yaml"
+    spec.write_text(yaml.safe_dump(SMALL), encoding="utf-8")
+    try:
+        code = main([str(spec), "--out", str(root / "out"), "--no-progress"])
+    finally:
+        if ray.is_initialized():
+            ray.shutdown()
+    assert code == 0
+    return spec, root / "out"
+
+
+def test_2x2_table_has_4_finite_rows_matching_a_direct_call(sweep_2x2):
+    from agents.baselines import best_tuned
+    from worm_env.config import load_machine
+
+    _, out = sweep_2x2
+    table = pd.read_csv(out / "results.csv")
+    assert len(table) == 4 and set(table["status"]) == {"ok"}
+    for col in ("reward_speed_m_s", "speed_m_s", "frequency_hz", "power_w", "speed_per_watt", "seconds"):
+        assert np.isfinite(table[col]).all(), col
+    assert sorted(zip(table["bristles.count"], table["m1"], strict=True)) == [
+        (2, 0.004), (2, 0.006), (4, 0.004), (4, 0.006)]
+    row = table[(table["bristles.count"] == 4) & (table["m1"] == 0.006)].iloc[0]
+    direct = best_tuned(load_machine("round").with_values({"bristles.count": 4, "m1": 0.006}), "sine",
+                        grid=(1000.0, 3000.0))
+    for key in ("reward_speed_m_s", "speed_m_s", "frequency_hz", "advance_per_cycle_m"):
+        assert row[key] == pytest.approx(direct[key], rel=1e-9)
+    parquet = pd.read_parquet(out / "results.parquet")
+    assert list(parquet.columns) == list(table.columns) and len(parquet) == 4
+
+
+def test_best_machine_drive_and_plots(sweep_2x2):
+    from worm_env.config import load_machine
+    from worm_env.waveforms import load_waveform_csv
+
+    _, out = sweep_2x2
+    table = pd.read_csv(out / "results.csv")
+    best = table.loc[table["reward_speed_m_s"].idxmax()]
+    cfg = load_machine(out / "best_machine.yaml")
+    assert cfg.flat["m1"] == best["m1"] and cfg.flat["bristles.count"] == best["bristles.count"]
+    volts, period = load_waveform_csv(out / "best_drive.csv")
+    assert len(volts) >= 256 and period == pytest.approx(1.0 / best["frequency_hz"], rel=1e-6)
+    assert volts.min() == pytest.approx(0.0, abs=1e-6) and volts.max() == pytest.approx(150.0, abs=0.1)
+    summary = yaml.safe_load((out / "summary.json").read_text())
+    assert summary["best"]["trial_id"] == best["trial_id"] and summary["ok"] == 4
+    assert (out / "heatmap.png").stat().st_size > 0 and (out / "pareto.png").stat().st_size > 0
+    assert yaml.safe_load((out / "sweep_spec.yaml").read_text())["drive"] == SMALL["drive"]
+
+
+def test_refuses_a_dir_with_a_sweep_without_resume(sweep_2x2, capsys):
+    spec, out = sweep_2x2
+    assert main([str(spec), "--out", str(out)]) == 2
+    assert "is not empty; --resume continues" in capsys.readouterr().err
+
+
+def test_resume_with_another_spec_is_refused(sweep_2x2, tmp_path, capsys):
+    _, out = sweep_2x2
+    other = copy.deepcopy(SMALL)
+    other["grid"]["m1"] = [0.004, 0.007]
+    path = tmp_path / "other.yaml"
+    path.write_text(yaml.safe_dump(other), encoding="utf-8")
+    assert main([str(path), "--out", str(out), "--resume"]) == 2
+    assert "is another SPEC" in capsys.readouterr().err
+
+
+def test_overwrite_keeps_foreign_folders(tmp_path, write_spec, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert main([str(write_spec(SMALL)), "--out", str(out), "--overwrite"]) == 2
+    assert "holds no sweep" in capsys.readouterr().err and (out / "notes.txt").exists()
+
+
+def test_failed_trial_is_recorded_and_the_sweep_goes_on(tmp_path, write_spec, ray_shutdown):
+    spec = copy.deepcopy(SMALL)
+    spec["grid"] = {"m1": [-0.001, 0.005]}  # a negative mass: that trial fails, the other runs
+    spec["drive"]["freqs"] = [3000.0]
+    out = tmp_path / "out"
+    assert main([str(write_spec(spec)), "--out", str(out), "--no-progress"]) == 0
+    table = pd.read_csv(out / "results.csv", keep_default_na=False)
+    bad, good = (table[table["m1"] == m].iloc[0] for m in (-0.001, 0.005))
+    assert bad["status"] == "error" and "ConfigError" in bad["error"] and "m1 = -0.001" in bad["error"]
+    assert bad["reward_speed_m_s"] == "" or math.isnan(float(bad["reward_speed_m_s"]))
+    assert good["status"] == "ok" and good["error"] == "" and float(good["reward_speed_m_s"]) > 0
