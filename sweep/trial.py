@@ -4,7 +4,7 @@ Each trial leaves a marker `DIR/trials/<key>.json` (its status, metrics, drive t
 `key` is a hash of the point. A finished point is never computed twice: when Tune restarts a trial
 whose marker says it finished (it was killed after the trial ended but before Tune's experiment
 snapshot), the marker's result is reported again. `DIR/trials/computed.log` gets one line per
-computation that finished; the resume test reads it.
+computation that finished (the resume test reads it), `replayed.log` one per replay.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from typing import Any
 
 MARKERS = "trials"
 COMPUTED_LOG = "computed.log"
+REPLAYED_LOG = "replayed.log"  # points Tune ran again although their marker says finished
 INDEX_KEY = "__trial_index__"  # set by Tune's Repeater (optuna search over several seeds)
 
 
@@ -103,6 +104,8 @@ def run_trial(config: dict, spec: dict, out_dir: str) -> None:
     meta = {"trial_key": key, "trial_id": trial_id, "seed": seed}
     done = read_marker(out_dir, key)
     if done is not None and done["status"] in ("ok", "error"):
+        with (Path(out_dir) / MARKERS / REPLAYED_LOG).open("a", encoding="utf-8") as fh:
+            fh.write(f"{key} {trial_id}\n")
         _replay(done)
         return
     t0 = time.perf_counter()

@@ -104,3 +104,54 @@ def test_failed_trial_is_recorded_and_the_sweep_goes_on(tmp_path, write_spec, ra
     assert bad["status"] == "error" and "ConfigError" in bad["error"] and "m1 = -0.001" in bad["error"]
     assert bad["reward_speed_m_s"] == "" or math.isnan(float(bad["reward_speed_m_s"]))
     assert good["status"] == "ok" and good["error"] == "" and float(good["reward_speed_m_s"]) > 0
+
+
+def _finished(out) -> dict[str, str]:
+    """key -> trial id of every point whose marker says it finished."""
+    import json
+
+    found = {}
+    for path in (out / "trials").glob("*.json"):
+        record = json.loads(path.read_text())
+        if record["status"] == "ok":
+            found[path.stem] = record["trial_id"]
+    return found
+
+
+@pytest.mark.slow
+def test_kill_midway_then_resume_loses_and_repeats_no_trial(tmp_path, write_spec):
+    """SIGKILL the whole sweep (driver and its Ray) after a trial finished; --resume completes it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    spec = copy.deepcopy(SMALL)
+    spec["grid"] = {"m1": [0.004, 0.005, 0.006, 0.007]}
+    spec["resources"] = {"cpu": 2}  # one trial at a time on 2 cores: the kill lands between trials
+    path, out = write_spec(spec), tmp_path / "out"
+    cmd = [sys.executable, "-m", "sweep.cli", str(path), "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.monotonic()
+    try:
+        while not _finished(out) and proc.poll() is None and time.monotonic() - t0 < 300:
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    before = _finished(out)
+    assert 1 <= len(before) < 4, "the kill must land after a trial finished and before the last"
+    assert not (out / "results.csv").exists()
+
+    done = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    table = pd.read_csv(out / "results.csv")
+    assert len(table) == 4 and set(table["status"]) == {"ok"}
+    assert sorted(table["m1"]) == [0.004, 0.005, 0.006, 0.007]
+    computed = [line.split() for line in (out / "trials" / "computed.log").read_text().splitlines()]
+    keys = [k for k, _ in computed]
+    assert len(keys) == len(set(keys)) == 4  # every point computed exactly once, before or after the kill
+    ids = dict(computed)
+    for key, trial_id in before.items():  # the finished trials kept their ids: kept, not redone
+        assert ids[key] == trial_id and trial_id in set(table["trial_id"])
