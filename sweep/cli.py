@@ -119,9 +119,11 @@ def make_tuner(spec, out: Path, resume: bool, max_concurrent: int | None, progre
 def _searcher(spec):
     if spec.search != "optuna":
         return None
+    import optuna
     from ray.tune.search import Repeater
     from ray.tune.search.optuna import OptunaSearch
 
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # one line per trial would break the progress bar
     searcher = OptunaSearch(seed=spec.seeds[0])
     return Repeater(searcher, repeat=len(spec.seeds)) if len(spec.seeds) > 1 else searcher
 

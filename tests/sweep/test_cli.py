@@ -67,6 +67,18 @@ def test_best_machine_drive_and_plots(sweep_2x2):
     assert summary["best"]["trial_id"] == best["trial_id"] and summary["ok"] == 4
     assert (out / "heatmap.png").stat().st_size > 0 and (out / "pareto.png").stat().st_size > 0
     assert yaml.safe_load((out / "sweep_spec.yaml").read_text())["drive"] == SMALL["drive"]
+    _drive_file_scores_as_its_row(out, best)
+
+
+def _drive_file_scores_as_its_row(out, best) -> None:
+    """The exported best machine + drive, scored directly by the evaluator, give the row's numbers."""
+    from agents.baselines import evaluate_table
+    from worm_env.config import load_machine
+    from worm_env.waveforms import load_waveform_csv
+
+    volts, period = load_waveform_csv(out / "best_drive.csv")
+    direct = evaluate_table(load_machine(out / "best_machine.yaml"), volts, 1.0 / period)
+    assert direct["reward_speed_m_s"] == pytest.approx(best["reward_speed_m_s"], rel=1e-4)
 
 
 def test_refuses_a_dir_with_a_sweep_without_resume(sweep_2x2, capsys):
@@ -155,3 +167,39 @@ def test_kill_midway_then_resume_loses_and_repeats_no_trial(tmp_path, write_spec
     ids = dict(computed)
     for key, trial_id in before.items():  # the finished trials kept their ids: kept, not redone
         assert ids[key] == trial_id and trial_id in set(table["trial_id"])
+
+
+@pytest.mark.slow
+def test_sac_trials_report_to_asha(tmp_path, write_spec, ray_shutdown):
+    """Two short SAC trials (learning rates), intermediate reports every 200 steps, ASHA may stop one."""
+    spec = {"name": "sac", "machine": "round", "grid": {"drive.hyperparams.learning_rate": [1e-3, 1e-4]},
+            "drive": {"method": "sac", "timesteps": 800, "n_envs": 4, "report_every": 200,
+                      "hyperparams": {"learning_starts": 100, "batch_size": 64}},
+            "early_stopping": {"grace_period": 1, "reduction_factor": 2}}
+    out = tmp_path / "out"
+    assert main([str(write_spec(spec)), "--out", str(out), "--no-progress"]) == 0
+    table = pd.read_csv(out / "results.csv", keep_default_na=False)
+    assert len(table) == 2 and set(table["status"]) <= {"ok", "early_stopped"} and "ok" in set(table["status"])
+    assert sorted(table["drive.hyperparams.learning_rate"]) == [1e-4, 1e-3]
+    assert (table["frequency_hz"] == 500.0).all() and np.isfinite(table["reward_speed_m_s"].astype(float)).all()
+    results = list((out / "tune").glob("run_trial_*/result.json"))
+    reports = [len(p.read_text().splitlines()) for p in results]
+    assert max(reports) == 4  # 200, 400, 600 during training and the final one at 800
+    best = table[table["status"] == "ok"].sort_values("reward_speed_m_s").iloc[-1]
+    _drive_file_scores_as_its_row(out, best)
+
+
+@pytest.mark.slow
+def test_optuna_space_with_two_seeds(tmp_path, write_spec, ray_shutdown):
+    """Optuna through Tune over a space; each sampled point runs once per seed (Tune's Repeater)."""
+    spec = {"name": "opt", "machine": "round", "space": {"m2": {"uniform": [0.004, 0.006]}}, "num_samples": 2,
+            "search": "optuna", "seeds": [0, 1], "env": {"n_knots": 8},
+            "drive": {"method": "trajopt", "popsize": 8, "first_budget": 16, "max_budget": 16},
+            "objective": {"metric": "speed_per_watt", "mode": "max"}}
+    out = tmp_path / "out"
+    assert main([str(write_spec(spec)), "--out", str(out), "--no-progress"]) == 0
+    table = pd.read_csv(out / "results.csv")
+    assert len(table) == 4 and set(table["status"]) == {"ok"}
+    assert ((table["m2"] >= 0.004) & (table["m2"] <= 0.006)).all()
+    assert sorted(table.groupby("m2")["seed"].apply(sorted).tolist()) == [[0, 1], [0, 1]]
+    assert np.isfinite(table["speed_per_watt"]).all() and (table["power_w"] > 0).all()
