@@ -58,7 +58,7 @@ def main(argv=None) -> int:
 
 
 def prepare_out(out: Path, resolved: dict, resume: bool, overwrite: bool) -> None:
-    """Check DIR: a resume needs the same SPEC there; a new sweep needs it empty (or --overwrite)."""
+    """Check DIR (writes nothing): a resume needs the same SPEC there; a new sweep an empty DIR (or --overwrite)."""
     saved = out / "sweep_spec.yaml"
     if resume:
         if not saved.exists():
@@ -74,11 +74,18 @@ def prepare_out(out: Path, resolved: dict, resume: bool, overwrite: bool) -> Non
             raise UsageError(f"--out: {out} is not empty; --resume continues the sweep there, --overwrite starts over")
         if not saved.exists():
             raise UsageError(f"--overwrite: {out} holds no sweep ({saved.name} is missing); refusing to delete it")
+
+
+def start_out(out: Path, resolved: dict, resume: bool, overwrite: bool) -> None:
+    """Clear our files (with --overwrite) and write the resolved SPEC: DIR now holds this sweep."""
+    if resume:
+        return
+    if overwrite:
         for name in OURS:
             path = out / name
             shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
-    saved.write_text(yaml.safe_dump(resolved, sort_keys=False), encoding="utf-8")
+    (out / "sweep_spec.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False), encoding="utf-8")
 
 
 def start_ray(address: str | None, num_cpus: int | None) -> None:
@@ -90,6 +97,17 @@ def start_ray(address: str | None, num_cpus: int | None) -> None:
         ray.init(address=address, **quiet)
     else:
         ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False, **quiet)
+
+
+def check_fits(resources: dict, address: str | None) -> None:
+    """A trial that asks for more than the local Ray has would wait forever: refuse it now."""
+    import ray
+
+    have = ray.cluster_resources()
+    for key, name in (("cpu", "CPU"), ("gpu", "GPU")):
+        if address is None and resources[key] > have.get(name, 0):
+            raise UsageError(f"resources.{key}: a trial asks for {resources[key]:g} {name}, local Ray has "
+                             f"{have.get(name, 0):g} (set --num-cpus, or lower resources.{key})")
 
 
 def make_tuner(spec, out: Path, resume: bool, max_concurrent: int | None, progress: bool):
@@ -109,6 +127,7 @@ def make_tuner(spec, out: Path, resume: bool, max_concurrent: int | None, progre
                                   restart_errored=False, param_space=space)
     tune_config = tune.TuneConfig(metric=spec.metric, mode=spec.mode, search_alg=_searcher(spec),
                                   scheduler=_scheduler(spec), max_concurrent_trials=max_concurrent,
+                                  reuse_actors=True,  # a trial's process (JAX imported, jit warm) serves the next
                                   num_samples=spec.num_samples * (len(spec.seeds) if spec.search == "optuna" else 1))
     run_config = tune.RunConfig(name=EXPERIMENT, storage_path=str(out), verbose=0,
                                 callbacks=[Progress(spec.trials_total, spec.metric, spec.mode, enabled=progress)],
@@ -171,6 +190,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     start_ray(args.address, args.num_cpus)
     try:
+        check_fits(spec.resources, args.address)
+        start_out(out, spec.resolved(), args.resume, args.overwrite)
         tuner = make_tuner(spec, out, args.resume, args.max_concurrent, progress=not args.no_progress)
         info = write_outputs(spec, out, tuner.fit())
     finally:

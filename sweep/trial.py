@@ -94,6 +94,8 @@ def evaluate_point(spec: Mapping[str, Any], values: Mapping[str, Any], seed: int
 
 def run_trial(config: dict, spec: dict, out_dir: str) -> None:
     """The trainable (`tune.with_parameters(run_trial, spec=..., out_dir=...)`)."""
+    # several trials may share a GPU: JAX must not grab 75 % of its memory at start (before JAX's import)
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     from ray import tune
 
     from sweep.methods import one_line

@@ -203,3 +203,10 @@ def test_optuna_space_with_two_seeds(tmp_path, write_spec, ray_shutdown):
     assert ((table["m2"] >= 0.004) & (table["m2"] <= 0.006)).all()
     assert sorted(table.groupby("m2")["seed"].apply(sorted).tolist()) == [[0, 1], [0, 1]]
     assert np.isfinite(table["speed_per_watt"]).all() and (table["power_w"] > 0).all()
+
+
+def test_a_trial_larger_than_local_ray_is_refused(tmp_path, write_spec, capsys, ray_shutdown):
+    spec = {**SMALL, "resources": {"cpu": 1, "gpu": 1}}  # no GPU on this machine's local Ray
+    assert main([str(write_spec(spec)), "--out", str(tmp_path / "out"), "--num-cpus", "1"]) == 2
+    assert "resources.gpu: a trial asks for 1 GPU, local Ray has 0" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()  # nothing written: the same command with --num-cpus fixed just runs
