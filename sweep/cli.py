@@ -21,16 +21,18 @@ from pathlib import Path
 
 import yaml
 
-from worm_env.errors import EXIT_USAGE, InputError, one_line
-
 OURS = ("sweep_spec.yaml", "tune", "trials", "results.csv", "results.parquet", "summary.json", "best_machine.yaml",
         "best_drive.csv", "heatmap.png", "pareto.png")
 EXPERIMENT = "tune"
 ASHA_MAX_T = 1000  # reports per trial at most (ASHA's top rung); SB3 trials report ~8 times
 
 
-class UsageError(InputError):
-    """Bad input: one line, exit 2."""
+def UsageError(message: str) -> Exception:  # noqa: N802 (raised like a class)
+    """Bad input: one line, exit 2 (`worm_env.errors.InputError`, imported late: worm_env starts JAX,
+    and `--help` must not wait for it)."""
+    from worm_env.errors import InputError
+
+    return InputError(message)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -50,6 +52,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from worm_env.errors import EXIT_USAGE, InputError, one_line
+
     try:
         return run(args)
     except InputError as exc:
