@@ -339,7 +339,7 @@ def _load_machine(where: str, ref: Any, spec_dir: Path):
     if not isinstance(ref, str) or not ref:
         raise SpecError(f"{where}: machine: expected a preset name or a machine YAML path, got {ref!r}")
     local = spec_dir / ref
-    target = str(local) if Path(ref).suffix and not Path(ref).is_absolute() and local.exists() else ref
+    target = str(local.resolve()) if Path(ref).suffix and not Path(ref).is_absolute() and local.exists() else ref
     try:
         return methods.load_machine(target), target
     except InputError as exc:

@@ -101,3 +101,17 @@ def test_sb3_hyperparameter_names_are_checked():
     assert ok.early_stopping == {"grace_period": 2, "reduction_factor": 2}
     with pytest.raises(SpecError, match="unknown sac hyperparameter"):
         from_mapping({**base, "grid": {"drive.hyperparams.learning_rat": [1e-3]}}, source="s.yaml")
+
+
+def test_readme_spec_example_is_valid():
+    """The SPEC listed in the README's sweep section validates (every key it shows exists)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    section = text.split("## Sweeps on Ray", 1)[1]
+    block = re.search(r"```yaml\n(.*?)```", section, re.S).group(1)
+    import yaml
+
+    spec = from_mapping(yaml.safe_load(block), source="README")
+    assert spec.swept == ["bristles.count", "m1", "actuator.gain"] and spec.trials_total == 4 * 8 * 2
