@@ -107,8 +107,8 @@ def measure_scipy(cycles: int = CYCLES) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
+    from sysid.oracle import simulate_lsoda_regularised
     from worm_env.config import load_machine
-    from worm_env.reference import simulate_lsoda_regularised
     from worm_env.simulate import simulate_waveform
     from worm_env.waveforms import sample_table, shape_table
 

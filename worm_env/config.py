@@ -63,6 +63,7 @@ _RANGES: dict[str, tuple[float, float, str]] = {
     "viscous": (0.0, 1e3, "N*s/m per bristle"),
     "stribeck_velocity": (1e-8, 1.0, "m/s"),
     "terms.bristle_compliance.stiffness": (1e-2, 1e9, "N/m per bristle"),
+    "terms.bristle_compliance.damping": (0.0, 1e4, "N*s/m per bristle"),
     "terms.piezo_hysteresis.alpha": (0.0, 0.99, "(dimensionless)"),
     "terms.piezo_hysteresis.beta": (-1.0, 1.0, "1/V"),
     "terms.piezo_hysteresis.gamma": (-1.0, 1.0, "1/V"),
@@ -75,7 +76,7 @@ _RANGES: dict[str, tuple[float, float, str]] = {
 #: bristles' own `viscous` coefficient (the seed's Fig. 5), 0 meaning off.
 TERMS: dict[str, tuple[str, ...]] = {
     "viscous_friction": ("bristles.viscous",),
-    "bristle_compliance": ("terms.bristle_compliance.stiffness",),
+    "bristle_compliance": ("terms.bristle_compliance.stiffness", "terms.bristle_compliance.damping"),
     "piezo_hysteresis": (
         "terms.piezo_hysteresis.alpha",
         "terms.piezo_hysteresis.beta",
@@ -84,6 +85,8 @@ TERMS: dict[str, tuple[str, ...]] = {
     "incline": ("terms.incline.angle_deg",),
     "tether_drag": ("terms.tether_drag.force", "terms.tether_drag.per_metre"),
 }
+#: Term parameters that may be left out (their default: 0, the undamped bristle).
+OPTIONAL_TERM_KEYS = frozenset({"terms.bristle_compliance.damping"})
 _TOP_KEYS = ("name", "notes", "m1", "m2", "actuator", "bristles", "front", "rear", "terms")
 
 
@@ -252,7 +255,7 @@ def from_dict(raw: Any, source: str = "<dict>") -> MachineConfig:
             if name not in allowed:
                 raise ConfigError(f"{where}: {name}: unknown key; expected one of {allowed}")
             flat[name] = _number(where, name, value)
-        missing = [k for k in allowed if k not in flat]
+        missing = [k for k in allowed if k not in flat and k not in OPTIONAL_TERM_KEYS]
         if missing:
             raise ConfigError(f"{where}: terms.{term}: missing {', '.join(missing)}")
     name = str(raw.get("name", Path(source).stem if source != "<dict>" else "machine"))

@@ -27,6 +27,7 @@ class Block(NamedTuple):
     visc: jax.Array
     inv_vs: jax.Array
     kb: jax.Array
+    cb: jax.Array
     f_ext: jax.Array
 
 
@@ -85,20 +86,33 @@ def regularised_friction(b: Block, v, eps1, eps2):
     return force, jnp.where(in_band, slope_in, slope_out)
 
 
-def compliant_bristles(b: Block, z, slip, v_new, dt):
-    """Bristle tips as a pre-sliding spring (the `bristle_compliance` term).
+def held_damping(b: Block, slip):
+    """Damping the held bristles add to the block (implicit in its velocity update): cb while the
+    tip holds, 0 while it slides."""
+    return jnp.where(slip == 0, b.cb, 0.0)
 
-    The tip holds while the bristle deflection z stays inside the static band; past it the tip slides
-    and the deflection drops to the Stribeck level at the block's speed; it sticks again as soon as the
-    block turns back. Returns the new (z, slip) with slip = +1 / -1 / 0 for forward / backward / held.
+
+def compliant_bristles(b: Block, z, slip, v_new, dt):
+    """Bristle tips as a damped pre-sliding spring (the `bristle_compliance` term).
+
+    An elasto-plastic (reset-integrator, Haessig & Friedland 1991) law, the member of the Dahl /
+    LuGre family that keeps true sticking: while the tip holds, z' = v and the bristle force is
+    kb z + cb z' (a Kelvin-Voigt bristle: stiffness and damping of the pre-sliding regime); when
+    that force leaves the static band [-fs_b, fs_f] the tip slides and the force is the Stribeck level
+    at the block's speed (z = level / kb); it holds again as soon as the block turns back. Unlike
+    Dahl or LuGre it does not creep under a force inside the band (the base model's stick is stick),
+    and as kb -> inf it tends to the rigid set-valued law. Returns the new (z, slip) with
+    slip = +1 / -1 / 0 for forward / backward / held. One implementation for the simulator, the env
+    and the identification candidate (`sysid.oracle` is the independent check).
     """
     z_trial = z + v_new * dt
     lev_f = stribeck_level(b.fs_f, b.fk_f, b.inv_vs, jnp.maximum(v_new, 0.0))
     lev_b = stribeck_level(b.fs_b, b.fk_b, b.inv_vs, jnp.maximum(-v_new, 0.0))
-    upper = jnp.where(slip > 0, lev_f, b.fs_f) / b.kb
-    lower = -jnp.where(slip < 0, lev_b, b.fs_b) / b.kb
-    brk_f = z_trial >= upper
-    brk_b = z_trial <= lower
+    force = b.kb * z_trial + held_damping(b, slip) * v_new
+    # a sliding tip keeps sliding until the block turns back (a rising Stribeck level while the
+    # block slows down does not re-hold it); a held tip breaks away when its force leaves the band
+    brk_f = jnp.where(slip > 0, v_new > 0.0, force >= b.fs_f)
+    brk_b = jnp.where(slip < 0, v_new < 0.0, force <= -b.fs_b)
     slip = jnp.where(brk_f, 1.0, jnp.where(brk_b, -1.0, 0.0)).astype(z.dtype)
     z = jnp.where(brk_f, lev_f / b.kb, jnp.where(brk_b, -lev_b / b.kb, z_trial))
     return z, slip

@@ -25,6 +25,7 @@ from jax import lax
 from worm_env.physics.friction import (
     Block,
     compliant_bristles,
+    held_damping,
     regularised_friction,
     stick_slip_velocity,
 )
@@ -113,7 +114,7 @@ def _blocks(p: MachineParams) -> tuple[Block, Block]:
     def one(i):
         return Block(
             p.m[..., i], p.fs_f[..., i], p.fk_f[..., i], p.fs_b[..., i], p.fk_b[..., i],
-            p.visc[..., i], inv_vs[..., i], kb[..., i], p.f_ext[..., i],
+            p.visc[..., i], inv_vs[..., i], kb[..., i], p.cb[..., i], p.f_ext[..., i],
         )
 
     return one(0), one(1)
@@ -154,9 +155,9 @@ def _substep(p: MachineParams, b1: Block, b2: Block, c: _Carry, v_cmd, dt, integ
         f2 = f2 - (p.tether_force + p.tether_per_metre * jnp.maximum(origin2 + c.dx2, 0.0))
     z1, z2, s1, s2 = c.z1, c.z2, c.s1, c.s2
     if p.compliance:
-        # the block is a free mass held by its deflected bristles
-        v1 = (c.v1 + dt / b1.m * (f1 - b1.kb * c.z1)) / (1.0 + dt * b1.visc / b1.m)
-        v2 = (c.v2 + dt / b2.m * (f2 - b2.kb * c.z2)) / (1.0 + dt * b2.visc / b2.m)
+        # the block is a free mass held by its deflected (damped) bristles; damping implicit
+        v1 = (c.v1 + dt / b1.m * (f1 - b1.kb * c.z1)) / (1.0 + dt * (b1.visc + held_damping(b1, c.s1)) / b1.m)
+        v2 = (c.v2 + dt / b2.m * (f2 - b2.kb * c.z2)) / (1.0 + dt * (b2.visc + held_damping(b2, c.s2)) / b2.m)
         z1, s1 = compliant_bristles(b1, c.z1, c.s1, v1, dt)
         z2, s2 = compliant_bristles(b2, c.z2, c.s2, v2, dt)
     elif integrator == "stick":

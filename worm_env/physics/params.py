@@ -51,6 +51,7 @@ class MachineParams:
     visc: jax.Array  # (2,) viscous coefficient, N*s/m
     vs: jax.Array  # (2,) Stribeck velocity, m/s
     kb: jax.Array  # (2,) bristle (pre-sliding) stiffness per block, N/m; used only if compliance
+    cb: jax.Array  # (2,) bristle (pre-sliding) damping per block, N*s/m; used only if compliance
     hyst_alpha: jax.Array  # Bouc-Wen hysteresis of the stack, dimensionless
     hyst_beta: jax.Array  # 1/V
     hyst_gamma: jax.Array  # 1/V
@@ -106,8 +107,10 @@ def make_params(flat: Mapping[str, object], kind: str = "piezo", dtype=jnp.float
         kb_one = arr(flat["terms.bristle_compliance.stiffness"])
         counts = jnp.stack([arr(_block_value(flat, b, "count")) for b in ("front", "rear")])
         kb = kb_one * counts
+        cb = arr(flat.get("terms.bristle_compliance.damping", 0.0)) * counts
     else:
         kb = jnp.zeros(2, dtype)
+        cb = jnp.zeros(2, dtype)
     angle = arr(flat.get("terms.incline.angle_deg", 0.0)) * (jnp.pi / 180.0)
     f_ext = -m * GRAVITY * jnp.sin(angle)
     return MachineParams(
@@ -125,6 +128,7 @@ def make_params(flat: Mapping[str, object], kind: str = "piezo", dtype=jnp.float
         visc=per_block("viscous"),
         vs=per_block("stribeck_velocity", False),
         kb=kb,
+        cb=cb,
         hyst_alpha=arr(flat.get("terms.piezo_hysteresis.alpha", 0.0)),
         hyst_beta=arr(flat.get("terms.piezo_hysteresis.beta", 0.0)),
         hyst_gamma=arr(flat.get("terms.piezo_hysteresis.gamma", 0.0)),

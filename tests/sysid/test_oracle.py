@@ -1,6 +1,6 @@
 """Fidelity of the JAX model: against an independent SciPy reference, time step, symmetries, balances.
 
-The reference (`worm_env.reference`) integrates the same equations as a hybrid system with events
+The reference (`sysid.oracle`) integrates the same equations as a hybrid system with events
 (true sticking, DOP853 at rtol 1e-10) and shares only the input (command samples and slew limiter)
 with the JAX model. Tolerances are relative to the stroke g * (v_max - v_min) = 16.2 um of the
 `round` preset or to the travelled path (mean block position at the end); every assertion message
@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import worm_env  # noqa: F401  (enables float64)
+from sysid.oracle import simulate_event_driven, simulate_lsoda_regularised
 from worm_env.config import MachineConfig, from_dict, load_machine, to_dict
-from worm_env.reference import simulate_event_driven, simulate_lsoda_regularised
 from worm_env.simulate import DEFAULT_MAX_DT, Run, simulate_waveform
 from worm_env.waveforms import shape_table
 
