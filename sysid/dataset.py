@@ -28,10 +28,15 @@ from worm_env.errors import InputError
 REQUIRED_COLUMNS = ("t", "voltage")
 POSITION_COLUMNS = ("x1", "x2")
 JSON_KEYS = ("machine", "known", "sensor", "notes")
-SENSOR_KEYS = ("noise_std_m",)
+SENSOR_KEYS = ("noise_std_m", "voltage_noise_std_v", "voltage_bandwidth_hz")
 DT_RANGE = (1e-8, 1e-3)  # s per sample: the model's dynamics need a sensor rate of 1 kHz or more
 MAX_POSITION_SPAN_M = 0.5  # a run spanning more than this is not in metres (mm or um written as m)
 NOISE_RANGE = (1e-13, 1e-3)  # m
+SENSOR_RANGES = {  # (lo, hi, unit) of each sensor key
+    "noise_std_m": (*NOISE_RANGE, "m"),
+    "voltage_noise_std_v": (0.0, 10.0, "V"),  # of the recorded voltage channel
+    "voltage_bandwidth_hz": (1.0, 1e8, "Hz"),  # of the voltage channel (informative)
+}
 UNIFORM_TOL = 0.01  # time steps uniform within 1 %
 
 
@@ -54,6 +59,7 @@ class Run:
     known: tuple[str, ...]
     noise_std_m: float | None = None
     notes: str = ""
+    sensor: dict[str, float] = field(default_factory=dict)  # the sidecar's sensor block, validated
     extra: dict[str, np.ndarray] = field(default_factory=dict)  # extra columns, kept as read
     filled_voltage: int = 0  # empty voltage cells filled by interpolation
 
@@ -255,23 +261,22 @@ def _read_meta(path: Path) -> tuple[MachineConfig, tuple[str, ...], float | None
                 f"{path}: known: unknown parameter name {k!r}; expected one of the machine's names "
                 f"({', '.join(sorted(cfg.flat))})"
             )
-    noise = None
     sensor = meta.get("sensor", {})
     if not isinstance(sensor, dict):
         raise DatasetError(f"{path}: sensor: expected an object like {{\"noise_std_m\": 1e-8}}")
     for key, value in sensor.items():
         if key not in SENSOR_KEYS:
             raise DatasetError(f"{path}: sensor.{key}: unknown key; expected one of {', '.join(SENSOR_KEYS)}")
-        lo, hi = NOISE_RANGE
+        lo, hi, unit = SENSOR_RANGES[key]
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not lo <= value <= hi:
             raise DatasetError(
-                f"{path}: sensor.noise_std_m = {value!r}: expected a number in [{lo:g}, {hi:g}] m (wrong units?)"
+                f"{path}: sensor.{key} = {value!r}: expected a number in [{lo:g}, {hi:g}] {unit} (wrong units?)"
             )
-        noise = float(value)
+    sensor = {k: float(v) for k, v in sensor.items()}
     notes = meta.get("notes", "")
     if not isinstance(notes, str):
         raise DatasetError(f"{path}: notes: expected a string")
-    return cfg, tuple(known), noise, notes
+    return cfg, tuple(known), sensor, notes
 
 
 # ----------------------------------------------------------------------------- public
@@ -281,7 +286,7 @@ def load_run(csv_path: str | Path) -> Run:
     """Load and validate one run from its CSV path (the JSON is found by stem)."""
     csv_path = Path(csv_path)
     json_path = csv_path.with_suffix(".json")
-    cfg, known, noise, notes = _read_meta(json_path)
+    cfg, known, sensor, notes = _read_meta(json_path)
     header, cols, text_cols = _read_csv(csv_path)
     t = cols["t"]
     _check_time(csv_path, t)
@@ -305,7 +310,8 @@ def load_run(csv_path: str | Path) -> Run:
         has_block=has,  # type: ignore[arg-type]
         machine=cfg,
         known=known,
-        noise_std_m=noise,
+        noise_std_m=sensor.get("noise_std_m"),
+        sensor=sensor,
         notes=notes,
         extra=extra,
         filled_voltage=filled,

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from worm_env.config import MachineConfig
+from worm_env.config import TERMS, MachineConfig
 
 # What the base model never fits: the drive range and the amplifier (the measured voltage is the
 # voltage at the stack, so its slew limit is already in the data), integer bristle counts, and
@@ -57,7 +57,7 @@ BOUNDS = {
     "stribeck_velocity": (1e-7, 1.0),
 }
 
-VOCABULARY = ("viscous_friction", "bristle_compliance", "piezo_hysteresis", "incline", "tether_drag")
+VOCABULARY = tuple(TERMS)  # the effects identify may add: the config's optional terms, defined there once
 
 
 @dataclass(frozen=True)
@@ -124,10 +124,11 @@ def effect_specs(effect: str) -> tuple[list[ParamSpec], dict[str, float], list[d
     if effect == "viscous_friction":  # N*s/m per bristle; theta = value
         n = "bristles.viscous"
         return [ParamSpec(n, "lin", 1.0, 0.0, 1e3)], {n: 0.05}, [{n: v} for v in (0.2, 0.7, 5.0, 20.0)]
-    if effect == "bristle_compliance":  # N/m per bristle, log around 3e4
-        n = "terms.bristle_compliance.stiffness"
-        grid = [{n: float(np.log(v / 3e4))} for v in (2e3, 6e3, 2e4, 6e4, 2e5, 6e5, 2e6)]
-        return [_log_spec(n, 3e4, 1e1, 1e9, None)], {n: float(np.log(1e8 / 3e4))}, grid
+    if effect == "bristle_compliance":  # N/m per bristle, log around 3e4; damping N*s/m per bristle
+        n, c = "terms.bristle_compliance.stiffness", "terms.bristle_compliance.damping"
+        grid = [{n: float(np.log(v / 3e4)), c: 0.5} for v in (2e3, 6e3, 2e4, 6e4, 2e5, 6e5, 2e6)]
+        specs = [_log_spec(n, 3e4, 1e1, 1e9, None), ParamSpec(c, "lin", 1.0, 0.0, 1e3)]
+        return specs, {n: float(np.log(1e8 / 3e4)), c: 0.01}, grid
     if effect == "piezo_hysteresis":
         specs = [
             ParamSpec("terms.piezo_hysteresis.alpha", "lin", 1.0, 0.0, 0.99),

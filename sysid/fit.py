@@ -18,6 +18,7 @@ seed's regularised integrator gives smooth gradients but creeps while "stuck" by
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -51,9 +52,11 @@ class RunData:
     lib: np.ndarray | None = None  # (n, K) signals of an output correction (see Model)
 
     @classmethod
-    def from_run(cls, run: Run) -> RunData:
+    def from_run(cls, run: Run, volt: np.ndarray | None = None) -> RunData:
+        """``volt``: the stack-voltage estimate to drive the model with (default: the record as it is)."""
         m = run.mask & np.array(run.has_block)[None, :]
-        return cls(run.name, run.voltage.astype(float), np.where(m, run.x, 0.0), m.astype(float), run.dt)
+        v = run.voltage.astype(float) if volt is None else np.asarray(volt, float)
+        return cls(run.name, v, np.where(m, run.x, 0.0), m.astype(float), run.dt)
 
     @property
     def n_valid(self) -> int:
@@ -130,7 +133,10 @@ class Model:
 
     # ---- simulation
     def _simulate(self, theta, volt):
-        p = make_params(self.flat(theta), self.cfg.kind, jnp.float64)
+        # the voltage of a measured run is the voltage AT the stack: the amplifier's slew limit and
+        # range are already in it and are never applied to it again
+        p = dataclasses.replace(make_params(self.flat(theta), self.cfg.kind, jnp.float64),
+                                slew=jnp.asarray(jnp.inf), v_min=jnp.asarray(-jnp.inf), v_max=jnp.asarray(jnp.inf))
         s0 = initial_state(p, volt[0])
         _, tr = rollout(p, s0, volt, self.dt, n_sub=self.n_sub, integrator="stick")
         return jnp.concatenate([jnp.zeros((1, 2)), tr.x], axis=0)
@@ -171,6 +177,7 @@ class FitResult:
     nfev: int
     starts: int
     jac: np.ndarray | None = field(default=None, repr=False)  # data Jacobian at theta (scaled)
+    sigma: float = 0.0  # m, the noise std the residuals were scaled by
 
     @property
     def k(self) -> int:
@@ -286,7 +293,7 @@ def fit(
     r, j = obj._eval(best.x)
     nd = obj.data_rows()
     rss = float(np.sum(r[:nd] ** 2)) * sigma**2
-    return FitResult(model, best.x, float(best.cost), rss, n_data, nfev, used, jac=j[:nd])
+    return FitResult(model, best.x, float(best.cost), rss, n_data, nfev, used, jac=j[:nd], sigma=sigma)
 
 
 def _solve(obj: Objective, th0: np.ndarray, model: Model, max_nfev: int):

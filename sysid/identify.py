@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sysid import metrics, residuals
+from sysid import metrics, residuals, uncertainty, voltage
 from sysid.candidates import Candidate, CandidateFit, fit_candidates, select
 from sysid.dataset import Dataset, load_dataset
 from sysid.effects import VOCABULARY, base_specs, effect_specs
@@ -300,7 +300,10 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     ds = load_dataset(dataset_dir)
     floor = check_fittable(ds)
     fit_names, val_names = split_runs([r.name for r in ds.runs])
-    rd = {r.name: RunData.from_run(r) for r in ds.runs}
+    vest = {r.name: voltage.estimate(r.voltage, r.sensor.get("voltage_noise_std_v")) for r in ds.runs}
+    v_declared = all("voltage_noise_std_v" in r.sensor for r in ds.runs)
+    v_noise = float(np.sqrt(np.mean([v[1] ** 2 for v in vest.values()])))
+    rd = {r.name: RunData.from_run(r, vest[r.name][0]) for r in ds.runs}
     fit_rd, val_rd = [rd[n] for n in fit_names], [rd[n] for n in val_names]
     sigma = floor
     nominal = ds.machine
@@ -400,6 +403,9 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     if effect == "unmodelled":
         header += "\nThe data-driven output correction of report.json is not part of this machine."
     save_machine(final_cfg, out / "calibrated.yaml", header=header)
+    stderr, interval = uncertainty.intervals(final_res)
+    _write_intervals(out / "calibrated_uncertainty.yaml", interval, effect)
+    confidence = _confidence(rows, effect, err_base, base_bic)
 
     params_before = {s.name: float(nominal.flat.get(s.name, 0.0)) for s in final_res.model.specs}
     params_after = {**final_res.values, **correction}
@@ -427,6 +433,13 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
         selection=sel.reason,
         timing_s={"base_fit": t_base, **{f"candidate.{c.effect}": f.extra["seconds"] for c, f in fitted},
                   "total": time.perf_counter() - t_start},
+        params_stderr=stderr,
+        params_interval=interval,
+        confidence=confidence,
+        voltage_noise_std_v=v_noise,
+        voltage_noise_declared=v_declared,
+        voltage_estimate={"method": "l1 trend filtering, lam by SURE (sysid.voltage)",
+                          "lam_v": {n: v[2] for n, v in vest.items()}},
         evaluations={"base_fit": base.nfev, **{c.effect: f.extra["nfev"] for c, f in fitted}},
     )
     notes = (
@@ -437,6 +450,29 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     )
     write_report(out, rep, plots, title="Worm-robot identification report", notes=notes)
     return rep
+
+
+def _confidence(rows: list[dict], effect: str, err_base: dict, base_bic: float) -> dict[str, float]:
+    """How clearly the named effect (or ``none``) wins: BIC of the runner-up minus the chosen model's
+    BIC (> 0: the chosen one is better), and the runner-up's validation nrmse over the chosen one's."""
+    models = [{"effect": "none", "nrmse": err_base["nrmse"], "bic": base_bic}, *rows]
+    chosen = next(m for m in models if m["effect"] == effect)
+    others = [m for m in models if m["effect"] != effect and np.isfinite(m["bic"])]
+    if not others:
+        return {"bic_margin": float("nan"), "validation_error_ratio": float("nan")}
+    runner = min(others, key=lambda m: m["bic"])
+    return {"bic_margin": float(runner["bic"] - chosen["bic"]),
+            "validation_error_ratio": float(runner["nrmse"] / max(chosen["nrmse"], 1e-300))}
+
+
+def _write_intervals(path: Path, interval: dict[str, list[float]], effect: str) -> None:
+    """``{dotted name: [lo, hi]}`` (95 %), next to calibrated.yaml, for drive design to randomise over."""
+    import yaml
+
+    text = yaml.safe_dump({k: [float(a), float(b)] for k, b_ in [(k, v) for k, v in interval.items()]
+                           for a, b in [b_]}, sort_keys=False)
+    path.write_text(f"# 95 % intervals of the calibrated parameters (effect: {effect}); worm-sysid identify\n"
+                    + text, encoding="utf-8")
 
 
 def _plots(out, val_rd, base_preds, final_preds, corr, an_base, r_base, signals, final_res):

@@ -1,29 +1,30 @@
-"""``worm-sysid synth``: the lab twin, measured-like runs from the model with one effect on.
+"""``worm-sysid synth``: the lab twin, measured-like runs of a machine with one effect (or none).
 
-The twin's TRUE machine is the nominal machine written into every run's JSON (the ``round``
-preset with a heavier front block, m1 = 6 g, m2 = 4 g, both ``known``) with its base
-parameters off by realistic amounts (gain +5 %, forward levels +25 %, backward levels -15 %,
-Stribeck velocity x2), plus the chosen effect. With ``friction_known`` the bristle friction is
-declared ``known`` (calibrated on a flat bench) and so the true levels are the nominal ones: only
-then is an incline identifiable, because with free levels its constant force is absorbed exactly
-by shifted friction levels: exactly with ``equal_masses`` (the shift of the shared levels by
-m*g*sin(angle) per block reproduces every stick/slip threshold and sliding force), and up to a
-small remainder with the default unequal masses. It is written to ``true_machine.yaml`` in the
-output folder (not a run: ``identify`` reads only ``*.csv`` + ``*.json``), so that a later step
-can evaluate a waveform on the machine the data came from.
+The runs come from :mod:`sysid.oracle`, an event-driven SciPy integration written independently of
+the JAX rollout that ``identify`` fits (``--integrator jax`` exists for comparison only), so a fit
+never meets data made by its own code (no inverse crime).
 
-Runs imitate a 100 kHz sensor: Gaussian noise (10 nm), a random constant offset per position
-column, a few missing position samples (empty cells, isolated and one short gap), an extra
-column that identify must keep, and the voltage at the stack (after the amplifier's slew limit).
-Drives cycle through sines, a sawtooth, a trapezoid and a chirp from 50 Hz to 900 Hz, so that
-quasi-static and inertia-limited motion are both present.
+The twin's TRUE machine: the nominal machine written into every run's JSON (the ``round`` preset
+with a heavier front block, m1 = 6 g, m2 = 4 g, both ``known``) with every other base parameter
+(gain, stack stiffness and damping, friction levels, kinetic/static ratios, Stribeck velocity)
+drawn off nominal, uniformly within +-``off_nominal`` (default 20 %) by ``seed``, plus the chosen
+effect(s) (``a+b`` for a pair). With ``friction_known`` the friction is declared ``known`` and its
+true values are the nominal ones: only then is an incline identifiable (with free levels its constant
+force is absorbed by shifted levels). It is written to ``true_machine.yaml`` (not a run; with
+``--hysteresis prandtl_ishlinskii`` the machine has no config term for it and the file says so).
 
-Effects outside the vocabulary (identify must answer ``unmodelled``):
+Acquisition, as a card records it:
 
-- ``sensor_crosstalk``: the piezo drive voltage couples into the position sensors
-  (``x_meas = x + kappa_b * V``, 3 nm/V front, 2 nm/V rear), a common pickup of capacitive
-  sensors next to a high-voltage stack; no model term produces motion proportional to V on both
-  blocks at once.
+- voltage channel: the voltage at the stack (after the amplifier's slew limit and an optional
+  first-order amplifier bandwidth) plus white noise of ``voltage_noise`` x the drive range (default
+  0.03 %) and quantised by a ``adc_bits`` converter (default 12 bit) spanning the range +-5 %;
+- positions: 10 nm white noise, a random offset per column, a slow linear drift (up to +-5 nm over
+  the run), isolated missing samples and one short gap; an extra column identify must keep.
+
+Drives cycle through sines, a sawtooth, a trapezoid and a chirp from 50 Hz to 900 Hz.
+Effects outside the vocabulary (identify must answer ``unmodelled``): ``sensor_crosstalk``, the
+drive voltage coupling into the position sensors (``x_meas = x + kappa_b * V``, 3 nm/V front,
+2 nm/V rear).
 """
 
 from __future__ import annotations
@@ -31,28 +32,33 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 
-from sysid.effects import VOCABULARY
-from sysid.fit import MAX_DT
-from worm_env.config import MachineConfig, load_machine, save_machine, to_dict
+from worm_env.config import TERMS, MachineConfig, load_machine, save_machine, to_dict
 from worm_env.errors import InputError
 from worm_env.measured_run import write_run
-from worm_env.simulate import simulate_samples
-from worm_env.waveforms import sample_table, shape_table
 
+VOCABULARY = tuple(TERMS)
 OUTSIDE = ("sensor_crosstalk",)
 EFFECTS = ("none", *VOCABULARY, *OUTSIDE)
+HYSTERESIS_LAWS = ("bouc_wen", "prandtl_ishlinskii")
+INTEGRATORS = ("oracle", "jax")
 DT = 1e-5  # 100 kHz
+MAX_DT = 1e-6  # s, integrator step of the twin (and of the fit)
 NOISE_STD = 1e-8
+DRIFT_M = 5e-9  # largest drift over a run
+VOLTAGE_NOISE = 3e-4  # of the drive range
+ADC_BITS = 12
 CROSSTALK = (3e-9, 2e-9)  # m/V, front and rear
+# Prandtl-Ishlinskii stack: play radii (V) and weights; its largest loop is about as wide as the
+# Bouc-Wen twin's
+PI_PLAYS = ((5.0, 0.04), (15.0, 0.04), (30.0, 0.04), (50.0, 0.04))
 
 # True values of each effect's term in the twin (visible above the 10 nm noise on 60 ms runs).
 EFFECT_VALUES: dict[str, dict[str, float]] = {
     "none": {},
     "viscous_friction": {"bristles.viscous": 2.0},
-    "bristle_compliance": {"terms.bristle_compliance.stiffness": 3e4},
+    "bristle_compliance": {"terms.bristle_compliance.stiffness": 3e4, "terms.bristle_compliance.damping": 2.0},
     "piezo_hysteresis": {
         "terms.piezo_hysteresis.alpha": 0.15,
         "terms.piezo_hysteresis.beta": 0.01,
@@ -62,14 +68,8 @@ EFFECT_VALUES: dict[str, dict[str, float]] = {
     "tether_drag": {"terms.tether_drag.force": 0.02, "terms.tether_drag.per_metre": 40.0},
     "sensor_crosstalk": {},
 }
-BASE_ERROR = {  # true / nominal
-    "actuator.gain": 1.05,
-    "bristles.static_fwd": 1.25,
-    "bristles.kinetic_fwd": 1.25,
-    "bristles.static_bwd": 0.85,
-    "bristles.kinetic_bwd": 0.85,
-    "bristles.stribeck_velocity": 2.0,
-}
+OFF_NOMINAL = ("actuator.gain", "actuator.stiffness", "actuator.damping", "bristles.static_fwd",
+               "bristles.static_bwd", "bristles.stribeck_velocity")
 # (label, shape, frequency Hz or (f0, f1) for a chirp, v_lo, v_hi, duty)
 # Ordered so that even a 3-run dataset (2 fit runs + the chirp for validation, identify's split
 # rule) fits on both a quasi-static and an inertia-limited drive: with slow drives only, wrong
@@ -94,18 +94,43 @@ def nominal_machine(equal_masses: bool = False) -> MachineConfig:
     return load_machine("round").with_values(masses)
 
 
-def true_machine(effect: str, friction_known: bool = False, equal_masses: bool = False) -> MachineConfig:
-    """The twin's true machine: nominal with base errors plus the effect's term."""
-    if effect not in EFFECTS:
-        raise InputError(f"--effect {effect!r}: unknown; expected one of {', '.join(EFFECTS)}")
+def effects_of(effect: str) -> tuple[str, ...]:
+    """``a+b`` -> (a, b); every part must be a known effect."""
+    parts = tuple(effect.split("+"))
+    for e in parts:
+        if e not in EFFECTS:
+            raise InputError(f"--effect {effect!r}: unknown {e!r}; expected one of {', '.join(EFFECTS)} (or a+b)")
+    return parts
+
+
+def true_machine(
+    effect: str, friction_known: bool = False, equal_masses: bool = False, *, seed: int = 0,
+    off_nominal: float = 0.2,
+) -> MachineConfig:
+    """The twin's true machine: nominal, base parameters drawn off nominal by ``seed``, plus the effect."""
     nom = nominal_machine(equal_masses)
-    values = {k: nom.flat[k] * f for k, f in BASE_ERROR.items() if not (friction_known and k in FRICTION_KEYS)}
-    values.update(EFFECT_VALUES[effect])
+    rng = np.random.default_rng([seed, 7])
+    values: dict[str, float] = {}
+    for k in OFF_NOMINAL:
+        f = 1.0 + off_nominal * rng.uniform(-1.0, 1.0)
+        if not (friction_known and k in FRICTION_KEYS):
+            values[k] = nom.flat[k] * f
+    for d in ("fwd", "bwd"):  # kinetic / static ratio off nominal too, kept <= 0.98
+        ratio = nom.flat[f"bristles.kinetic_{d}"] / nom.flat[f"bristles.static_{d}"]
+        ratio = min(ratio * (1.0 + off_nominal * rng.uniform(-1.0, 1.0)), 0.98)
+        if not friction_known:
+            values[f"bristles.kinetic_{d}"] = ratio * values[f"bristles.static_{d}"]
+    for e in effects_of(effect):
+        values.update(EFFECT_VALUES[e])
     return nom.with_values(values)
 
 
 def drive(label_shape, n_samples: int, v_min: float, v_max: float) -> np.ndarray:
     """Commanded voltage, n_samples values at 100 kHz, starting at the drive's low voltage."""
+    import jax.numpy as jnp
+
+    from worm_env.waveforms import sample_table, shape_table
+
     _, shape, freq, lo, hi, duty = label_shape
     lo, hi = max(lo, v_min), min(hi, v_max)
     if shape == "chirp":
@@ -118,6 +143,57 @@ def drive(label_shape, n_samples: int, v_min: float, v_max: float) -> np.ndarray
     return np.asarray(sample_table(table, freq, DT, n_samples - 1))
 
 
+def _stack_drive(cmd: np.ndarray, bandwidth_hz: float | None) -> np.ndarray:
+    """The amplifier's output before its slew limit: the command through a first-order lag."""
+    if not bandwidth_hz:
+        return cmd
+    a = float(np.exp(-2.0 * np.pi * bandwidth_hz * DT))
+    out = np.empty_like(cmd)
+    y = float(cmd[0])
+    for i, c in enumerate(cmd.tolist()):
+        y = a * y + (1.0 - a) * c
+        out[i] = y
+    return out
+
+
+def simulate_truth(truth: MachineConfig, cmd: np.ndarray, integrator: str = "oracle", pi=None):
+    """Positions (n, 2) and the stack voltage (n,) of the true machine at the sample times."""
+    if integrator == "oracle":
+        from sysid.oracle import simulate_event_driven
+
+        ref = simulate_event_driven(truth.flat, cmd, DT, max_dt=MAX_DT, pi_hysteresis=pi)
+        return ref.x, ref.volt
+    if pi:
+        raise InputError("--hysteresis prandtl_ishlinskii needs --integrator oracle (the JAX model has no PI term)")
+    from worm_env.simulate import simulate_samples
+
+    run = simulate_samples(truth, cmd, DT, max_dt=MAX_DT)
+    return run.x, run.volt
+
+
+def record_voltage(volt: np.ndarray, v_min: float, v_max: float, rng, noise: float, bits: int) -> np.ndarray:
+    """The voltage channel: noise of ``noise`` x range, then a ``bits`` converter over the range +-5 %."""
+    span = v_max - v_min
+    rec = volt + rng.normal(0.0, noise * span, volt.shape) if noise > 0 else volt.copy()
+    if bits:
+        lo, width = v_min - 0.05 * span, 1.1 * span
+        lsb = width / 2**bits
+        rec = lo + np.clip(np.round((rec - lo) / lsb), 0, 2**bits - 1) * lsb
+    return np.round(rec, 6)
+
+
+def record_positions(x: np.ndarray, rng, n_samples: int, gap: bool) -> np.ndarray:
+    """Position sensors: noise, offsets, slow drift, missing samples (and one short gap)."""
+    x = x + rng.normal(0.0, NOISE_STD, x.shape) + rng.uniform(-5e-4, 5e-4, 2)
+    x = x + np.outer(np.linspace(0.0, 1.0, n_samples), rng.uniform(-DRIFT_M, DRIFT_M, 2))
+    holes = rng.random(x.shape) < 0.002
+    holes[0] = False
+    x[holes] = np.nan
+    if gap:
+        x[n_samples // 2 : n_samples // 2 + 25, 1] = np.nan
+    return x
+
+
 def synth_dataset(
     effect: str,
     out: str | Path,
@@ -127,34 +203,44 @@ def synth_dataset(
     seed: int = 0,
     friction_known: bool = False,
     equal_masses: bool = False,
+    integrator: str = "oracle",
+    voltage_noise: float = VOLTAGE_NOISE,
+    adc_bits: int = ADC_BITS,
+    amp_bandwidth_hz: float | None = None,
+    off_nominal: float = 0.2,
+    hysteresis: str = "bouc_wen",
+    progress: bool = False,
 ) -> list[Path]:
     """Write ``n_runs`` runs and ``true_machine.yaml`` into ``out``; returns the CSV paths."""
     if n_runs < 1 or n_samples < 10:
         raise InputError(f"need at least 1 run of 10 samples, got {n_runs} runs of {n_samples}")
+    if not 0.0 <= off_nominal < 1.0 or voltage_noise < 0 or not 0 <= adc_bits <= 24:
+        raise InputError("--off-nominal must be in [0, 1), --voltage-noise >= 0, --adc-bits in 0..24")
+    if hysteresis not in HYSTERESIS_LAWS or integrator not in INTEGRATORS:
+        raise InputError(f"--hysteresis in {HYSTERESIS_LAWS}, --integrator in {INTEGRATORS}")
+    parts = effects_of(effect)
+    pi = PI_PLAYS if "piezo_hysteresis" in parts and hysteresis == "prandtl_ishlinskii" else None
+    truth = true_machine(effect, friction_known, equal_masses, seed=seed, off_nominal=off_nominal)
+    if pi:  # the PI stack replaces the Bouc-Wen term of the config
+        truth = truth.replace_flat({k: v for k, v in truth.flat.items() if not k.startswith("terms.piezo")})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    truth = true_machine(effect, friction_known, equal_masses)
     nom = nominal_machine(equal_masses)
     known = ["m1", "m2", *(FRICTION_KEYS if friction_known else ())]
     rng = np.random.default_rng(seed)
     v_min, v_max = nom.flat["actuator.v_min"], nom.flat["actuator.v_max"]
     paths = []
-    for i in range(n_runs):
+    from tqdm import tqdm
+
+    for i in tqdm(range(n_runs), desc="synth runs", disable=not progress):
         spec = DRIVES[i % len(DRIVES)]
-        cmd = drive(spec, n_samples, v_min, v_max)
-        # the CSV holds the voltage at the stack, and the twin is driven by exactly that signal (as
-        # written, 1 uV resolution), so replaying a run's voltage column reproduces the run
-        volt = np.round(simulate_samples(truth, cmd, DT, max_dt=MAX_DT).volt, 6)
-        run = simulate_samples(truth, volt, DT, max_dt=MAX_DT)
-        x = run.x.copy()
-        if effect == "sensor_crosstalk":
+        cmd = _stack_drive(drive(spec, n_samples, v_min, v_max), amp_bandwidth_hz)
+        x_true, volt = simulate_truth(truth, cmd, integrator, pi)
+        x = np.asarray(x_true, float).copy()
+        if "sensor_crosstalk" in parts:
             x += np.outer(volt, CROSSTALK)
-        x += rng.normal(0.0, NOISE_STD, x.shape) + rng.uniform(-5e-4, 5e-4, 2)
-        holes = rng.random(x.shape) < 0.002
-        holes[0] = False
-        x[holes] = np.nan
-        if i == 1:  # one short gap in the rear sensor
-            x[n_samples // 2 : n_samples // 2 + 25, 1] = np.nan
+        x = record_positions(x, rng, n_samples, gap=i == 1)
+        rec = record_voltage(np.asarray(volt, float), v_min, v_max, rng, voltage_noise, adc_bits)
         stem = f"run{i + 1:02d}_{spec[0]}"
         temperature = 23.0 + 0.01 * rng.standard_normal(n_samples)
         meta = {
@@ -163,13 +249,18 @@ def synth_dataset(
             "sensor": {"noise_std_m": NOISE_STD},
             "notes": f"lab twin run, drive {spec[0]}, seed {seed}; the effect is not declared",
         }
-        columns = {"t": run.t, "voltage": volt, "x1": x[:, 0], "x2": x[:, 1], "temperature_C": temperature}
+        t = np.arange(n_samples) * DT
+        columns = {"t": t, "voltage": rec, "x1": x[:, 0], "x2": x[:, 1], "temperature_C": temperature}
         write_run(out / stem, columns, meta)
         paths.append(out / f"{stem}.csv")
     header = (
-        f"TRUE machine of the lab twin (effect: {effect}; not a run).\n"
-        f"Runs in this folder were simulated from it with noise {NOISE_STD:g} m"
-        + (f" and sensor crosstalk {CROSSTALK} m/V." if effect == "sensor_crosstalk" else ".")
+        f"TRUE machine of the lab twin (effect: {effect}; seed {seed}; not a run).\n"
+        f"Simulated by the {integrator} integrator; position noise {NOISE_STD:g} m, voltage noise "
+        f"{voltage_noise:g} of the range, {adc_bits or 'no'}-bit converter"
+        + (f", amplifier bandwidth {amp_bandwidth_hz:g} Hz" if amp_bandwidth_hz else "")
+        + (f", sensor crosstalk {CROSSTALK} m/V" if "sensor_crosstalk" in parts else "")
+        + (f".\nThe stack follows Prandtl-Ishlinskii hysteresis (plays (V, weight) {PI_PLAYS}), "
+           "which has no config term: it is not in this file." if pi else ".")
     )
     save_machine(truth, out / "true_machine.yaml", header=header)
     return paths
@@ -179,14 +270,27 @@ def add_synth_parser(sub) -> None:
     p = sub.add_parser(
         "synth",
         help="write measured-like runs of the lab twin with one effect switched on",
-        description="Lab twin: measured-like runs (DESIGN section 3) from the model with one effect on, "
-        "plus true_machine.yaml (the twin's true machine, not a run).",
+        description="Lab twin: measured-like runs (DESIGN section 3) of a machine off nominal with one "
+        "effect on (a+b for two), simulated by the independent event-driven integrator, plus "
+        "true_machine.yaml (the twin's true machine, not a run).",
     )
-    p.add_argument("--effect", required=True, choices=EFFECTS, help="effect switched on in the twin")
+    p.add_argument("--effect", required=True, help=f"effect in the twin: one of {', '.join(EFFECTS)}, or a+b")
     p.add_argument("--out", required=True, type=Path, help="output dataset folder")
     p.add_argument("--runs", type=int, default=6, help="number of runs (default 6)")
     p.add_argument("--samples", type=int, default=6000, help="samples per run at 100 kHz (default 6000)")
-    p.add_argument("--seed", type=int, default=0, help="noise, offsets and missing samples (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="true parameters, noise, offsets, missing samples (default 0)")
+    p.add_argument("--off-nominal", type=float, default=0.2, help="largest relative error of each true base "
+                   "parameter (default 0.2)")
+    p.add_argument("--voltage-noise", type=float, default=VOLTAGE_NOISE,
+                   help=f"voltage channel noise std as a fraction of the range (default {VOLTAGE_NOISE:g}; 0 = clean)")
+    p.add_argument("--adc-bits", type=int, default=ADC_BITS,
+                   help=f"voltage converter bits (default {ADC_BITS}; 0 = none)")
+    p.add_argument("--amp-bandwidth", type=float, default=None, metavar="HZ",
+                   help="amplifier bandwidth (default: none)")
+    p.add_argument("--hysteresis", choices=HYSTERESIS_LAWS, default="bouc_wen",
+                   help="law of the stack's hysteresis when the effect includes piezo_hysteresis")
+    p.add_argument("--integrator", choices=INTEGRATORS, default="oracle",
+                   help="oracle: independent event-driven SciPy (default); jax: the fit's own model (comparison only)")
     p.add_argument(
         "--friction-known",
         action="store_true",
@@ -198,13 +302,16 @@ def add_synth_parser(sub) -> None:
         action="store_true",
         help="m1 = m2 = 5 g: then a constant incline force equals shifted shared friction levels exactly",
     )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     paths = synth_dataset(
         args.effect, args.out, n_runs=args.runs, n_samples=args.samples, seed=args.seed,
-        friction_known=args.friction_known, equal_masses=args.equal_masses,
+        friction_known=args.friction_known, equal_masses=args.equal_masses, integrator=args.integrator,
+        voltage_noise=args.voltage_noise, adc_bits=args.adc_bits, amp_bandwidth_hz=args.amp_bandwidth,
+        off_nominal=args.off_nominal, hysteresis=args.hysteresis, progress=not args.quiet,
     )
     print(f"wrote {len(paths)} runs and true_machine.yaml to {args.out}")
     return 0

@@ -1,0 +1,136 @@
+"""``python -m sysid.matrix --out DIR``: the identification benchmark matrix.
+
+Every cell is one ``worm-sysid synth`` dataset from the independent event-driven integrator
+(:mod:`sysid.oracle`) with its true base parameters drawn off nominal by up to +-20 %, then one
+``worm-sysid identify`` that is not told the effect. Cells: each effect of the vocabulary and none
+(stack hysteresis twice: Bouc-Wen and Prandtl-Ishlinskii machines; the incline with the friction
+declared known, since with free levels it is indistinguishable, see README) x voltage channel
+{clean, noisy 0.03 % of the range, 12-bit quantised} x seeds. Both commands run as subprocesses,
+exactly as a user types them (each cell's commands are in ``matrix.json``), ``--jobs`` at a time.
+Cells with a report already present are not run again (resume). Writes ``matrix.json`` and
+``matrix.md`` (the README's table) and prints the summary against the issue's targets:
+right effect named; error_after <= error_before / 3 where an effect is present; on no-effect cells
+the base error <= 10x the position noise floor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+EFFECT_CELLS = {  # cell name -> (synth --effect, extra synth options, effect identify must name)
+    "none": ("none", [], "none"),
+    "viscous_friction": ("viscous_friction", [], "viscous_friction"),
+    "bristle_compliance": ("bristle_compliance", [], "bristle_compliance"),
+    "hysteresis_bouc_wen": ("piezo_hysteresis", [], "piezo_hysteresis"),
+    "hysteresis_prandtl_ishlinskii": ("piezo_hysteresis", ["--hysteresis", "prandtl_ishlinskii"], "piezo_hysteresis"),
+    "incline_friction_known": ("incline", ["--friction-known"], "incline"),
+    "tether_drag": ("tether_drag", [], "tether_drag"),
+}
+CONDITIONS = {
+    "clean": ["--voltage-noise", "0", "--adc-bits", "0"],
+    "noisy": ["--voltage-noise", "3e-4", "--adc-bits", "0"],
+    "adc12": ["--voltage-noise", "0", "--adc-bits", "12"],
+}
+
+
+def cell_commands(out: Path, cell: str, cond: str, seed: int, runs: int, samples: int) -> tuple[list[str], list[str]]:
+    effect, extra, _ = EFFECT_CELLS[cell]
+    data = out / f"{cell}__{cond}__s{seed}"
+    synth = ["worm-sysid", "synth", "--effect", effect, "--out", str(data), "--seed", str(seed),
+             "--runs", str(runs), "--samples", str(samples), "--quiet", *extra, *CONDITIONS[cond]]
+    ident = ["worm-sysid", "identify", str(data), "--out", f"{data}_id", "--quiet"]
+    return synth, ident
+
+
+def run_cell(out: Path, cell: str, cond: str, seed: int, runs: int, samples: int) -> dict:
+    synth, ident = cell_commands(out, cell, cond, seed, runs, samples)
+    rep_path = Path(ident[3]) / "report.json"
+    row = {"cell": cell, "condition": cond, "seed": seed, "expected": EFFECT_CELLS[cell][2],
+           "commands": [" ".join(synth), " ".join(ident)]}
+    t0 = time.perf_counter()
+    if not rep_path.exists():
+        for cmd in (synth, ident):
+            p = subprocess.run([sys.executable, "-m", "sysid.cli", *cmd[1:]], capture_output=True, text=True)
+            if p.returncode != 0:
+                row.update(error=(p.stderr or p.stdout).strip().splitlines()[-1:], seconds=time.perf_counter() - t0)
+                return row
+            row[f"{cmd[1]}_s"] = time.perf_counter() - t0
+    rep = json.loads(rep_path.read_text())
+    row.update(
+        named=rep["effect"], ok=rep["effect"] == row["expected"], floor_m=rep["noise_floor_m"],
+        before_m=rep["error_before"]["rmse_m"], after_m=rep["error_after"]["rmse_m"],
+        identify_s=rep.get("timing_s", {}).get("total"), confidence=rep.get("confidence"),
+        voltage_noise_std_v=rep.get("voltage_noise_std_v"),
+    )
+    return row
+
+
+def summarise(rows: list[dict]) -> dict:
+    done = [r for r in rows if "named" in r]
+    eff = [r for r in done if r["expected"] != "none"]
+    none = [r for r in done if r["expected"] == "none"]
+    return {
+        "cells": len(rows), "done": len(done),
+        "right_effect": sum(r["ok"] for r in done),
+        "error_down_3x": sum(r["after_m"] <= r["before_m"] / 3.0 for r in eff), "effect_cells": len(eff),
+        "none_base_within_10x_floor": sum(r["before_m"] <= 10.0 * r["floor_m"] for r in none), "none_cells": len(none),
+    }
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| cell | voltage | seed | named | ok | before (m) | after (m) | before / floor | identify (s) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "named" not in r:
+            lines.append(f"| {r['cell']} | {r['condition']} | {r['seed']} | error: {r.get('error')} | | | | | |")
+            continue
+        lines.append(
+            f"| {r['cell']} | {r['condition']} | {r['seed']} | {r['named']} | {'yes' if r['ok'] else 'NO'} | "
+            f"{r['before_m']:.3g} | {r['after_m']:.3g} | {r['before_m'] / r['floor_m']:.0f} | "
+            f"{(r['identify_s'] or 0):.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sysid.matrix", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, required=True, help="folder for the cells' datasets, reports and the table")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds (default 0 1)")
+    ap.add_argument("--cells", nargs="+", choices=list(EFFECT_CELLS), default=list(EFFECT_CELLS))
+    ap.add_argument("--conditions", nargs="+", choices=list(CONDITIONS), default=list(CONDITIONS))
+    ap.add_argument("--runs", type=int, default=6, help="runs per dataset (default 6)")
+    ap.add_argument("--samples", type=int, default=6000, help="samples per run (default 6000)")
+    ap.add_argument("--jobs", type=int, default=1, help="cells at a time (default 1)")
+    args = ap.parse_args(argv)
+    from tqdm import tqdm
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    specs = [(c, k, s) for s in args.seeds for c in args.cells for k in args.conditions]
+    t0 = time.perf_counter()
+    rows: list[dict] = []
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        futs = [pool.submit(run_cell, args.out, c, k, s, args.runs, args.samples) for c, k, s in specs]
+        for f in tqdm(futs, desc="matrix cells"):
+            rows.append(f.result())
+            _write(args.out, rows, t0, args)
+    summ = _write(args.out, rows, t0, args)
+    print(json.dumps(summ))
+    return 0
+
+
+def _write(out: Path, rows: list[dict], t0: float, args) -> dict:
+    summ = {**summarise(rows), "wall_s": time.perf_counter() - t0, "runs": args.runs, "samples": args.samples,
+            "jobs": args.jobs}
+    (out / "matrix.json").write_text(json.dumps({"summary": summ, "rows": rows}, indent=1))
+    (out / "matrix.md").write_text(table(rows) + "\n\n" + json.dumps(summ) + "\n")
+    return summ
+
+
+if __name__ == "__main__":
+    sys.exit(main())

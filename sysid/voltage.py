@@ -1,0 +1,104 @@
+"""The voltage at the stack, estimated from the recorded channel.
+
+A measured run's ``voltage`` is the stack voltage as an acquisition card records it: the true
+voltage plus the channel's noise and quantisation. Driving the stiff stack model with that record
+turns the noise into spurious force (0.05 V RMS is ~0.27 N against ~0.01 N of forward friction) and
+the friction asymmetry rectifies it into crawling, so the fit needs an estimate of the true voltage.
+
+The true voltage is continuous and piecewise smooth with kinks (the amplifier's slew limit makes
+straight ramps, a sawtooth has corners). l1 trend filtering (Kim, Koh, Boyd, Gorinevsky 2009),
+``min 0.5 |y - v|^2 + lam |D2 v|_1`` with D2 the second difference, has exactly that as its natural
+output: piecewise linear with sparse kinks, so it keeps the corners a linear low-pass rounds off,
+and it has no phase lag. ``lam`` is chosen per run by Stein's unbiased risk estimate (SURE, with the
+trend filter's degrees of freedom = number of kinks + 2) over a grid tied to the noise level. The
+noise level is the declared ``sensor.voltage_noise_std_v`` or, when absent, estimated from the
+record's third differences (robust MAD; a smooth drive sampled at 100 kHz contributes nothing at
+that order). Solved by ADMM on a banded system (factorised once per run).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.linalg import splu
+
+CLEAN_V = 1e-4  # V: below this noise level the record is used as it is (1 uV file resolution)
+LAM_FACTORS = (0.5, 1.0, 2.0, 4.0)  # x sigma * sqrt(n-ish scale): the SURE grid
+ADMM_ITERS = 250
+
+
+def noise_std(v: np.ndarray) -> float:
+    """Robust std of white noise in ``v`` from third differences (var of d3 = 20 sigma^2)."""
+    d3 = np.diff(np.asarray(v, float), 3)
+    if d3.size < 10:
+        return 0.0
+    mad = float(np.median(np.abs(d3 - np.median(d3))))
+    return 1.4826 * mad / np.sqrt(20.0)
+
+
+def _d2(n: int):
+    return sparse.diags([np.ones(n - 2), -2.0 * np.ones(n - 2), np.ones(n - 2)], [0, 1, 2], shape=(n - 2, n)).tocsc()
+
+
+def trend_filter(y: np.ndarray, lam: float, rho: float | None = None, iters: int = ADMM_ITERS) -> np.ndarray:
+    """l1 trend filtering of ``y`` by ADMM (x-step: a banded solve; z-step: soft threshold)."""
+    y = np.asarray(y, float)
+    n = y.size
+    d = _d2(n)
+    rho = lam if rho is None else rho
+    lu = splu((sparse.identity(n, format="csc") + rho * (d.T @ d)).tocsc())
+    z = d @ y
+    u = np.zeros(n - 2)
+    x = y
+    for _ in range(iters):
+        x = lu.solve(y + rho * (d.T @ (z - u)))
+        dx = d @ x
+        w = dx + u
+        z = np.sign(w) * np.maximum(np.abs(w) - lam / rho, 0.0)
+        u = w - z
+    # the kinks found (z's support) define a piecewise-linear fit; x is its ADMM approximation
+    return x, int(np.count_nonzero(z))
+
+
+def estimate(v: np.ndarray, sigma: float | None = None) -> tuple[np.ndarray, float, float]:
+    """(stack voltage estimate, noise std used, lam chosen); the record itself when it is clean."""
+    v = np.asarray(v, float)
+    s = noise_std(v) if sigma is None else float(sigma)
+    if s < CLEAN_V or v.size < 20:
+        return v.copy(), s, 0.0
+    best = None
+    for f in LAM_FACTORS:
+        lam = f * s * 10.0
+        x, kinks = trend_filter(v, lam)
+        sure = float(np.sum((v - x) ** 2)) - v.size * s * s + 2.0 * s * s * (kinks + 2)
+        if best is None or sure < best[0]:
+            best = (sure, x, lam)
+    return best[1], s, best[2]
+
+
+def upsample_kinks(v: np.ndarray, factor: int) -> np.ndarray:
+    """``v`` on a grid ``factor`` times finer, with a kink inside a sample interval where the data say so.
+
+    The voltage at a stack is piecewise linear with corners at arbitrary instants (the slew limit
+    starts or ends between samples). Linear interpolation of the samples cuts such a corner by up to
+    |slope change| * dt / 4, which the stiff stack turns into a force impulse the bristles rectify
+    (measured: micrometres on a slew-limited sawtooth). Where the slope of interval j lies strictly
+    between its neighbours' slopes, the lines through the neighbouring intervals meet inside it at
+    tau* = (s_j - s_r) / (s_l - s_r); the corner is put there. Elsewhere: linear interpolation.
+    """
+    v = np.asarray(v, float)
+    n = v.size
+    s = np.diff(v)
+    sl = np.concatenate([[s[0]], s[:-1]])
+    sr = np.concatenate([s[1:], [s[-1]]])
+    den = sl - sr
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tau = np.where(np.abs(den) > 1e-12, (s - sr) / den, -1.0)
+    kink = (tau > 0.0) & (tau < 1.0) & (np.minimum(sl, sr) < s) & (s < np.maximum(sl, sr))
+    f = np.arange(factor) / factor  # fractions within an interval
+    lin = v[:-1, None] + s[:, None] * f[None, :]
+    left = v[:-1, None] + sl[:, None] * f[None, :]
+    right = v[1:, None] + sr[:, None] * (f[None, :] - 1.0)
+    kinked = np.where(f[None, :] < tau[:, None], left, right)
+    fine = np.where(kink[:, None], kinked, lin).ravel()
+    return np.concatenate([fine, v[-1:]])[: (n - 1) * factor + 1]
