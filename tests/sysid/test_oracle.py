@@ -138,11 +138,61 @@ def test_reference_is_symmetric_and_matches_jax():
     assert np.abs(ref.x[-1]).min() > 0.01 * STROKE, msg  # the blocks did move, apart
 
 
-def test_reference_rejects_optional_terms():
+def test_reference_rejects_unknown_terms():
+    flat = dict(machine("round").flat)
+    flat["terms.magnetism.strength"] = 5.0
+    with pytest.raises(ValueError, match="does not model"):
+        simulate_event_driven(flat, np.zeros(3), 1e-5)
     flat = dict(machine("round").flat)
     flat["terms.incline.angle_deg"] = 5.0
     with pytest.raises(ValueError, match="optional terms"):
-        simulate_event_driven(flat, np.zeros(3), 1e-5)
+        simulate_lsoda_regularised(flat, np.zeros(3), 1e-5)
+
+
+TERM_CASES = {  # every effect of the vocabulary, at the lab twin's values
+    "viscous_friction": {"bristles.viscous": 2.0},
+    "incline": {"terms.incline.angle_deg": 20.0},
+    "tether_drag": {"terms.tether_drag.force": 0.02, "terms.tether_drag.per_metre": 40.0},
+    "piezo_hysteresis": {"terms.piezo_hysteresis.alpha": 0.15, "terms.piezo_hysteresis.beta": 0.01,
+                         "terms.piezo_hysteresis.gamma": 0.004},
+    "bristle_compliance": {"terms.bristle_compliance.stiffness": 3e4, "terms.bristle_compliance.damping": 2.0},
+}
+
+
+@pytest.mark.parametrize("term", list(TERM_CASES))
+def test_every_term_matches_jax(term):
+    """Each optional term, simulated by two independent codes (event-driven SciPy with the hysteresis
+    solved exactly on the voltage knots, and the JAX time stepper), gives the same trajectories: the
+    500 Hz sine, 2000 samples, unequal masses. (Measured at the introduction of the damped bristle:
+    1-60 nm; a sliding tip re-held early in the JAX model before, 0.85 um.)"""
+    from sysid.synth import DRIVES, drive
+    from worm_env.simulate import simulate_samples
+
+    cfg = machine("round").with_values({"m1": 0.006, "m2": 0.004, **TERM_CASES[term]})
+    assert term in cfg.terms
+    cmd = drive(DRIVES[1], 2000, 0.0, 150.0)
+    ref = simulate_event_driven(cfg.flat, cmd, 1e-5, max_dt=5e-7)
+    run = simulate_samples(cfg, cmd, 1e-5, max_dt=5e-7)
+    diff = np.abs(np.asarray(run.x) - ref.x).max()
+    base = simulate_event_driven(machine("round").with_values({"m1": 0.006, "m2": 0.004}).flat, cmd, 1e-5,
+                                 max_dt=5e-7)
+    effect = np.abs(base.x - ref.x).max()
+    msg = f"{term}: max |x_jax - x_oracle| = {diff * 1e9:.1f} nm, effect of the term {effect * 1e9:.0f} nm"
+    assert diff < 1e-7 and diff < 0.05 * effect, msg
+
+
+def test_prandtl_ishlinskii_loop_width_is_exact():
+    """On 0 -> 150 -> 0 V, a play of radius r has V - p = r at 75 V going up and max(r - 75, -r) coming
+    down (it needs a 2r reversal to flip), so the stroke's loop width there is g sum(w min(2r, 75))."""
+    from sysid.oracle import _machine, stroke_knots
+    from sysid.synth import PI_PLAYS
+
+    mc = _machine(machine("round").flat)
+    v = np.concatenate([np.linspace(0, 150, 1501), np.linspace(150, 0, 1501)[1:]])
+    u = stroke_knots(mc, v, PI_PLAYS)
+    up, down = u[750], u[1500 + 750]
+    assert v[750] == v[2250] == 75.0
+    assert down - up == pytest.approx(mc.g * sum(w * min(2 * r, 75.0) for r, w in PI_PLAYS), rel=1e-12)
 
 
 # --- time step ------------------------------------------------------------------------------------

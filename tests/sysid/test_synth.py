@@ -10,7 +10,6 @@ import pytest
 import worm_env  # noqa: F401  (float64)
 from sysid.cli import main
 from sysid.dataset import load_dataset
-from sysid.fit import Model, RunData, pooled, predictions
 from sysid.synth import CROSSTALK, EFFECTS, NOISE_STD, true_machine
 from worm_env.config import TERMS, load_machine
 
@@ -41,40 +40,60 @@ def test_every_effect_switches_its_term_on():
             assert cfg.terms == frozenset()
 
 
-def test_runs_replay_on_the_true_machine_to_the_noise(tmp_path):
-    """The CSV voltage drives the true machine to the CSV positions, up to sensor noise."""
-    from sysid.synth import synth_dataset
+def _replay(ds_dir, i: int, n: int):
+    """The oracle's positions and stack voltage for run i of a synth folder (from its command)."""
+    from sysid.oracle import simulate_event_driven
+    from sysid.synth import DRIVES, DT, MAX_DT, drive
 
-    synth_dataset("piezo_hysteresis", tmp_path, n_runs=3, n_samples=1500, seed=1)
+    truth = load_machine(ds_dir / "true_machine.yaml")
+    ref = simulate_event_driven(truth.flat, drive(DRIVES[i], n, 0.0, 150.0), DT, max_dt=MAX_DT)
+    return ref.x, ref.volt
+
+
+def test_runs_replay_on_the_independent_machine_to_the_noise(tmp_path):
+    """Positions are the oracle's plus the sensor's noise, offset and drift; the voltage column is
+    the stack voltage plus the channel's noise, quantised to 12 bits over the range +-5 %."""
+    from sysid.synth import ADC_BITS, VOLTAGE_NOISE, synth_dataset
+
+    synth_dataset("piezo_hysteresis", tmp_path, n_runs=2, n_samples=1200, seed=1)
     ds = load_dataset(tmp_path)
-    truth = load_machine(tmp_path / "true_machine.yaml")
-    rd = [RunData.from_run(r) for r in ds.runs]
-    model = Model(truth, [], rd[0].dt)
-    m, p = pooled(rd, predictions(model, np.zeros(0), rd))
-    resid = m - p
-    assert np.std(resid) == pytest.approx(NOISE_STD, rel=0.1)
-    # and the nominal machine does not: the twin's true machine really differs
-    nominal = Model(ds.machine, [], rd[0].dt)
-    m, p = pooled(rd, predictions(nominal, np.zeros(0), rd))
-    assert np.std(m - p) > 20 * NOISE_STD
+    for i, r in enumerate(ds.runs):
+        x, volt = _replay(tmp_path, i, r.n)
+        ok = np.isfinite(r.x[:, 0])
+        resid = (r.x[ok, 0] - r.x[ok, 0].mean()) - (x[ok, 0] - x[ok, 0].mean())
+        assert np.std(resid) == pytest.approx(NOISE_STD, rel=0.15)
+        dv = r.voltage - volt
+        lsb = 1.1 * 150.0 / 2**ADC_BITS
+        assert np.std(dv) == pytest.approx(np.hypot(VOLTAGE_NOISE * 150.0, lsb / np.sqrt(12)), rel=0.1)
+        levels = (r.voltage + 0.05 * 150.0) / lsb
+        assert np.allclose(levels, np.round(levels), atol=1e-3)  # on the converter's grid
+
+
+def test_truth_is_off_nominal_within_the_bound():
+    from sysid.synth import OFF_NOMINAL, nominal_machine
+
+    nom = nominal_machine()
+    for seed in (0, 1):
+        t = true_machine("none", seed=seed)
+        f = np.array([t.flat[k] / nom.flat[k] for k in OFF_NOMINAL])
+        assert np.all(np.abs(f - 1.0) <= 0.2 + 1e-12) and np.abs(f - 1.0).max() > 0.05, f
+        assert t.flat["bristles.kinetic_fwd"] < t.flat["bristles.static_fwd"]
+    assert true_machine("none", seed=0).flat != true_machine("none", seed=1).flat
+    assert true_machine("none", seed=0, off_nominal=0.0).flat == nom.flat
 
 
 def test_crosstalk_is_in_the_measurement_only(tmp_path):
     from sysid.synth import synth_dataset
 
-    synth_dataset("sensor_crosstalk", tmp_path, n_runs=1, n_samples=800, seed=2)
-    ds = load_dataset(tmp_path)
-    r = ds.runs[0]
-    model = Model(load_machine(tmp_path / "true_machine.yaml"), [], r.dt)
-    rd = RunData.from_run(r)
-    x = predictions(model, np.zeros(0), [rd])[0]
-    ok = rd.mask[:, 0] > 0
-    resid = (rd.meas[ok, 0] - rd.meas[ok, 0].mean()) - (x[ok, 0] - x[ok, 0].mean())
-    slope = np.polyfit(r.voltage[ok] - r.voltage[ok].mean(), resid, 1)[0]
+    synth_dataset("sensor_crosstalk", tmp_path, n_runs=1, n_samples=800, seed=2, voltage_noise=0.0, adc_bits=0)
+    r = load_dataset(tmp_path).runs[0]
+    x, volt = _replay(tmp_path, 0, r.n)
+    ok = np.isfinite(r.x[:, 0])
+    resid = (r.x[ok, 0] - r.x[ok, 0].mean()) - (x[ok, 0] - x[ok, 0].mean())
+    slope = np.polyfit(volt[ok] - volt[ok].mean(), resid, 1)[0]
     assert slope == pytest.approx(CROSSTALK[0], rel=0.05)
 
 
 def test_unknown_effect_is_rejected(tmp_path, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(["synth", "--effect", "gravity_waves", "--out", str(tmp_path)])
-    assert exc.value.code == 2 and "invalid choice" in capsys.readouterr().err
+    assert main(["synth", "--effect", "gravity_waves", "--out", str(tmp_path)]) == 2
+    assert "unknown 'gravity_waves'" in capsys.readouterr().err
