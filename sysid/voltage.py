@@ -6,14 +6,15 @@ turns the noise into spurious force (0.05 V RMS is ~0.27 N against ~0.01 N of fo
 the friction asymmetry rectifies it into crawling, so the fit needs an estimate of the true voltage.
 
 The true voltage is continuous and piecewise smooth with kinks (the amplifier's slew limit makes
-straight ramps, a sawtooth has corners). l1 trend filtering (Kim, Koh, Boyd, Gorinevsky 2009),
+straight ramps, a sawtooth has corners). Near corners: l1 trend filtering (Kim, Koh, Boyd, Gorinevsky 2009),
 ``min 0.5 |y - v|^2 + lam |D2 v|_1`` with D2 the second difference, has exactly that as its natural
 output: piecewise linear with sparse kinks, so it keeps the corners a linear low-pass rounds off,
 and it has no phase lag. ``lam`` is chosen per run by Stein's unbiased risk estimate (SURE, with the
 trend filter's degrees of freedom = number of kinks + 2) over a grid tied to the noise level. The
 noise level is the declared ``sensor.voltage_noise_std_v`` or, when absent, estimated from the
 record's third differences (robust MAD; a smooth drive sampled at 100 kHz contributes nothing at
-that order). Solved by ADMM on a banded system (factorised once per run).
+that order). Solved by ADMM on a banded system (factorised once per run). Away from corners a
+zero-phase low-pass (see :func:`estimate`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ from scipy.sparse.linalg import splu
 CLEAN_V = 1e-4  # V: below this noise level the record is used as it is (1 uV file resolution)
 LAM_FACTORS = (0.5, 1.0, 2.0, 4.0)  # x sigma * sqrt(n-ish scale): the SURE grid
 ADMM_ITERS = 250
+LOWPASS_HZ = 5000.0  # the smooth stretches: passes every drive harmonic that moves the machine
+CORNER_V = 0.3  # V per sample^2: a corner of the trend filter's output (slew-limit onset, sawtooth tip)
+CORNER_WIDTH = 40  # samples around a corner where the trend filter is used (the low-pass's reach)
 
 
 def noise_std(v: np.ndarray) -> float:
@@ -60,11 +64,22 @@ def trend_filter(y: np.ndarray, lam: float, rho: float | None = None, iters: int
     return x, int(np.count_nonzero(z))
 
 
-def estimate(v: np.ndarray, sigma: float | None = None) -> tuple[np.ndarray, float, float]:
-    """(stack voltage estimate, noise std used, lam chosen); the record itself when it is clean."""
+def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> tuple[np.ndarray, float, float]:
+    """(stack voltage estimate, noise std used, lam chosen); the record itself when it is clean.
+
+    Corner-aware: the trend filter's output is used within ``CORNER_WIDTH`` samples of its corners
+    (second difference above ``CORNER_V``), a zero-phase low-pass (``LOWPASS_HZ``, 4th-order
+    Butterworth, forward and backward) elsewhere, blended smoothly. On smooth stretches the low-pass
+    leaves an error that is itself smooth (a sine at 500 Hz passes unchanged), whereas the trend
+    filter's many small kinks there are broadband; at corners the trend filter keeps the corner the
+    low-pass would round off. Measured on the lab twin (README, "The measured-data loop").
+    """
+    from scipy.ndimage import maximum_filter1d, uniform_filter1d
+    from scipy.signal import butter, sosfiltfilt
+
     v = np.asarray(v, float)
     s = noise_std(v) if sigma is None else float(sigma)
-    if s < CLEAN_V or v.size < 20:
+    if s < CLEAN_V or v.size < 40:
         return v.copy(), s, 0.0
     best = None
     for f in LAM_FACTORS:
@@ -73,7 +88,13 @@ def estimate(v: np.ndarray, sigma: float | None = None) -> tuple[np.ndarray, flo
         sure = float(np.sum((v - x) ** 2)) - v.size * s * s + 2.0 * s * s * (kinks + 2)
         if best is None or sure < best[0]:
             best = (sure, x, lam)
-    return best[1], s, best[2]
+    _, tf, lam = best
+    nyq = 0.5 / dt
+    lp = sosfiltfilt(butter(4, min(LOWPASS_HZ, 0.8 * nyq), fs=1.0 / dt, output="sos"), v)
+    corner = np.concatenate([[0.0], np.abs(np.diff(tf, 2)), [0.0]]) > CORNER_V
+    near = maximum_filter1d(corner.astype(float), 2 * CORNER_WIDTH + 1)
+    w = uniform_filter1d(near, CORNER_WIDTH)
+    return w * tf + (1.0 - w) * lp, s, lam
 
 
 def upsample_kinks(v: np.ndarray, factor: int) -> np.ndarray:
