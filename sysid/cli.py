@@ -1,49 +1,38 @@
 """``worm-sysid``: identification commands.
 
-Each subcommand lives in its own module and registers itself with one
-``add_<name>_parser(subparsers)`` function that sets ``func`` (``args -> exit code``).
-Bad input is reported by raising :class:`InputError` (one line, exit code 2); anything else is a
-bug and keeps its traceback.
+The parsers live in :mod:`sysid.parsers` (argparse only: ``--help`` answers without importing JAX);
+each subcommand's ``func`` names its ``module:function``, imported after parsing. Bad input is
+reported by raising :class:`InputError` (one line, exit code 2); anything else is a bug and keeps
+its traceback.
 """
 
 from __future__ import annotations
 
-import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 
-from worm_env.errors import InputError  # noqa: E402  (re-exported: the project's one error family)
+from sysid.parsers import build_parser
 
-__all__ = ["InputError", "build_parser", "main"]
+__all__ = ["build_parser", "main"]  # and InputError, lazily
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from sysid.emps import add_emps_parser
+def __getattr__(name: str):
+    """``InputError`` re-exported lazily (importing ``worm_env`` imports JAX)."""
+    if name == "InputError":
+        from worm_env.errors import InputError
 
-    parser = argparse.ArgumentParser(
-        prog="worm-sysid",
-        description="System identification: worm-robot runs and the EMPS benchmark rig.",
-    )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    # ---- subcommands: one add_<name>_parser per module -------------------------------------
-    # `identify` and `synth` (worm-robot identification) register here, e.g.
-    #     from sysid.identify import add_identify_parser; add_identify_parser(sub)
-    #     from sysid.synth import add_synth_parser; add_synth_parser(sub)
-    from sysid.identify import add_identify_parser
-    from sysid.synth import add_synth_parser
-
-    add_identify_parser(sub)
-    add_synth_parser(sub)
-    add_emps_parser(sub)
-    # -----------------------------------------------------------------------------------------
-    return parser
+        return InputError
+    raise AttributeError(name)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
+    from worm_env.errors import InputError
+
     try:
-        return int(args.func(args))
+        mod, fn = args.func.split(":")
+        return int(getattr(importlib.import_module(mod), fn)(args))
     except InputError as exc:
         msg = " ".join(str(exc).split())  # guaranteed single line
         print(f"worm-sysid {args.command}: error: {msg}", file=sys.stderr)

@@ -568,44 +568,6 @@ def run_study(est: EmpsRun, val: EmpsRun, progress: bool = True, substeps: int =
 # ----------------------------------------------------------------------------- command line
 
 
-def default_data_dir() -> Path | None:
-    p = Path.cwd().parent / "shared" / "data" / "emps"
-    return p if p.is_dir() else None
-
-
-def add_emps_parser(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
-        "emps",
-        help="identify the EMPS benchmark rig (IDIM-LS, candidate effects, closed-loop simulation)",
-        description=(
-            "Identify the EMPS electro-mechanical positioning system from DATA_EMPS.mat (estimation) "
-            "and DATA_EMPS_PULSES.mat (validation): benchmark IDIM-LS base model, candidate effects "
-            "chosen by BIC and validation error, closed-loop position simulation. Writes report.json, "
-            "report.md, plots and calibrated.yaml into OUT_DIR."
-        ),
-    )
-    d = default_data_dir()
-    p.add_argument(
-        "data_dir",
-        nargs="?" if d else None,
-        default=d,
-        type=Path,
-        metavar="DATA_DIR",
-        help="folder with the EMPS .mat files" + (f" (default: {d})" if d else ""),
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=Path("out/emps"),
-        metavar="OUT_DIR",
-        help="output folder (default: out/emps)",
-    )
-    p.add_argument("--substeps", type=int, default=10, help="integration steps per 1 ms sample (default 10)")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    p.set_defaults(func=run_emps_command)
-    return p
-
-
 def run_emps_command(args: argparse.Namespace) -> int:
     from sysid.emps_report import write_outputs
 

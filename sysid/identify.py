@@ -293,7 +293,7 @@ def _analysis_signals(val_rd, preds) -> tuple[np.ndarray, dict[str, np.ndarray]]
     return np.concatenate(rs), {k: np.concatenate(v) for k, v in sig.items()}
 
 
-def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True) -> dict:
+def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True, bootstrap: int = 0) -> dict:
     """Run the whole identification and write the report; returns the report dict."""
     t_start = time.perf_counter()
     out = Path(out_dir)
@@ -404,6 +404,7 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
         header += "\nThe data-driven output correction of report.json is not part of this machine."
     save_machine(final_cfg, out / "calibrated.yaml", header=header)
     stderr, interval = uncertainty.intervals(final_res)
+    boot = _bootstrap(final_res, fit_rd, sigma, bootstrap) if bootstrap and effect != "unmodelled" else None
     _write_intervals(out / "calibrated_uncertainty.yaml", interval, effect)
     confidence = _confidence(rows, effect, err_base, base_bic)
 
@@ -436,6 +437,7 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
         params_stderr=stderr,
         params_interval=interval,
         confidence=confidence,
+        params_bootstrap_interval=boot,
         voltage_noise_std_v=v_noise,
         voltage_noise_declared=v_declared,
         voltage_estimate={"method": "l1 trend filtering, lam by SURE (sysid.voltage)",
@@ -450,6 +452,20 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     )
     write_report(out, rep, plots, title="Worm-robot identification report", notes=notes)
     return rep
+
+
+def _bootstrap(res: FitResult, fit_rd, sigma: float, n: int) -> dict[str, list[float]]:
+    """Percentile intervals of the accepted model refitted on ``n`` resamplings (with replacement)
+    of the fit runs, each started at the optimum (a check of the Jacobian intervals)."""
+    from tqdm.auto import tqdm
+
+    rng = np.random.default_rng(0)
+    samples = []
+    for _ in tqdm(range(n), desc="bootstrap", leave=False):
+        pick = [fit_rd[i] for i in rng.integers(0, len(fit_rd), len(fit_rd))]
+        r = fit(res.model, pick, sigma, [Start(res.theta)], max_nfev=15)
+        samples.append(r.values)
+    return uncertainty.bootstrap_intervals(samples)
 
 
 def _confidence(rows: list[dict], effect: str, err_base: dict, base_bic: float) -> dict[str, float]:
@@ -502,21 +518,10 @@ def _plots(out, val_rd, base_preds, final_preds, corr, an_base, r_base, signals,
     return plots
 
 
-def add_identify_parser(sub) -> None:
-    p = sub.add_parser(
-        "identify",
-        help="fit the worm model to measured runs, trace the residual to a missing effect, report",
-        description="Identify the worm-robot model from a dataset folder (DESIGN section 3); writes "
-        "report.json (DESIGN section 4), report.md with plots and calibrated.yaml into OUT_DIR.",
-    )
-    p.add_argument("dataset", type=Path, metavar="DATASET_DIR", help="folder of <stem>.csv + <stem>.json runs")
-    p.add_argument("--out", required=True, type=Path, metavar="OUT_DIR", help="output folder")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=_run)
-
-
-def _run(args: argparse.Namespace) -> int:
-    rep = identify(args.dataset, args.out, progress=not args.quiet)
+def run_command(args: argparse.Namespace) -> int:
+    if args.bootstrap < 0:
+        raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    rep = identify(args.dataset, args.out, progress=not args.quiet, bootstrap=args.bootstrap)
     print(
         f"effect: {rep['effect']}; validation nrmse {rep['error_before']['nrmse']:.4g} -> "
         f"{rep['error_after']['nrmse']:.4g}; report: {args.out / 'report.md'}"

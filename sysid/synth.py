@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sysid.parsers import ADC_BITS, HYSTERESIS_LAWS, INTEGRATORS, VOLTAGE_NOISE
 from worm_env.config import TERMS, MachineConfig, load_machine, save_machine, to_dict
 from worm_env.errors import InputError
 from worm_env.measured_run import write_run
@@ -41,14 +42,10 @@ from worm_env.measured_run import write_run
 VOCABULARY = tuple(TERMS)
 OUTSIDE = ("sensor_crosstalk",)
 EFFECTS = ("none", *VOCABULARY, *OUTSIDE)
-HYSTERESIS_LAWS = ("bouc_wen", "prandtl_ishlinskii")
-INTEGRATORS = ("oracle", "jax")
 DT = 1e-5  # 100 kHz
 MAX_DT = 1e-6  # s, integrator step of the twin (and of the fit)
 NOISE_STD = 1e-8
 DRIFT_M = 5e-9  # largest drift over a run
-VOLTAGE_NOISE = 3e-4  # of the drive range
-ADC_BITS = 12
 CROSSTALK = (3e-9, 2e-9)  # m/V, front and rear
 # Prandtl-Ishlinskii stack: play radii (V) and weights; its largest loop is about as wide as the
 # Bouc-Wen twin's
@@ -266,47 +263,7 @@ def synth_dataset(
     return paths
 
 
-def add_synth_parser(sub) -> None:
-    p = sub.add_parser(
-        "synth",
-        help="write measured-like runs of the lab twin with one effect switched on",
-        description="Lab twin: measured-like runs (DESIGN section 3) of a machine off nominal with one "
-        "effect on (a+b for two), simulated by the independent event-driven integrator, plus "
-        "true_machine.yaml (the twin's true machine, not a run).",
-    )
-    p.add_argument("--effect", required=True, help=f"effect in the twin: one of {', '.join(EFFECTS)}, or a+b")
-    p.add_argument("--out", required=True, type=Path, help="output dataset folder")
-    p.add_argument("--runs", type=int, default=6, help="number of runs (default 6)")
-    p.add_argument("--samples", type=int, default=6000, help="samples per run at 100 kHz (default 6000)")
-    p.add_argument("--seed", type=int, default=0, help="true parameters, noise, offsets, missing samples (default 0)")
-    p.add_argument("--off-nominal", type=float, default=0.2, help="largest relative error of each true base "
-                   "parameter (default 0.2)")
-    p.add_argument("--voltage-noise", type=float, default=VOLTAGE_NOISE,
-                   help=f"voltage channel noise std as a fraction of the range (default {VOLTAGE_NOISE:g}; 0 = clean)")
-    p.add_argument("--adc-bits", type=int, default=ADC_BITS,
-                   help=f"voltage converter bits (default {ADC_BITS}; 0 = none)")
-    p.add_argument("--amp-bandwidth", type=float, default=None, metavar="HZ",
-                   help="amplifier bandwidth (default: none)")
-    p.add_argument("--hysteresis", choices=HYSTERESIS_LAWS, default="bouc_wen",
-                   help="law of the stack's hysteresis when the effect includes piezo_hysteresis")
-    p.add_argument("--integrator", choices=INTEGRATORS, default="oracle",
-                   help="oracle: independent event-driven SciPy (default); jax: the fit's own model (comparison only)")
-    p.add_argument(
-        "--friction-known",
-        action="store_true",
-        help="declare the bristle friction known (exact); without it an incline is indistinguishable "
-        "from shifted friction levels",
-    )
-    p.add_argument(
-        "--equal-masses",
-        action="store_true",
-        help="m1 = m2 = 5 g: then a constant incline force equals shifted shared friction levels exactly",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_run)
-
-
-def _run(args: argparse.Namespace) -> int:
+def run_command(args: argparse.Namespace) -> int:
     paths = synth_dataset(
         args.effect, args.out, n_runs=args.runs, n_samples=args.samples, seed=args.seed,
         friction_known=args.friction_known, equal_masses=args.equal_masses, integrator=args.integrator,
