@@ -33,7 +33,6 @@ logged ``vir`` that the control law does not explain, a least-squares gain times
 
 from __future__ import annotations
 
-import argparse
 import math
 from dataclasses import dataclass, field
 from itertools import combinations
@@ -515,8 +514,10 @@ class EmpsStudy:
     selection: Selection
     after: IdimFit
     after_val: tuple[np.ndarray, np.ndarray]
-    sim_before: dict
+    sim_before: dict  # closed-loop simulations on the validation run
     sim_after: dict
+    sim_est_before: dict  # and on the estimation run (the writer only reads them)
+    sim_est_after: dict
     sig_est: IdimSignals
     sig_val: IdimSignals
     force_floor_nrmse: float
@@ -561,29 +562,11 @@ def run_study(est: EmpsRun, val: EmpsRun, progress: bool = True, substeps: int =
     after_val = predict_force(after.model, sv)
     sim_b = simulate_closed_loop(base.model, val, substeps)
     sim_a = simulate_closed_loop(after.model, val, substeps) if after is not base else sim_b
+    sim_eb = simulate_closed_loop(base.model, est)
+    sim_ea = simulate_closed_loop(after.model, est) if after is not base else sim_eb
     _, g = pulse_voltage(val)
-    return EmpsStudy(est, val, base, (ybv, ypv), fits, sel, after, after_val, sim_b, sim_a, se, sv, floor, g)
+    return EmpsStudy(est, val, base, (ybv, ypv), fits, sel, after, after_val, sim_b, sim_a, sim_eb, sim_ea, se, sv,
+                     floor, g)
 
 
 # ----------------------------------------------------------------------------- command line
-
-
-def run_emps_command(args: argparse.Namespace) -> int:
-    from sysid.emps_report import write_outputs
-
-    if args.substeps < 1:
-        raise InputError(f"--substeps must be >= 1, got {args.substeps}")
-    est, val = load_dataset(args.data_dir)
-    study = run_study(est, val, progress=not args.no_progress, substeps=args.substeps)
-    paths = write_outputs(study, args.data_dir, args.out)
-    b, a = study.base, study.after
-    print(
-        f"EMPS: base force error {b.rel_err_pct:.2f} % (estimation) / "
-        f"{metrics.relative_error_pct(*study.base_val):.2f} % (validation); "
-        f"accepted {study.selection.effect}: {a.rel_err_pct:.2f} % / "
-        f"{metrics.relative_error_pct(*study.after_val):.2f} %; simulated position RMSE "
-        f"{metrics.rmse(val.qm, study.sim_before['q']):.3g} m -> "
-        f"{metrics.rmse(val.qm, study.sim_after['q']):.3g} m; "
-        f"wrote {paths['report_json']}"
-    )
-    return 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import numpy as np
@@ -15,11 +16,13 @@ from sysid.emps import (
     EmpsModel,
     EmpsStudy,
     IdimSignals,
+    load_dataset,
     position_errors,
     predict_force,
-    simulate_closed_loop,
+    run_study,
 )
 from sysid.report import build_report, write_report
+from worm_env.errors import InputError
 
 
 def model_equation(model: EmpsModel) -> str:
@@ -225,8 +228,8 @@ def write_outputs(study: EmpsStudy, data_dir: Path, out_dir: Path) -> dict[str, 
             ),
             "saturation_V": SATURATION_V,
             "pulse_gain_V_per_unit": s.pulse_gain,
-            "estimation_before": _pos_errors(est, _sim(base_m, est)),
-            "estimation_after": _pos_errors(est, _sim(after_m, est)),
+            "estimation_before": _pos_errors(est, s.sim_est_before["q"]),
+            "estimation_after": _pos_errors(est, s.sim_est_after["q"]),
         },
         residuals={
             "base_estimation": _compact(a_base_est),
@@ -253,10 +256,6 @@ def write_outputs(study: EmpsStudy, data_dir: Path, out_dir: Path) -> dict[str, 
     jpath, mpath = write_report(out, rep, plots, title="EMPS identification report", notes=notes)
     ypath = write_calibrated(study, out / "calibrated.yaml")
     return {"report_json": jpath, "report_md": mpath, "calibrated": ypath}
-
-
-def _sim(model: EmpsModel, run) -> np.ndarray:
-    return simulate_closed_loop(model, run)["q"]
 
 
 def _pos_errors(run, q_sim) -> dict[str, float]:
@@ -310,3 +309,25 @@ def _plain(obj):
     if isinstance(obj, np.generic):
         return obj.item()
     return obj
+
+
+# ----------------------------------------------------------------------------- command line
+
+
+def run_emps_command(args: argparse.Namespace) -> int:
+    if args.substeps < 1:
+        raise InputError(f"--substeps must be >= 1, got {args.substeps}")
+    est, val = load_dataset(args.data_dir)
+    study = run_study(est, val, progress=not args.no_progress, substeps=args.substeps)
+    paths = write_outputs(study, args.data_dir, args.out)
+    b, a = study.base, study.after
+    print(
+        f"EMPS: base force error {b.rel_err_pct:.2f} % (estimation) / "
+        f"{metrics.relative_error_pct(*study.base_val):.2f} % (validation); "
+        f"accepted {study.selection.effect}: {a.rel_err_pct:.2f} % / "
+        f"{metrics.relative_error_pct(*study.after_val):.2f} %; simulated position RMSE "
+        f"{metrics.rmse(val.qm, study.sim_before['q']):.3g} m -> "
+        f"{metrics.rmse(val.qm, study.sim_after['q']):.3g} m; "
+        f"wrote {paths['report_json']}"
+    )
+    return 0

@@ -20,10 +20,11 @@ Steps (each documented where it is done):
    the base parameters on these data (its sensitivity columns inside their span).
 7. ``unmodelled``: when even the best named model leaves an error above twice the noise floor,
    a sparse output correction (sequentially thresholded least squares over a library of
-   instantaneous signals: voltage, voltage squared, voltage rate, model velocity, model position)
-   is fitted to the base model's residual on the fit runs; if it beats every named candidate on
-   validation by the selection margin and lowers BIC, the effect is ``unmodelled`` and the
-   evidence names the signals it uses.
+   drive signals: voltage, voltage squared, voltage rate, time) is fitted to the base model's
+   residual on the fit runs and refitted jointly; it goes through the same
+   :func:`sysid.candidates.select` rule as the named effects, against the best model so far (the
+   accepted named model, else the base model; its nrmse no better than the best named one's); if
+   selected, the effect is ``unmodelled`` and the evidence names the signals it uses.
 
 ``error_before`` is the fitted base model, ``error_after`` the accepted model (= before when the
 effect is ``none``); ``params_before`` are the nominal values (the fit's start),
@@ -68,6 +69,7 @@ MIN_SAMPLES = 200
 INDISTINGUISHABLE_TOL = 1e-4  # fraction of an effect's sensitivity outside the base span (structural
 # degeneracies such as incline vs friction levels sit near 1e-6; local near-collinearity near 1e-3)
 UNMODELLED_FACTOR = 2.0  # best named model rmse above this x noise floor = structure left
+STRUCTURE_R2 = 0.1  # binned-dependence R^2 above which a residual counts as structured
 LIBRARY = ("voltage", "voltage^2", "voltage_rate", "time")
 
 
@@ -357,9 +359,14 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
         bic_corr = _bic(res_c)
         best_named_nrmse = min([err_base["nrmse"], *[f.nrmse for _, f in fitted]])
         row = {"effect": "unmodelled", "nrmse": err_corr["nrmse"], "bic": bic_corr, "accepted": False}
-        if err_corr["nrmse"] < best_named_nrmse - sel.margin and bic_corr < min(
-            [base_bic, *[f.bic for _, f in fitted]]
-        ) - 2.0:
+        # the same rule as every named effect (sysid.candidates.select), with the best model so far
+        # (the accepted named one, or the base) in the place of the base model
+        ref_nrmse, ref_bic = (acc.nrmse, acc.bic) if acc is not None else (err_base["nrmse"], base_bic)
+        corr_fit = CandidateFit(nrmse=err_corr["nrmse"], bic=bic_corr)
+        sel_u = select(min(ref_nrmse, best_named_nrmse), ref_bic,
+                       [(Candidate("unmodelled", tuple(named_c), lambda: corr_fit), corr_fit)],
+                       floor_nrmse=floor_nrmse)
+        if sel_u.effect == "unmodelled":
             effect = "unmodelled"
             for r in rows:
                 r["accepted"] = False
@@ -368,6 +375,7 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
             err_named = err_corr
         rows.append(row)
     err_after = err_named
+    structure = residual_structure(val_rd, final_preds, floor, err_after["rmse_m"])
 
     # ---- evidence
     if effect == "unmodelled":
@@ -387,6 +395,12 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
         )
     else:
         evidence = f"no candidate lowers BIC and validation nrmse beyond the noise floor; {an_base.summary()}"
+    if effect != "none" and structure["holds"]:
+        evidence += (
+            f"; the residual still holds structure ({structure['rms_over_floor']:.1f}x the noise floor, "
+            f"depends most on {structure['strongest']}, binned R^2 {structure['r2']:.2f}"
+            f"{'' if structure['white'] else ', not white'}): another effect may be present"
+        )
     for d in indist:
         evidence += (
             f"; {d['effect']} cannot be told apart from shifted base parameters ({', '.join(d['like'])}) "
@@ -438,6 +452,7 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
         params_interval=interval,
         confidence=confidence,
         params_bootstrap_interval=boot,
+        residual_structure=structure,
         voltage_noise_std_v=v_noise,
         voltage_noise_declared=v_declared,
         voltage_estimate={"method": "l1 trend filtering, lam by SURE (sysid.voltage)",
@@ -452,6 +467,23 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     )
     write_report(out, rep, plots, title="Worm-robot identification report", notes=notes)
     return rep
+
+
+def residual_structure(val_rd, preds, floor: float, rmse: float) -> dict:
+    """Does the accepted model's validation residual still hold structure? (documented rule)
+
+    Yes when its RMS exceeds ``UNMODELLED_FACTOR`` x the noise floor AND it is not noise-like: the
+    Ljung-Box test rejects whiteness or a binned dependence on some signal explains at least
+    ``STRUCTURE_R2`` of its variance. With two effects in the data and one named, this is what says
+    the naming is incomplete.
+    """
+    r, sig = _analysis_signals(val_rd, preds)
+    an = residuals.analyse(r, sig, 1.0 / val_rd[0].dt)
+    top = an.strongest
+    r2 = float(top.r2) if top else 0.0
+    holds = rmse > UNMODELLED_FACTOR * floor and (not an.whiteness.white or r2 >= STRUCTURE_R2)
+    return {"holds": bool(holds), "rms_over_floor": float(rmse / floor), "strongest": top.signal if top else None,
+            "r2": r2, "white": bool(an.whiteness.white)}
 
 
 def _bootstrap(res: FitResult, fit_rd, sigma: float, n: int) -> dict[str, list[float]]:

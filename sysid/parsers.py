@@ -91,7 +91,7 @@ def add_emps_parser(sub) -> None:
                    help="output folder (default: out/emps)")
     p.add_argument("--substeps", type=int, default=10, help="integration steps per 1 ms sample (default 10)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    p.set_defaults(func="sysid.emps:run_emps_command")
+    p.set_defaults(func="sysid.emps_report:run_emps_command")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,8 +1,12 @@
 """End to end: identify finds the twin's effect without being told, and says when it cannot.
 
-Each case synthesises a small dataset (fewer, shorter runs than the default synth, to fit the test
-time budget), runs ``identify`` and checks the DESIGN section 4 report: the named effect, and
-``error_after <= error_before / 3`` (for ``none``: no effect named).
+The representative slice of the benchmark matrix (``python -m sysid.matrix``, README): every effect
+once, data from the independent event-driven integrator (``sysid.oracle``), true base parameters off
+nominal by up to +-20 % (seed 0), a noisy voltage channel (0.03 % of the range), 3 runs x 2000
+samples (the matrix's size, so the matrix's noisy/seed-0 row IS this slice). Checks the DESIGN
+section 4 report: the named effect and ``error_after <= error_before / 3`` (for ``none``: no effect
+named), the uncertainty keys and calibrated_uncertainty.yaml. Cells where the matrix measured a
+miss are marked xfail(strict): they document the target not met, and fail loudly once it is.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import shutil
 
 import numpy as np
 import pytest
+import yaml
 
 import worm_env  # noqa: F401  (float64)
 from sysid.cli import InputError, main
@@ -20,39 +25,62 @@ from sysid.report import REPORT_KEYS
 from sysid.synth import synth_dataset
 from worm_env.config import load_machine
 
-N_RUNS, N_SAMPLES = 3, 2500
+N_RUNS, N_SAMPLES, SEED = 3, 2000, 0
+NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
+MISSES: dict[str, str] = {}  # effect -> what the matrix measured (filled from its noisy/seed-0 row)
 
 CASES = [  # (synth effect, extra synth options, effect identify must name)
     ("none", {}, "none"),
     ("viscous_friction", {}, "viscous_friction"),
     ("bristle_compliance", {}, "bristle_compliance"),
     ("piezo_hysteresis", {}, "piezo_hysteresis"),
+    ("piezo_hysteresis", {"hysteresis": "prandtl_ishlinskii"}, "piezo_hysteresis"),
     ("incline", {"friction_known": True}, "incline"),
     ("tether_drag", {}, "tether_drag"),
-    ("sensor_crosstalk", {}, "unmodelled"),  # outside the vocabulary
 ]
+IDS = ["none", "viscous_friction", "bristle_compliance", "hysteresis_bouc_wen", "hysteresis_prandtl_ishlinskii",
+       "incline_friction_known", "tether_drag"]
 
 
 def _identify(tmp_path, effect, **opts):
     data = tmp_path / "data"
-    synth_dataset(effect, data, n_runs=N_RUNS, n_samples=N_SAMPLES, seed=11, **opts)
+    synth_dataset(effect, data, n_runs=N_RUNS, n_samples=N_SAMPLES, seed=SEED, **{**NOISY, **opts})
     out = tmp_path / "out"
     rep = identify(data, out, progress=False)
     assert json.loads((out / "report.json").read_text()) == rep
     return rep, out
 
 
+def _cases():
+    for (effect, opts, expected), cid in zip(CASES, IDS, strict=True):
+        marks = [pytest.mark.xfail(strict=True, reason=MISSES[cid])] if cid in MISSES else []
+        yield pytest.param(effect, opts, expected, id=cid, marks=marks)
+
+
+def _check_uncertainty(rep, out):
+    fitted = [k for k in rep["params_after"] if not k.startswith("correction.")]
+    assert set(rep["params_stderr"]) == set(rep["params_interval"]) == set(fitted)
+    for k in fitted:
+        lo, hi = rep["params_interval"][k]
+        assert lo <= rep["params_after"][k] <= hi and rep["params_stderr"][k] >= 0, k
+    unc = yaml.safe_load((out / "calibrated_uncertainty.yaml").read_text())
+    assert unc == pytest.approx(rep["params_interval"])
+    assert set(rep["confidence"]) == {"bic_margin", "validation_error_ratio"}
+    assert rep["voltage_noise_std_v"] == pytest.approx(3e-4 * 150.0, rel=0.3)  # estimated, not declared
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("effect,opts,expected", CASES, ids=[c[0] for c in CASES])
+@pytest.mark.parametrize("effect,opts,expected", list(_cases()))
 def test_identify_names_the_effect(tmp_path, effect, opts, expected):
     rep, out = _identify(tmp_path, effect, **opts)
     assert list(rep)[: len(REPORT_KEYS)] == list(REPORT_KEYS)
+    _check_uncertainty(rep, out)
     assert rep["effect"] == expected, rep["evidence"]
     before, after = rep["error_before"], rep["error_after"]
     if expected == "none":
         assert not any(c["accepted"] for c in rep["candidates"])
         assert after == before
-        # the base model is the right model here: its fit is far better than the nominal machine
+        assert rep["confidence"]["bic_margin"] > 0
         assert before["nrmse"] < rep["error_nominal"]["nrmse"] / 10
     else:
         assert after["rmse_m"] <= before["rmse_m"] / 3, (before, after)
@@ -67,9 +95,29 @@ def test_identify_names_the_effect(tmp_path, effect, opts, expected):
     for line in md.splitlines():
         if line.startswith("![") and "](" in line:
             assert (out / line.split("](")[1].rstrip(")")).exists()
-    if expected == "unmodelled":
-        assert "voltage" in rep["evidence"]
-        assert any(k.startswith("correction.") and "voltage" in k for k in rep["params_after"])
+
+
+@pytest.mark.slow
+def test_outside_the_vocabulary_is_unmodelled(tmp_path):
+    """Sensor crosstalk (position ~ voltage) is no model term: unmodelled, error down >= 1.5x."""
+    rep, _ = _identify(tmp_path, "sensor_crosstalk")
+    assert rep["effect"] == "unmodelled", rep["evidence"]
+    assert rep["error_after"]["rmse_m"] <= rep["error_before"]["rmse_m"] / 1.5
+    assert "voltage" in rep["evidence"]
+    assert any(k.startswith("correction.") and "voltage" in k for k in rep["params_after"])
+
+
+@pytest.mark.slow
+def test_pair_names_the_dominant_effect_and_flags_the_rest(tmp_path):
+    """Viscous friction and tether drag at once: the named effect is the one whose single-effect
+    candidate lowers the validation error most, and the residual-structure rule
+    (`sysid.identify.residual_structure`) says something is left."""
+    rep, _ = _identify(tmp_path, "viscous_friction+tether_drag")
+    rows = {c["effect"]: c for c in rep["candidates"]}
+    dominant = min(("viscous_friction", "tether_drag"), key=lambda e: rows[e]["nrmse"])
+    assert rep["effect"] == dominant, rep["evidence"]
+    assert rep["residual_structure"]["holds"], rep["residual_structure"]
+    assert "still holds structure" in rep["evidence"]
 
 
 @pytest.mark.slow

@@ -1,0 +1,67 @@
+"""``python -m sysid.voltage_study DATASET_DIR``: why the fit drives the model with `sysid.voltage.estimate`.
+
+For each run of a ``worm-sysid synth`` folder (its ``true_machine.yaml`` and drives known), the TRUE
+machine is simulated by the fit's JAX model, driven by five voltages, and compared with the clean
+positions of the independent oracle (no sensor noise): the true stack voltage at the samples (the
+floor that sampling alone leaves), the record as it is, a zero-phase 5 kHz low-pass of it, the l1
+trend filter alone, and the estimate `identify` uses. Prints one markdown table of RMS errors (nm).
+Bouc-Wen / no-term machines only (the JAX model has no Prandtl-Ishlinskii term).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def study(dataset: Path) -> list[tuple[str, dict[str, float]]]:
+    from scipy.signal import butter, sosfiltfilt
+
+    from sysid import voltage
+    from sysid.dataset import load_dataset
+    from sysid.fit import Model, RunData, predictions
+    from sysid.oracle import simulate_event_driven
+    from sysid.synth import DRIVES, DT, MAX_DT, drive
+    from worm_env.config import load_machine
+
+    ds = load_dataset(dataset)
+    truth = load_machine(dataset / "true_machine.yaml")
+    model = Model(truth, [], DT)
+    rows = []
+    for i, r in enumerate(ds.runs):
+        ref = simulate_event_driven(truth.flat, drive(DRIVES[i % len(DRIVES)], r.n, 0.0, 150.0), DT, max_dt=MAX_DT)
+        s = voltage.noise_std(r.voltage)
+        inputs = {
+            "true stack voltage": ref.volt,
+            "record": r.voltage,
+            "low-pass 5 kHz": sosfiltfilt(butter(4, 5000.0, fs=1.0 / DT, output="sos"), r.voltage),
+            "trend filter": voltage.trend_filter(r.voltage, 10.0 * s)[0] if s > voltage.CLEAN_V else r.voltage,
+            "estimate (used)": voltage.estimate(r.voltage)[0],
+        }
+        errs = {}
+        for label, v in inputs.items():
+            x = predictions(model, np.zeros(0), [RunData.from_run(r, v)])[0]
+            e = (ref.x - ref.x.mean(0)) - (x - x.mean(0))
+            errs[label] = float(np.sqrt(np.mean(e**2)))
+        rows.append((r.name, errs))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sysid.voltage_study", description=__doc__.split("\n\n")[0])
+    ap.add_argument("dataset", type=Path, help="a worm-sysid synth folder")
+    args = ap.parse_args(argv)
+    rows = study(args.dataset)
+    labels = list(rows[0][1])
+    print("| run | " + " | ".join(labels) + " |")
+    print("|---|" + "---|" * len(labels))
+    for name, errs in rows:
+        print(f"| {name} | " + " | ".join(f"{errs[k] * 1e9:.0f}" for k in labels) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
