@@ -295,175 +295,228 @@ def _analysis_signals(val_rd, preds) -> tuple[np.ndarray, dict[str, np.ndarray]]
     return np.concatenate(rs), {k: np.concatenate(v) for k, v in sig.items()}
 
 
+@dataclasses.dataclass
+class _State:
+    """What the stages of :func:`identify` hand on (filled stage by stage)."""
+
+    ds: Dataset
+    floor: float
+    fit_names: list[str]
+    val_names: list[str]
+    fit_rd: list[RunData]
+    val_rd: list[RunData]
+    vest: dict
+    t_start: float
+    err_nominal: dict = dataclasses.field(default_factory=dict)
+    base: FitResult | None = None
+    base_preds: list = dataclasses.field(default_factory=list)
+    err_base: dict = dataclasses.field(default_factory=dict)
+    base_bic: float = 0.0
+    t_base: float = 0.0
+    an_base: residuals.ResidualAnalysis | None = None
+    r_base: np.ndarray | None = None
+    signals: dict = dataclasses.field(default_factory=dict)
+    fitted: list = dataclasses.field(default_factory=list)
+    sel: object = None
+    floor_nrmse: float = 0.0
+    indist: list = dataclasses.field(default_factory=list)
+    effect: str = "none"
+    rows: list = dataclasses.field(default_factory=list)
+    final_res: FitResult | None = None
+    final_preds: list = dataclasses.field(default_factory=list)
+    err_after: dict = dataclasses.field(default_factory=dict)
+    correction: dict = dataclasses.field(default_factory=dict)
+    err_corr: dict | None = None
+    best_named_rmse: float = 0.0
+    structure: dict = dataclasses.field(default_factory=dict)
+
+
 def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True, bootstrap: int = 0) -> dict:
-    """Run the whole identification and write the report; returns the report dict."""
+    """Run the whole identification and write the report; returns the report dict.
+
+    Stages: :func:`_load` (validate, split, voltage estimate), :func:`_fit_base_stage`,
+    :func:`_analyse_base`, :func:`_candidates_stage`, :func:`_unmodelled_stage`, :func:`_write`.
+    """
+    st = _load(dataset_dir)
+    _fit_base_stage(st)
+    _analyse_base(st)
+    _candidates_stage(st, progress)
+    _unmodelled_stage(st)
+    st.structure = residual_structure(st.val_rd, st.final_preds, st.floor, st.err_after["rmse_m"])
+    return _write(st, Path(out_dir), bootstrap)
+
+
+def _load(dataset_dir) -> _State:
+    """Load and validate every run, split them, estimate each run's stack voltage."""
     t_start = time.perf_counter()
-    out = Path(out_dir)
     ds = load_dataset(dataset_dir)
     floor = check_fittable(ds)
     fit_names, val_names = split_runs([r.name for r in ds.runs])
-    vest = {r.name: voltage.estimate(r.voltage, r.sensor.get("voltage_noise_std_v")) for r in ds.runs}
-    v_declared = all("voltage_noise_std_v" in r.sensor for r in ds.runs)
-    v_noise = float(np.sqrt(np.mean([v[1] ** 2 for v in vest.values()])))
+    vest = {r.name: voltage.estimate(r.voltage, r.sensor.get("voltage_noise_std_v"), r.dt) for r in ds.runs}
     rd = {r.name: RunData.from_run(r, vest[r.name][0]) for r in ds.runs}
-    fit_rd, val_rd = [rd[n] for n in fit_names], [rd[n] for n in val_names]
-    sigma = floor
-    nominal = ds.machine
-    base_cfg = nominal.without_terms()
+    return _State(ds, floor, fit_names, val_names, [rd[n] for n in fit_names], [rd[n] for n in val_names],
+                  vest, t_start)
 
-    nominal_model = Model(base_cfg, base_specs(base_cfg, ds.known), fit_rd[0].dt)
-    err_nominal = _errors(val_rd, predictions(nominal_model, nominal_model.theta_of({}), val_rd))
-    base = fit_base(base_cfg, ds.known, fit_rd, sigma)
-    base_preds = predictions(base.model, base.theta, val_rd)
-    err_base = _errors(val_rd, base_preds)
-    base_bic = _bic(base)
-    t_base = time.perf_counter() - t_start
 
-    r_base, signals = _analysis_signals(val_rd, base_preds)
-    fs = 1.0 / fit_rd[0].dt
-    an_base = residuals.analyse(r_base, signals, fs)
+def _fit_base_stage(st: _State) -> None:
+    base_cfg = st.ds.machine.without_terms()
+    nominal_model = Model(base_cfg, base_specs(base_cfg, st.ds.known), st.fit_rd[0].dt)
+    st.err_nominal = _errors(st.val_rd, predictions(nominal_model, nominal_model.theta_of({}), st.val_rd))
+    st.base = fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor)
+    st.base_preds = predictions(st.base.model, st.base.theta, st.val_rd)
+    st.err_base = _errors(st.val_rd, st.base_preds)
+    st.base_bic = _bic(st.base)
+    st.t_base = time.perf_counter() - st.t_start
 
+
+def _analyse_base(st: _State) -> None:
+    st.r_base, st.signals = _analysis_signals(st.val_rd, st.base_preds)
+    st.an_base = residuals.analyse(st.r_base, st.signals, 1.0 / st.fit_rd[0].dt)
+
+
+def _candidates_stage(st: _State, progress: bool) -> None:
+    base = st.base
     cands = [
-        Candidate(e, TERMS[e], lambda e=e, **kw: candidate_fit(e, base, fit_rd, val_rd, sigma))
+        Candidate(e, TERMS[e], lambda e=e, **kw: candidate_fit(e, base, st.fit_rd, st.val_rd, st.floor))
         for e in VOCABULARY
     ]
-    fitted = fit_candidates(cands, progress=progress)
-    meas_val, _ = pooled(val_rd, base_preds)
-    floor_nrmse = floor / float(np.std(meas_val))
-    sel = select(err_base["nrmse"], base_bic, fitted, floor_nrmse=floor_nrmse)
-
-    indist = []
-    for cand, f in fitted:
-        if f.extra["outside_span"] < INDISTINGUISHABLE_TOL:
-            indist.append({"effect": cand.effect, "like": f.extra["absorbers"],
-                           "outside_span": f.extra["outside_span"]})
-
-    # ---- the accepted named model (or the base model)
+    st.fitted = fit_candidates(cands, progress=progress)
+    meas_val, _ = pooled(st.val_rd, st.base_preds)
+    st.floor_nrmse = st.floor / float(np.std(meas_val))
+    st.sel = sel = select(st.err_base["nrmse"], st.base_bic, st.fitted, floor_nrmse=st.floor_nrmse)
+    st.indist = [{"effect": c.effect, "like": f.extra["absorbers"], "outside_span": f.extra["outside_span"]}
+                 for c, f in st.fitted if f.extra["outside_span"] < INDISTINGUISHABLE_TOL]
     acc = sel.accepted
     if acc is not None:
-        final_res = acc.fit.extra["result"]
-        final_preds = acc.fit.predictions
-        err_named = acc.fit.extra["errors"]
+        st.final_res, st.final_preds = acc.fit.extra["result"], acc.fit.predictions
+        st.err_after = acc.fit.extra["errors"]
     else:
-        final_res, final_preds, err_named = base, base_preds, err_base
-    rows = sel.rows()
-    effect = sel.effect
-    corr_val = None
-    correction: dict[str, float] = {}
+        st.final_res, st.final_preds, st.err_after = base, st.base_preds, st.err_base
+    st.rows = sel.rows()
+    st.effect = sel.effect
 
-    # ---- unmodelled: structure left that no named effect removes
-    best_named_rmse = min([err_base["rmse_m"], *[f.extra["errors"]["rmse_m"] for _, f in fitted]])
-    if best_named_rmse > UNMODELLED_FACTOR * floor:
-        res_c, preds_c, named_c = fit_correction(base, fit_rd, val_rd, sigma)
-        err_corr = _errors(val_rd, preds_c)
-        bic_corr = _bic(res_c)
-        best_named_nrmse = min([err_base["nrmse"], *[f.nrmse for _, f in fitted]])
-        row = {"effect": "unmodelled", "nrmse": err_corr["nrmse"], "bic": bic_corr, "accepted": False}
-        # the same rule as every named effect (sysid.candidates.select), with the best model so far
-        # (the accepted named one, or the base) in the place of the base model
-        ref_nrmse, ref_bic = (acc.nrmse, acc.bic) if acc is not None else (err_base["nrmse"], base_bic)
-        corr_fit = CandidateFit(nrmse=err_corr["nrmse"], bic=bic_corr)
-        sel_u = select(min(ref_nrmse, best_named_nrmse), ref_bic,
-                       [(Candidate("unmodelled", tuple(named_c), lambda: corr_fit), corr_fit)],
-                       floor_nrmse=floor_nrmse)
-        if sel_u.effect == "unmodelled":
-            effect = "unmodelled"
-            for r in rows:
-                r["accepted"] = False
-            row["accepted"] = True
-            final_res, final_preds, correction = res_c, preds_c, named_c
-            err_named = err_corr
-        rows.append(row)
-    err_after = err_named
-    structure = residual_structure(val_rd, final_preds, floor, err_after["rmse_m"])
 
-    # ---- evidence
+def _unmodelled_stage(st: _State) -> None:
+    """When every named model leaves structure above the noise: a sparse data-driven correction,
+    through the same :func:`sysid.candidates.select` rule, against the best model so far (the
+    accepted named one, else the base; its nrmse no better than the best named one's)."""
+    fitted, acc = st.fitted, st.sel.accepted
+    st.best_named_rmse = min([st.err_base["rmse_m"], *[f.extra["errors"]["rmse_m"] for _, f in fitted]])
+    if st.best_named_rmse <= UNMODELLED_FACTOR * st.floor:
+        return
+    res_c, preds_c, named_c = fit_correction(st.base, st.fit_rd, st.val_rd, st.floor)
+    st.err_corr = err_corr = _errors(st.val_rd, preds_c)
+    bic_corr = _bic(res_c)
+    best_named_nrmse = min([st.err_base["nrmse"], *[f.nrmse for _, f in fitted]])
+    row = {"effect": "unmodelled", "nrmse": err_corr["nrmse"], "bic": bic_corr, "accepted": False}
+    ref_nrmse, ref_bic = (acc.nrmse, acc.bic) if acc is not None else (st.err_base["nrmse"], st.base_bic)
+    corr_fit = CandidateFit(nrmse=err_corr["nrmse"], bic=bic_corr)
+    sel_u = select(min(ref_nrmse, best_named_nrmse), ref_bic,
+                   [(Candidate("unmodelled", tuple(named_c), lambda: corr_fit), corr_fit)],
+                   floor_nrmse=st.floor_nrmse)
+    if sel_u.effect == "unmodelled":
+        st.effect = "unmodelled"
+        for r in st.rows:
+            r["accepted"] = False
+        row["accepted"] = True
+        st.final_res, st.final_preds, st.correction, st.err_after = res_c, preds_c, named_c, err_corr
+    st.rows.append(row)
+
+
+def _evidence(st: _State) -> str:
+    """One sentence: what in the residual pointed to the answer (plus what is left and what is not
+    identifiable)."""
+    acc, an_base, err_base, effect = st.sel.accepted, st.an_base, st.err_base, st.effect
     if effect == "unmodelled":
+        corr = st.correction
         deps = {d.signal: d.r2 for d in an_base.dependences}
-        used = sorted({k.split(".")[2] for k in correction},
-                      key=lambda s: -max(abs(correction.get(f"correction.x{b}.{s}", 0.0)) for b in (1, 2)))
+        used = sorted({k.split(".")[2] for k in corr},
+                      key=lambda s: -max(abs(corr.get(f"correction.x{b}.{s}", 0.0)) for b in (1, 2)))
         evidence = (
-            f"every named model leaves an error of {best_named_rmse / floor:.1f}x the noise floor; "
+            f"every named model leaves an error of {st.best_named_rmse / st.floor:.1f}x the noise floor; "
             f"the base-model residual depends on {', '.join(sorted(deps, key=lambda s: -deps[s])[:2])} "
             f"(binned R^2 {max(deps.values()):.2f}) and a sparse correction in {', '.join(used)} "
-            f"lowers the validation nrmse from {err_base['nrmse']:.3g} to {err_corr['nrmse']:.3g}"
+            f"lowers the validation nrmse from {err_base['nrmse']:.3g} to {st.err_corr['nrmse']:.3g}"
         )
     elif acc is not None:
         evidence = (
             f"adding {effect} lowered the validation nrmse from {err_base['nrmse']:.3g} to "
-            f"{acc.nrmse:.3g} and BIC by {base_bic - acc.bic:.0f}; before it, {an_base.summary()}"
+            f"{acc.nrmse:.3g} and BIC by {st.base_bic - acc.bic:.0f}; before it, {an_base.summary()}"
         )
     else:
         evidence = f"no candidate lowers BIC and validation nrmse beyond the noise floor; {an_base.summary()}"
+    structure = st.structure
     if effect != "none" and structure["holds"]:
         evidence += (
             f"; the residual still holds structure ({structure['rms_over_floor']:.1f}x the noise floor, "
             f"depends most on {structure['strongest']}, binned R^2 {structure['r2']:.2f}"
             f"{'' if structure['white'] else ', not white'}): another effect may be present"
         )
-    for d in indist:
+    for d in st.indist:
         evidence += (
             f"; {d['effect']} cannot be told apart from shifted base parameters ({', '.join(d['like'])}) "
             f"on these data (only {d['outside_span']:.1e} of its sensitivity lies outside their span)"
         )
+    return evidence
 
-    # ---- outputs
+
+def _write(st: _State, out: Path, bootstrap: int) -> dict:
+    """calibrated.yaml, calibrated_uncertainty.yaml, report.json and report.md with plots."""
+    ds, effect, final_res, base = st.ds, st.effect, st.final_res, st.base
     out.mkdir(parents=True, exist_ok=True)
     final_cfg = dataclasses.replace(final_res.model.config(final_res.theta), name=f"calibrated_{ds.path.name}")
     header = (
         f"Calibrated by worm-sysid identify from {ds.path} (effect: {effect}).\n"
-        f"Validation nrmse {err_base['nrmse']:.4g} (base fit) -> {err_after['nrmse']:.4g}."
+        f"Validation nrmse {st.err_base['nrmse']:.4g} (base fit) -> {st.err_after['nrmse']:.4g}."
     )
     if effect == "unmodelled":
         header += "\nThe data-driven output correction of report.json is not part of this machine."
     save_machine(final_cfg, out / "calibrated.yaml", header=header)
     stderr, interval = uncertainty.intervals(final_res)
-    boot = _bootstrap(final_res, fit_rd, sigma, bootstrap) if bootstrap and effect != "unmodelled" else None
+    boot = _bootstrap(final_res, st.fit_rd, st.floor, bootstrap) if bootstrap and effect != "unmodelled" else None
     _write_intervals(out / "calibrated_uncertainty.yaml", interval, effect)
-    confidence = _confidence(rows, effect, err_base, base_bic)
-
-    params_before = {s.name: float(nominal.flat.get(s.name, 0.0)) for s in final_res.model.specs}
-    params_after = {**final_res.values, **correction}
-    plots = _plots(out, val_rd, base_preds, final_preds, corr_val, an_base, r_base, signals, final_res)
+    nominal = ds.machine
+    plots = _plots(out, st.val_rd, st.base_preds, st.final_preds, None, st.an_base, st.r_base, st.signals, final_res)
     rep = build_report(
         dataset=str(ds.path),
-        fit_runs=fit_names,
-        validation_runs=val_names,
-        noise_floor_m=floor,
-        error_before=err_base,
-        error_after=err_after,
+        fit_runs=st.fit_names,
+        validation_runs=st.val_names,
+        noise_floor_m=st.floor,
+        error_before=st.err_base,
+        error_after=st.err_after,
         effect=effect,
-        evidence=evidence,
-        candidates=rows,
-        params_before=params_before,
-        params_after=params_after,
-        error_nominal=err_nominal,
+        evidence=_evidence(st),
+        candidates=st.rows,
+        params_before={s.name: float(nominal.flat.get(s.name, 0.0)) for s in final_res.model.specs},
+        params_after={**final_res.values, **st.correction},
+        params_stderr=stderr,
+        params_interval=interval,
+        confidence=_confidence(st.rows, effect, st.err_base, st.base_bic),
+        voltage_noise_std_v=float(np.sqrt(np.mean([v[1] ** 2 for v in st.vest.values()]))),
+        voltage_noise_declared=all("voltage_noise_std_v" in r.sensor for r in ds.runs),
+        voltage_estimate={"method": "corner-aware: l1 trend filter (lam by SURE) near corners, zero-phase "
+                          f"{voltage.LOWPASS_HZ:g} Hz low-pass elsewhere (sysid.voltage)",
+                          "lam_v": {n: v[2] for n, v in st.vest.items()}},
+        params_bootstrap_interval=boot,
+        residual_structure=st.structure,
+        error_nominal=st.err_nominal,
         params_base_fit=base.values,
         held_at_nominal={k: v for k, v in nominal.flat.items() if k not in base.model.names
                          and k not in ds.known and not k.startswith("terms.")},
         known=list(ds.known),
-        indistinguishable=indist,
+        indistinguishable=st.indist,
         sensor_noise_declared_m=ds.runs[0].noise_std_m,
         missing_samples={r.name: r.missing for r in ds.runs},
-        selection=sel.reason,
-        timing_s={"base_fit": t_base, **{f"candidate.{c.effect}": f.extra["seconds"] for c, f in fitted},
-                  "total": time.perf_counter() - t_start},
-        params_stderr=stderr,
-        params_interval=interval,
-        confidence=confidence,
-        params_bootstrap_interval=boot,
-        residual_structure=structure,
-        voltage_noise_std_v=v_noise,
-        voltage_noise_declared=v_declared,
-        voltage_estimate={"method": "l1 trend filtering, lam by SURE (sysid.voltage)",
-                          "lam_v": {n: v[2] for n, v in vest.items()}},
-        evaluations={"base_fit": base.nfev, **{c.effect: f.extra["nfev"] for c, f in fitted}},
+        selection=st.sel.reason,
+        timing_s={"base_fit": st.t_base, **{f"candidate.{c.effect}": f.extra["seconds"] for c, f in st.fitted},
+                  "total": time.perf_counter() - st.t_start},
+        evaluations={"base_fit": base.nfev, **{c.effect: f.extra["nfev"] for c, f in st.fitted}},
     )
     notes = (
         "error_before: the fitted base model; error_after: the accepted model; both open-loop on the "
         "validation runs, both blocks, offsets removed. params_before: nominal values (the fit's start). "
         "Held at nominal (not visible or not fittable): see held_at_nominal in report.json. "
-        f"Runs: every third run validates. Selection: {sel.reason}."
+        f"Runs: every third run validates. Selection: {st.sel.reason}."
     )
     write_report(out, rep, plots, title="Worm-robot identification report", notes=notes)
     return rep
