@@ -23,7 +23,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import splu
 
-CLEAN_V = 1e-4  # V: below this noise level the record is used as it is (1 uV file resolution)
+CLEAN_V = 1e-3  # V: below this the record is used as it is (a 12-bit card over 150 V has 10 mV LSB noise)
 LAM_FACTORS = (0.5, 1.0, 2.0, 4.0)  # x sigma * sqrt(n-ish scale): the SURE grid
 ADMM_ITERS = 250
 LOWPASS_HZ = 5000.0  # the smooth stretches: passes every drive harmonic that moves the machine
@@ -96,30 +96,3 @@ def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> tup
     w = uniform_filter1d(near, CORNER_WIDTH)
     return w * tf + (1.0 - w) * lp, s, lam
 
-
-def upsample_kinks(v: np.ndarray, factor: int) -> np.ndarray:
-    """``v`` on a grid ``factor`` times finer, with a kink inside a sample interval where the data say so.
-
-    The voltage at a stack is piecewise linear with corners at arbitrary instants (the slew limit
-    starts or ends between samples). Linear interpolation of the samples cuts such a corner by up to
-    |slope change| * dt / 4, which the stiff stack turns into a force impulse the bristles rectify
-    (measured: micrometres on a slew-limited sawtooth). Where the slope of interval j lies strictly
-    between its neighbours' slopes, the lines through the neighbouring intervals meet inside it at
-    tau* = (s_j - s_r) / (s_l - s_r); the corner is put there. Elsewhere: linear interpolation.
-    """
-    v = np.asarray(v, float)
-    n = v.size
-    s = np.diff(v)
-    sl = np.concatenate([[s[0]], s[:-1]])
-    sr = np.concatenate([s[1:], [s[-1]]])
-    den = sl - sr
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tau = np.where(np.abs(den) > 1e-12, (s - sr) / den, -1.0)
-    kink = (tau > 0.0) & (tau < 1.0) & (np.minimum(sl, sr) < s) & (s < np.maximum(sl, sr))
-    f = np.arange(factor) / factor  # fractions within an interval
-    lin = v[:-1, None] + s[:, None] * f[None, :]
-    left = v[:-1, None] + sl[:, None] * f[None, :]
-    right = v[1:, None] + sr[:, None] * (f[None, :] - 1.0)
-    kinked = np.where(f[None, :] < tau[:, None], left, right)
-    fine = np.where(kink[:, None], kinked, lin).ravel()
-    return np.concatenate([fine, v[-1:]])[: (n - 1) * factor + 1]
