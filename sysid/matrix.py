@@ -48,12 +48,15 @@ def cell_commands(out: Path, cell: str, cond: str, seed: int, runs: int, samples
     return synth, ident
 
 
-def run_cell(out: Path, cell: str, cond: str, seed: int, runs: int, samples: int) -> dict:
+def run_cell(out: Path, cell: str, cond: str, seed: int, runs: int, samples: int, collect: bool = False) -> dict:
     synth, ident = cell_commands(out, cell, cond, seed, runs, samples)
     rep_path = Path(ident[3]) / "report.json"
     row = {"cell": cell, "condition": cond, "seed": seed, "expected": EFFECT_CELLS[cell][2],
            "commands": [" ".join(synth), " ".join(ident)]}
     t0 = time.perf_counter()
+    if collect and not rep_path.exists():
+        row["error"] = "not run"
+        return row
     if not rep_path.exists():
         for cmd in (synth, ident):
             p = subprocess.run([sys.executable, "-m", "sysid.cli", *cmd[1:]], capture_output=True, text=True)
@@ -107,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=6, help="runs per dataset (default 6)")
     ap.add_argument("--samples", type=int, default=6000, help="samples per run (default 6000)")
     ap.add_argument("--jobs", type=int, default=1, help="cells at a time (default 1)")
+    ap.add_argument("--collect", action="store_true", help="only tabulate the cells whose report exists")
     args = ap.parse_args(argv)
     from tqdm import tqdm
 
@@ -115,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     rows: list[dict] = []
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        futs = [pool.submit(run_cell, args.out, c, k, s, args.runs, args.samples) for c, k, s in specs]
+        futs = [pool.submit(run_cell, args.out, c, k, s, args.runs, args.samples, args.collect) for c, k, s in specs]
         for f in tqdm(futs, desc="matrix cells"):
             rows.append(f.result())
             _write(args.out, rows, t0, args)
