@@ -4,7 +4,9 @@ For each run of a ``worm-sysid synth`` folder (its ``true_machine.yaml`` and dri
 machine is simulated by the fit's JAX model, driven by five voltages, and compared with the clean
 positions of the independent oracle (no sensor noise): the true stack voltage at the samples (the
 floor that sampling alone leaves), the record as it is, a zero-phase 5 kHz low-pass of it, the l1
-trend filter alone, and the estimate `identify` uses. Prints one markdown table of RMS errors (nm).
+trend filter alone, and the estimate `identify` uses; and, to show what holding the stack's stiffness
+and damping at nominal leaves (`identify` does), the true machine with those two at their nominal
+values driven by the true stack voltage. Prints one markdown table of RMS errors (nm).
 Bouc-Wen / no-term machines only (the JAX model has no Prandtl-Ishlinskii term).
 """
 
@@ -30,6 +32,8 @@ def study(dataset: Path) -> list[tuple[str, dict[str, float]]]:
     ds = load_dataset(dataset)
     truth = load_machine(dataset / "true_machine.yaml")
     model = Model(truth, [], DT)
+    held = {k: ds.machine.flat[k] for k in ("actuator.stiffness", "actuator.damping")}
+    model_held = Model(truth.with_values(held), [], DT)
     rows = []
     for i, r in enumerate(ds.runs):
         ref = simulate_event_driven(truth.flat, drive(DRIVES[i % len(DRIVES)], r.n, 0.0, 150.0), DT, max_dt=MAX_DT)
@@ -46,6 +50,9 @@ def study(dataset: Path) -> list[tuple[str, dict[str, float]]]:
             x = predictions(model, np.zeros(0), [RunData.from_run(r, v)])[0]
             e = (ref.x - ref.x.mean(0)) - (x - x.mean(0))
             errs[label] = float(np.sqrt(np.mean(e**2)))
+        x = predictions(model_held, np.zeros(0), [RunData.from_run(r, ref.volt)])[0]
+        e = (ref.x - ref.x.mean(0)) - (x - x.mean(0))
+        errs["true V, k and c nominal"] = float(np.sqrt(np.mean(e**2)))
         rows.append((r.name, errs))
     return rows
 
