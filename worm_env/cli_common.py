@@ -84,7 +84,9 @@ def positive(kind: type = int, allow_zero: bool = False) -> Callable[[str], floa
 
 def run_main(prog: str, fn: Callable[[], int]) -> int:
     """Run a command body: InputError -> one line + exit 2; Ctrl-C / SIGTERM -> one line + exit 130."""
-    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # Ctrl-C and SIGTERM raise KeyboardInterrupt even where SIGINT was inherited as ignored (a shell's
+    # background job, a test runner's worker): a long command must always be stoppable.
+    old = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         return fn()
     except InputError as exc:
@@ -97,7 +99,8 @@ def run_main(prog: str, fn: Callable[[], int]) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def cli_main(prog: str, parser: argparse.ArgumentParser, body: Callable[[argparse.Namespace], int],

@@ -151,20 +151,34 @@ def test_outputs_are_not_overwritten_without_the_flag(capsys, tmp_path):
 
 
 def test_ctrl_c_stops_a_long_run_within_seconds(tmp_path):
+    """SIGINT during the work (seen on the progress bar) ends it at the next chunk; inherited SIG_IGN
+    (a background job, a test worker) does not make it unstoppable."""
+    import re
     import signal
+    import threading
     import time
 
     cmd = [sys.executable, "-m", "worm_env.sim_cli", "--freq", "0.01", "--cycles", "3", "--max-substeps", "1e12",
-           "--no-progress", "--json"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(8)  # imports and the first chunk's compile; the run itself needs about a minute
-    assert proc.poll() is None
+           "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    err: list[str] = []
+    reader = threading.Thread(target=lambda: err.extend(iter(lambda: proc.stderr.read(1), "")), daemon=True)
+    reader.start()
+    deadline = time.time() + 180
+    while not re.search(r"\| [1-9]\d*/6000", "".join(err)) and time.time() < deadline:  # the first chunk is done
+        time.sleep(0.1)
+    assert proc.poll() is None, "".join(err)[-500:]
     sent = time.perf_counter()
     proc.send_signal(signal.SIGINT)
-    rc = proc.wait(timeout=30)
+    rc = proc.wait(timeout=60)
     waited = time.perf_counter() - sent
-    assert rc == 130 and "interrupted" in proc.stderr.read()
-    assert waited < 5, waited  # between chunks (5e5 sub-steps each), not after the whole run
+    reader.join(timeout=5)
+    text = "".join(err)
+    assert rc == 130 and "worm-sim: interrupted" in text
+    done = max(int(n) for n in re.findall(r"\| (\d+)/6000", text))
+    # at the next chunk (5 of 6000 samples; 0.6-0.8 s here, 2-3 s at a load average of 18), not at the end
+    assert done < 600 and waited < 30, (done, waited)
 
 
 def test_help_names_paper_and_does_not_import_jax():
