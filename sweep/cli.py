@@ -46,6 +46,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     group = ap.add_mutually_exclusive_group()
     group.add_argument("--resume", action="store_true", help="continue the sweep in --out; finished trials are kept")
     group.add_argument("--overwrite", action="store_true", help="delete the sweep in --out and start over")
+    ap.add_argument("--retry-failed", action="store_true", help="with --resume: run the failed trials again")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap.parse_args(argv)
 
@@ -114,7 +115,7 @@ def check_fits(resources: dict, address: str | None) -> None:
                              f"{have.get(name, 0):g} (set --num-cpus, or lower resources.{key})")
 
 
-def make_tuner(spec, out: Path, resume: bool, max_concurrent: int | None, progress: bool):
+def make_tuner(spec, out: Path, args: argparse.Namespace):
     """A Tuner for the SPEC, or the one restored from DIR/tune (finished trials kept, errored ones not rerun)."""
     from ray import tune
 
@@ -122,19 +123,20 @@ def make_tuner(spec, out: Path, resume: bool, max_concurrent: int | None, progre
     from sweep.spec import tune_space
     from sweep.trial import run_trial
 
-    trainable = tune.with_resources(tune.with_parameters(run_trial, spec=spec.resolved(), out_dir=str(out)),
-                                    {"cpu": spec.resources["cpu"], "gpu": spec.resources["gpu"]})
+    trainable = tune.with_resources(
+        tune.with_parameters(run_trial, spec=spec.resolved(), out_dir=str(out), retry_failed=args.retry_failed),
+        {"cpu": spec.resources["cpu"], "gpu": spec.resources["gpu"]})
     space = tune_space(spec)
     path = str(out / EXPERIMENT)
-    if resume and tune.Tuner.can_restore(path):
+    if args.resume and tune.Tuner.can_restore(path):
         return tune.Tuner.restore(path, trainable, resume_unfinished=True, resume_errored=False,
-                                  restart_errored=False, param_space=space)
+                                  restart_errored=args.retry_failed, param_space=space)
     tune_config = tune.TuneConfig(metric=spec.metric, mode=spec.mode, search_alg=_searcher(spec),
-                                  scheduler=_scheduler(spec), max_concurrent_trials=max_concurrent,
+                                  scheduler=_scheduler(spec), max_concurrent_trials=args.max_concurrent,
                                   reuse_actors=True,  # a trial's process (JAX imported, jit warm) serves the next
                                   num_samples=spec.num_samples * (len(spec.seeds) if spec.search == "optuna" else 1))
-    run_config = tune.RunConfig(name=EXPERIMENT, storage_path=str(out), verbose=0,
-                                callbacks=[Progress(spec.trials_total, spec.metric, spec.mode, enabled=progress)],
+    bar = Progress(spec.trials_total, spec.metric, spec.mode, enabled=not args.no_progress)
+    run_config = tune.RunConfig(name=EXPERIMENT, storage_path=str(out), verbose=0, callbacks=[bar],
                                 failure_config=tune.FailureConfig(max_failures=0, fail_fast=False))
     return tune.Tuner(trainable, param_space=space, tune_config=tune_config, run_config=run_config)
 
@@ -184,6 +186,8 @@ def run(args: argparse.Namespace) -> int:
     for name, value in (("--num-cpus", args.num_cpus), ("--max-concurrent", args.max_concurrent)):
         if value is not None and value < 1:
             raise UsageError(f"{name} must be positive, got {value}")
+    if args.retry_failed and not args.resume:
+        raise UsageError("--retry-failed goes with --resume")
     spec = load_spec(args.spec)
     out = Path(args.out).resolve()
     prepare_out(out, spec.resolved(), args.resume, args.overwrite)
@@ -196,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         check_fits(spec.resources, args.address)
         start_out(out, spec.resolved(), args.resume, args.overwrite)
-        tuner = make_tuner(spec, out, args.resume, args.max_concurrent, progress=not args.no_progress)
+        tuner = make_tuner(spec, out, args)
         info = write_outputs(spec, out, tuner.fit())
     finally:
         ray.shutdown()

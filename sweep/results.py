@@ -47,11 +47,19 @@ def row_of(spec: SweepSpec, out: Path, config: dict, metrics: dict, error: Any) 
     return row
 
 
+def config_of(result) -> dict:
+    """A Tune result's trial config; a failed trial restored by --resume has none in its result,
+    Tune's `params.json` in the trial's folder has it."""
+    if result.config:
+        return result.config
+    return json.loads((Path(result.path) / "params.json").read_text(encoding="utf-8"))
+
+
 def build_table(spec: SweepSpec, out: Path, results) -> Any:
     """The table (a pandas DataFrame) of a Tune ResultGrid, sorted by trial id."""
     import pandas as pd
 
-    rows = [row_of(spec, out, r.config, r.metrics or {}, r.error) for r in results]
+    rows = [row_of(spec, out, config_of(r), r.metrics or {}, r.error) for r in results]
     columns = [*BASE_COLUMNS, *spec.swept, *methods.METRICS, *TAIL_COLUMNS]
     return pd.DataFrame(rows, columns=columns).sort_values("trial_id", kind="stable").reset_index(drop=True)
 

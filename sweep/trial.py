@@ -92,8 +92,9 @@ def evaluate_point(spec: Mapping[str, Any], values: Mapping[str, Any], seed: int
     return methods.run_drive(cfg, method, drive, env, seed, report=report)
 
 
-def run_trial(config: dict, spec: dict, out_dir: str) -> None:
-    """The trainable (`tune.with_parameters(run_trial, spec=..., out_dir=...)`)."""
+def run_trial(config: dict, spec: dict, out_dir: str, retry_failed: bool = False) -> None:
+    """The trainable (`tune.with_parameters(run_trial, spec=..., out_dir=...)`); `retry_failed`
+    computes a point again whose marker records an error (`worm-sweep --resume --retry-failed`)."""
     # several trials may share a GPU: JAX must not grab 75 % of its memory at start (before JAX's import)
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     from ray import tune
@@ -105,7 +106,7 @@ def run_trial(config: dict, spec: dict, out_dir: str) -> None:
     trial_id = tune.get_context().get_trial_id()
     meta = {"trial_key": key, "trial_id": trial_id, "seed": seed}
     done = read_marker(out_dir, key)
-    if done is not None and done["status"] in ("ok", "error"):
+    if done is not None and (done["status"] == "ok" or done["status"] == "error" and not retry_failed):
         with (Path(out_dir) / MARKERS / REPLAYED_LOG).open("a", encoding="utf-8") as fh:
             fh.write(f"{key} {trial_id}\n")
         _replay(done)

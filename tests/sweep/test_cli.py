@@ -105,12 +105,16 @@ def test_overwrite_keeps_foreign_folders(tmp_path, write_spec, capsys):
     assert "holds no sweep" in capsys.readouterr().err and (out / "notes.txt").exists()
 
 
-def test_failed_trial_is_recorded_and_the_sweep_goes_on(tmp_path, write_spec, ray_shutdown):
+def _failing_spec() -> dict:
     spec = copy.deepcopy(SMALL)
     spec["grid"] = {"m1": [-0.001, 0.005]}  # a negative mass: that trial fails, the other runs
     spec["drive"]["freqs"] = [3000.0]
+    return spec
+
+
+def test_failed_trial_is_recorded_and_the_sweep_goes_on(tmp_path, write_spec, ray_shutdown):
     out = tmp_path / "out"
-    assert main([str(write_spec(spec)), "--out", str(out), "--no-progress"]) == 0
+    assert main([str(write_spec(_failing_spec())), "--out", str(out), "--no-progress"]) == 0
     table = pd.read_csv(out / "results.csv", keep_default_na=False)
     bad, good = (table[table["m1"] == m].iloc[0] for m in (-0.001, 0.005))
     assert bad["status"] == "error" and "ConfigError" in bad["error"] and "m1 = -0.001" in bad["error"]
@@ -210,3 +214,20 @@ def test_a_trial_larger_than_local_ray_is_refused(tmp_path, write_spec, capsys, 
     assert main([str(write_spec(spec)), "--out", str(tmp_path / "out"), "--num-cpus", "1"]) == 2
     assert "resources.gpu: a trial asks for 1 GPU, local Ray has 0" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()  # nothing written: the same command with --num-cpus fixed just runs
+
+
+@pytest.mark.slow
+def test_resume_keeps_failed_trials_unless_retry_failed(tmp_path, write_spec, ray_shutdown):
+    from sweep.trial import trial_key
+
+    path, out = write_spec(_failing_spec()), tmp_path / "out"
+    assert main([str(path), "--out", str(out), "--no-progress"]) == 0
+    marker = out / "trials" / f"{trial_key({'m1': -0.001}, 0)}.json"
+    first = marker.stat().st_mtime_ns
+    assert main([str(path), "--out", str(out), "--no-progress", "--resume"]) == 0
+    assert marker.stat().st_mtime_ns == first  # kept as failed, not run again
+    assert main([str(path), "--out", str(out), "--no-progress", "--resume", "--retry-failed"]) == 0
+    assert marker.stat().st_mtime_ns > first  # run again (and failed again: the mass is still negative)
+    table = pd.read_csv(out / "results.csv", keep_default_na=False)
+    assert sorted(table["status"]) == ["error", "ok"] and len(table) == 2
+    assert (out / "trials" / "computed.log").read_text().count("\n") == 1  # the good point: computed once
