@@ -3,6 +3,7 @@
     worm-sweep configs/sweep/bristles_2x2.yaml --out out/sweep            # local embedded Ray
     worm-sweep SPEC.yaml --out DIR --address auto                         # join a running cluster
     worm-sweep SPEC.yaml --out DIR --resume                               # continue an interrupted sweep
+    worm-sweep SPEC.yaml --out DIR --resume --retry-failed                # ... and run failed trials again
 
 Writes DIR/results.csv and DIR/results.parquet (one row per trial), DIR/best_machine.yaml and
 DIR/best_drive.csv, DIR/heatmap.png (2-D grids), DIR/pareto.png, DIR/summary.json, the resolved
