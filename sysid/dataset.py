@@ -363,7 +363,7 @@ def load_run(csv_path: str | Path) -> Run:
     for b, c in enumerate(POSITION_COLUMNS):
         if has[b]:
             x[:, b] = cols[c]
-    _check_positions(csv_path, x, has, cfg, noise, float(np.median(np.diff(t))))
+    _check_positions(csv_path, x, has, cfg, sensor.get("noise_std_m"), float(np.median(np.diff(t))))
     extra: dict = {c: cols[c] for c in header if c not in (*REQUIRED_COLUMNS, *POSITION_COLUMNS) and c in cols}
     extra.update({c: np.array(v, dtype=object) for c, v in text_cols.items()})
     return Run(

@@ -305,6 +305,8 @@ def load_machine(spec: str | Path | None = None) -> MachineConfig:
     """Load a preset name (`round`, `rectangular`, `double_round`) or a YAML file path."""
     spec = DEFAULT_MACHINE if spec is None else spec
     presets = sorted(p.stem for p in MACHINE_DIR.glob("*.yaml"))
+    if not isinstance(spec, str | Path):
+        raise ConfigError(f"machine: expected a preset name {presets} or a machine YAML path, got {spec!r}")
     if str(spec).strip() == "":
         raise ConfigError(f"--machine: empty name; expected a preset {presets} or a machine YAML file")
     path = Path(spec)
