@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("worm_env", "agents", "train", "eval", "sysid", "benchmarks", "sweep")
+PACKAGES = ("worm_env", "agents", "train", "eval", "sysid", "benchmarks", "sweep", "design")
 NAMESPACE = "worm_pipe."  # the installed names of the application packages (README, Packaging)
 RL_STACK = ("gymnasium", "stable_baselines3", "torch", "matplotlib")
 # the core: pure functions of (params, state, input) and file formats; no RL stack, no plotting
@@ -16,9 +16,10 @@ CORE = {"worm_env", "worm_env.errors", "worm_env.precision", "worm_env.resources
 ENV_LAYER = {"worm_env.registration", "worm_env.env", "worm_env.batch", "worm_env.vec_env", "worm_env.vector_env",
              "worm_env.render"}
 FORBIDDEN = {  # layer -> what it may never import (each imports only layers below it)
-    "worm_env": ("agents", "train", "eval", "sysid", "benchmarks", "sweep"),
-    "agents": ("train", "eval", "sysid", "benchmarks", "sweep"),
-    "sysid": ("agents", "train", "eval", "benchmarks", "sweep", *ENV_LAYER),
+    "worm_env": ("agents", "train", "eval", "sysid", "benchmarks", "sweep", "design"),
+    "agents": ("train", "eval", "sysid", "benchmarks", "sweep", "design"),
+    "sysid": ("agents", "train", "eval", "benchmarks", "sweep", "design", *ENV_LAYER),
+    "design": ("train", "eval", "benchmarks", "sweep"),
     "train": ("eval", "sysid", "benchmarks", "sweep"),
     "eval": ("train", "sysid", "benchmarks", "sweep"),
 }

@@ -24,7 +24,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 NAMESPACE = "worm_pipe"
-APPS = ("agents", "train", "eval", "sysid", "benchmarks", "sweep")  # those present are moved
+APPS = ("agents", "train", "eval", "sysid", "benchmarks", "sweep", "design")  # those present are moved
 CORE_PACKAGES = ("worm_env", "worm_env.physics", "worm_env.configs")
 TEXT_SUFFIXES = {".py", ".md", ".toml", ".cfg", ".txt", ".yaml", ".yml"}
 TEXT_NAMES = {"Makefile", "run"}

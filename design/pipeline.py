@@ -1,0 +1,202 @@
+"""`worm-design`'s stages: measured runs -> calibrated machine -> candidate drives -> the best, scored.
+
+Why this order: a drive is only worth what the model it was designed on is worth, so every
+candidate is designed on the calibrated machine (never the nominal one), inside the frequency band
+where that model is trusted (`worm_env.trusted`), and every candidate is scored the same way
+(`agents.baselines.evaluate_tables`, float64) on the calibrated machine and on machines drawn over
+the identified 95 % intervals (`calibrated_uncertainty.yaml`). The user gets the candidate with the
+best MEAN reward speed over those draws, whichever method found it; the report says which won.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import qmc
+
+from agents.baselines import evaluate_tables
+from agents.trajopt import optimise_knots
+from worm_env.config import MachineConfig, load_machine
+from worm_env.errors import InputError
+from worm_env.files import load_yaml
+from worm_env.trusted import trusted_band_hz
+from worm_env.waveforms import shape_table
+
+Progress = Callable[[str], None]
+
+
+class DesignError(InputError):
+    """A dataset or an identification result that a drive cannot be designed from."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much work each stage may do (`--quick` and the default)."""
+
+    draws: int = 16  # machines drawn over the uncertainty
+    sine_grid: int = 25  # frequencies of the tuned-sine search
+    trajopt_evals: int = 3200  # CMA-ES evaluations for the optimum
+    ppo_timesteps: int = 60_000  # learner steps (0: no learner)
+    bootstrap: int = 0  # identify's bootstrap over runs
+
+
+QUICK = Budget(draws=6, sine_grid=13, trajopt_evals=800, ppo_timesteps=8_192)
+DEFAULT = Budget()
+
+
+@dataclass
+class Drive:
+    """One candidate drive: a period table at a frequency, and what the models predict for it."""
+
+    method: str
+    table: np.ndarray
+    frequency_hz: float
+    calibrated: dict = field(default_factory=dict)  # evaluate_tables metrics on the calibrated machine
+    draws: list[float] = field(default_factory=list)  # reward speed on each uncertainty draw
+
+    @property
+    def robust_reward_speed(self) -> float:
+        return float(np.mean(self.draws)) if self.draws else self.calibrated["reward_speed_m_s"]
+
+    def interval(self) -> list[float]:
+        """[lo, hi] of the reward speed over the draws (2.5th and 97.5th percentiles)."""
+        vals = np.asarray(self.draws or [self.calibrated["reward_speed_m_s"]])
+        return [float(np.percentile(vals, 2.5)), float(np.percentile(vals, 97.5))]
+
+    def summary(self) -> dict:
+        return {
+            "frequency_hz": self.frequency_hz,
+            "reward_speed_m_s": self.calibrated["reward_speed_m_s"],
+            "speed_m_s": self.calibrated["speed_m_s"],
+            "interval_m_s": self.interval(),
+            "mean_over_uncertainty_m_s": self.robust_reward_speed,
+        }
+
+
+# ---------------------------------------------------------------- the calibrated machine
+
+
+def load_intervals(path: Path, cfg: MachineConfig) -> dict[str, tuple[float, float]]:
+    """`calibrated_uncertainty.yaml` -> {dotted name: (lo, hi)} of the names the machine has."""
+    if not path.is_file():
+        return {}
+    raw = load_yaml(path, "uncertainty YAML", DesignError) or {}
+    if not isinstance(raw, Mapping):
+        raise DesignError(f"{path}: expected a mapping of dotted names to [lo, hi]")
+    out = {}
+    for name, bounds in raw.items():
+        if name not in cfg.flat or not isinstance(bounds, list | tuple) or len(bounds) != 2:
+            continue  # an effect's term the calibrated machine does not carry, or a malformed entry
+        lo, hi = (float(b) for b in bounds)
+        if math.isfinite(lo) and math.isfinite(hi) and lo < hi:
+            out[name] = (lo, hi)
+    return out
+
+
+def draw_machines(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], n: int,
+                  seed: int) -> list[MachineConfig]:
+    """`n` machines over the intervals (a Latin hypercube; draws the schema refuses are skipped)."""
+    if not intervals or n <= 0:
+        return []
+    names = sorted(intervals)
+    unit = qmc.LatinHypercube(d=len(names), seed=seed).random(n)
+    out = []
+    for row in unit:
+        values = {k: intervals[k][0] + u * (intervals[k][1] - intervals[k][0]) for k, u in zip(names, row, strict=True)}
+        values = {k: max(v, 1e-12) if cfg.flat[k] > 0 else v for k, v in values.items()}
+        try:
+            out.append(cfg.with_values(values))
+        except InputError:
+            continue  # e.g. a kinetic level drawn above its static one: not a machine
+    return out
+
+
+# ---------------------------------------------------------------- candidates
+
+
+def score(drive: Drive, cfg: MachineConfig, machines: list[MachineConfig]) -> Drive:
+    """Fill the drive's calibrated metrics and its reward speed on every draw."""
+    drive.calibrated = evaluate_tables(cfg, drive.table[None], [drive.frequency_hz])[0]
+    drive.draws = [evaluate_tables(m, drive.table[None], [drive.frequency_hz])[0]["reward_speed_m_s"]
+                   for m in machines]
+    return drive
+
+
+def tuned_sine(cfg: MachineConfig, band: tuple[float, float], n_grid: int) -> Drive:
+    """The full-swing sine at the frequency of best reward speed on the calibrated machine, in the band."""
+    table = shape_table("sine", cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"])
+    freqs = np.geomspace(band[0], band[1], n_grid)
+    res = evaluate_tables(cfg, np.repeat(table[None], n_grid, 0), freqs)
+    best = int(np.argmax([r["reward_speed_m_s"] for r in res]))
+    lo, hi = freqs[max(best - 1, 0)], freqs[min(best + 1, n_grid - 1)]
+    fine = np.geomspace(lo, hi, 9)
+    res_f = evaluate_tables(cfg, np.repeat(table[None], 9, 0), fine)
+    f = float(fine[int(np.argmax([r["reward_speed_m_s"] for r in res_f]))])
+    return Drive("sine_tuned", table, f)
+
+
+def trajectory_optimum(cfg: MachineConfig, band: tuple[float, float], evals: int, seed: int,
+                       x0=None) -> Drive:
+    """CMA-ES over 16 knots and the frequency (log-mapped onto the band) on the calibrated machine."""
+    res = optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed, x0=x0)
+    return Drive("trajopt", res.table(cfg), float(res.frequency_hz))
+
+
+def learned(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], band: tuple[float, float],
+            timesteps: int, seed: int) -> tuple[Drive, np.ndarray]:
+    """The JAX PPO on WormPipe-v0 (calibrated machine randomised over the intervals, frequency in the band).
+
+    Returns the policy's deterministic drive after an episode (its last action) and that action.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from agents import ppo_jax
+    from worm_env import core
+
+    scale = {k: (lo / cfg.flat[k], hi / cfg.flat[k]) for k, (lo, hi) in intervals.items()
+             if cfg.flat[k] > 0 and lo > 0}
+    opts = {"machine": cfg, "freq_action": True, "freq_bounds": band, "dtype": "float32",
+            "randomise": {"scale": scale} if scale else None}
+    result = ppo_jax.train(opts, ppo_jax.PPOConfig(), total_timesteps=timesteps, seed=seed)
+    params = core.make_env_params(**opts)
+    obs, state = core.reset_to(params, None)
+    action = None
+    for _ in range(params.spec.max_episode_steps):
+        action = jnp.clip(ppo_jax.policy_mean(result.policy, obs), -1.0, 1.0)
+        obs, state, _, _, _ = core.step(params, state, action, jax.random.PRNGKey(0))
+    table, freq = core.action_to_drive(params.spec, action, cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"])
+    return Drive("ppo_jax", np.asarray(table, float), float(freq)), np.asarray(action, float)
+
+
+def calibrated_machine(id_dir: Path) -> tuple[MachineConfig, dict[str, tuple[float, float]]]:
+    cfg = load_machine(id_dir / "calibrated.yaml")
+    return cfg, load_intervals(id_dir / "calibrated_uncertainty.yaml", cfg)
+
+
+def _line(label: str, d: Drive) -> str:
+    return (f"{label}: {d.frequency_hz:.0f} Hz, {1e3 * d.calibrated['reward_speed_m_s']:.2f} mm/s calibrated, "
+            f"{1e3 * d.robust_reward_speed:.2f} mm/s over the uncertainty")
+
+
+def design(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], budget: Budget, seed: int,
+           progress: Progress) -> dict:
+    """Every candidate on the calibrated machine, scored over the uncertainty; the best one first."""
+    band = trusted_band_hz(cfg.flat, cfg.bristle_type)
+    machines = draw_machines(cfg, intervals, budget.draws, seed)
+    progress(f"trusted band {band[0]:.0f}-{band[1]:.0f} Hz; {len(machines)} machines over the uncertainty")
+    cands = [score(tuned_sine(cfg, band, budget.sine_grid), cfg, machines)]
+    progress(_line("tuned sine", cands[-1]))
+    x0 = None
+    if budget.ppo_timesteps > 0:
+        drive, x0 = learned(cfg, intervals, band, budget.ppo_timesteps, seed)
+        cands.append(score(drive, cfg, machines))
+        progress(_line("learner (JAX PPO)", cands[-1]))
+    cands.append(score(trajectory_optimum(cfg, band, budget.trajopt_evals, seed, x0=x0), cfg, machines))
+    progress(_line("trajectory optimum", cands[-1]))
+    best = max(cands, key=lambda d: d.robust_reward_speed)
+    return {"band": band, "machines": machines, "candidates": cands, "best": best}

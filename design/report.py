@@ -1,0 +1,116 @@
+"""`worm-design`'s outputs: drive.csv (a waveform file), drive.json and report.md with plots."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from worm_env.config import MachineConfig
+from worm_env.measured_run import atomic_write_text
+from worm_env.waveforms import save_waveform_csv
+
+PLOT_CYCLES = 12
+
+
+def drive_json(cfg: MachineConfig, result: dict, rep: dict, out: Path, seconds: float) -> dict:
+    best = result["best"]
+    by = {d.method: d for d in result["candidates"]}
+    opt = by.get("trajopt")
+    return {
+        "frequency_hz": best.frequency_hz,
+        "predicted_reward_speed_m_s": best.calibrated["reward_speed_m_s"],
+        "predicted_speed_m_s": best.calibrated["speed_m_s"],
+        "predicted_interval_m_s": best.interval(),
+        "predicted_mean_over_uncertainty_m_s": best.robust_reward_speed,
+        "trusted_band_hz": [float(result["band"][0]), float(result["band"][1])],
+        "method": best.method,
+        "baselines": {"sine_tuned": by["sine_tuned"].summary(), "optimum": (opt or best).summary()},
+        "candidates": {d.method: d.summary() for d in result["candidates"]},
+        "machine": str(out / "identify" / "calibrated.yaml"),
+        "effect": rep["effect"],
+        "uncertainty_draws": len(result["machines"]),
+        "seconds": seconds,
+    }
+
+
+def _plots(out: Path, cfg: MachineConfig, result: dict) -> list[tuple[str, str]]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from worm_env.cli_common import save_figure
+    from worm_env.simulate import simulate_waveform
+
+    best, sine = result["best"], next(d for d in result["candidates"] if d.method == "sine_tuned")
+    figs = []
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for d in (best, sine):
+        phase = np.arange(d.table.size) / d.table.size
+        ax.plot(phase, d.table, label=f"{d.method} ({d.frequency_hz:.0f} Hz)")
+    ax.set(xlabel="phase (periods)", ylabel="command (V)", title="designed drive against the tuned sine")
+    ax.legend()
+    save_figure(fig, out / "drive_vs_sine.png")
+    figs.append(("The drive against the sine tuned on the calibrated machine", "drive_vs_sine.png"))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for d in (best, sine):
+        run = simulate_waveform(cfg, d.table, d.frequency_hz, PLOT_CYCLES)
+        ax.plot(run.t * 1e3, run.x.mean(axis=1) * 1e6, label=d.method)
+    ax.set(xlabel="time (ms)", ylabel="mean block position (um)", title="predicted paths, calibrated machine")
+    ax.legend()
+    save_figure(fig, out / "predicted_paths.png")
+    figs.append(("Predicted paths on the calibrated machine", "predicted_paths.png"))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    cands = result["candidates"]
+    ax.boxplot([np.asarray(d.draws or [d.calibrated["reward_speed_m_s"]]) * 1e3 for d in cands])
+    ax.set_xticks(range(1, len(cands) + 1), [d.method for d in cands])
+    ax.set(ylabel="reward speed (mm/s)", title="speed over the identified uncertainty")
+    save_figure(fig, out / "speed_over_uncertainty.png")
+    figs.append(("Reward speed of each candidate over machines drawn in the 95 % intervals",
+                 "speed_over_uncertainty.png"))
+    return figs
+
+
+def _markdown(summary: Mapping, result: dict, figs: list[tuple[str, str]]) -> str:
+    best = result["best"]
+    lines = [
+        "# worm-design report", "",
+        f"Identified effect: `{summary['effect']}`; calibrated machine `{summary['machine']}`; "
+        f"trusted band {summary['trusted_band_hz'][0]:.0f}-{summary['trusted_band_hz'][1]:.0f} Hz "
+        "(docs/bristle_model.md); "
+        f"{summary['uncertainty_draws']} machines drawn over the 95 % intervals.", "",
+        "| candidate | frequency (Hz) | reward speed, calibrated (mm/s) | mean over uncertainty (mm/s) | "
+        "2.5-97.5 % (mm/s) |",
+        "|---|---|---|---|---|",
+    ]
+    for d in result["candidates"]:
+        lo, hi = d.interval()
+        lines.append(f"| {d.method}{' (written)' if d is best else ''} | {d.frequency_hz:.0f} | "
+                     f"{1e3 * d.calibrated['reward_speed_m_s']:.3f} | {1e3 * d.robust_reward_speed:.3f} | "
+                     f"{1e3 * lo:.3f} - {1e3 * hi:.3f} |")
+    learner = next((d for d in result["candidates"] if d.method == "ppo_jax"), None)
+    lines.append("")
+    if learner is not None and learner is not best:
+        lines.append(f"The learner lost to `{best.method}` ({1e3 * learner.robust_reward_speed:.3f} against "
+                     f"{1e3 * best.robust_reward_speed:.3f} mm/s over the uncertainty): `{best.method}`'s drive is "
+                     "written.")
+    lines.append("The candidate with the best mean reward speed over the uncertainty is written to drive.csv.")
+    lines.append("")
+    for title, name in figs:
+        lines += [f"## {title}", "", f"![{title}]({name})", ""]
+    return "\n".join(lines)
+
+
+def write(out: Path, cfg: MachineConfig, intervals: Mapping, result: dict, rep: dict, seconds: float) -> dict:
+    best = result["best"]
+    save_waveform_csv(out / "drive.csv", best.table, 1.0 / best.frequency_hz)
+    summary = drive_json(cfg, result, rep, out, seconds)
+    figs = _plots(out, cfg, result)
+    atomic_write_text(out / "report.md", _markdown(summary, result, figs))
+    atomic_write_text(out / "drive.json", json.dumps(summary, indent=2) + "\n")  # last: the run's marker
+    return summary
