@@ -1,0 +1,81 @@
+"""worm-design: refusals up front, and on a twin from the independent integrator a drive that holds
+on the twin's TRUE machine (an oracle the design never sees)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from design import pipeline
+from design.cli import main
+
+
+def test_help_does_not_import_jax():
+    code = "import sys; from design.cli import main; rc = main(['--help']); print('jax' in sys.modules, rc)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().endswith("False 0")
+
+
+def test_missing_dataset_is_one_line_exit_2(tmp_path, capsys):
+    assert main([str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a folder" in err[0]
+
+
+def test_foreign_out_folder_is_refused_before_any_work(tmp_path, capsys):
+    (tmp_path / "data").mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert main([str(tmp_path / "data"), "--out", str(out)]) == 2
+    assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_draws_stay_inside_the_intervals(round_cfg):
+    iv = {"bristles.static_fwd": (0.0035, 0.0045), "actuator.gain": (1.0e-7, 1.1e-7)}
+    ms = pipeline.draw_machines(round_cfg, iv, 8, seed=0)
+    assert len(ms) == 8
+    for k, (lo, hi) in iv.items():
+        vals = [m.flat[k] for m in ms]
+        assert lo <= min(vals) and max(vals) <= hi and max(vals) - min(vals) > 0.5 * (hi - lo)
+
+
+def test_tuned_sine_stays_in_the_band(round_cfg):
+    d = pipeline.tuned_sine(round_cfg, (100.0, 400.0), 7)
+    assert 100.0 <= d.frequency_hz <= 400.0
+
+
+@pytest.mark.slow
+def test_learner_gives_a_drive_in_the_band(round_cfg):
+    drive, action = pipeline.learned(round_cfg, {}, (100.0, 500.0), timesteps=1024, seed=0)
+    assert 100.0 <= drive.frequency_hz <= 500.0
+    assert drive.table.shape == (256,) and np.all(np.abs(action) <= 1.0)
+
+
+@pytest.mark.slow
+def test_designed_drive_holds_on_the_true_machine(tmp_path):
+    from agents.baselines import evaluate_tables
+    from sysid.synth import synth_dataset
+    from worm_env.config import load_machine
+    from worm_env.trusted import trusted_band_hz
+    from worm_env.waveforms import load_waveform_csv
+
+    data, out = tmp_path / "twin", tmp_path / "design"
+    synth_dataset("bristle_compliance", data, n_runs=3, n_samples=3000, seed=1)
+    assert main([str(data), "--out", str(out), "--quick", "--no-learner", "--no-progress"]) == 0
+    rep = json.loads((out / "drive.json").read_text())
+    for key in ("frequency_hz", "predicted_reward_speed_m_s", "predicted_speed_m_s", "predicted_interval_m_s",
+                "trusted_band_hz", "method", "baselines", "machine"):
+        assert key in rep
+    lo, hi = rep["trusted_band_hz"]
+    assert lo <= rep["frequency_hz"] <= hi
+    table, period = load_waveform_csv(out / "drive.csv")
+    assert table.size >= 256 and abs(1.0 / period - rep["frequency_hz"]) < 1e-6 * rep["frequency_hz"]
+    # the oracle: the twin's true machine, which the design never saw
+    true = load_machine(data / "true_machine.yaml")
+    designed = evaluate_tables(true, table[None], [1.0 / period])[0]["reward_speed_m_s"]
+    sine = pipeline.tuned_sine(true, tuple(trusted_band_hz(true.flat, true.bristle_type)), 25)
+    sine_true = evaluate_tables(true, sine.table[None], [sine.frequency_hz])[0]["reward_speed_m_s"]
+    assert designed >= 0.95 * sine_true
