@@ -32,7 +32,6 @@ ROBUSTNESS = {  # name -> machine value changes (relative factors, or absolute f
     "compliant_bristles_3000N/m": {"terms.bristle_compliance.stiffness": 3000.0},
     "compliant_bristles_30000N/m": {"terms.bristle_compliance.stiffness": 30000.0},
 }
-FRICTION_KEYS = ("static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd")
 
 
 class UsageError(InputError):
@@ -61,6 +60,8 @@ def parse_args(argv=None):
 
 def perturbed(machine, change: dict):
     """The machine with one robustness perturbation applied."""
+    from worm_env.physics.params import FRICTION_KEYS
+
     vals = {}
     for key, value in change.items():
         if key == "friction":

@@ -275,8 +275,9 @@ GEOMETRY_ESTIMATES: dict[str, BristleGeometry] = {
 def bristles_block(g: BristleGeometry, count: int, stribeck_velocity: float = 5.0e-4) -> dict[str, float]:
     """The machine config's `bristles` block for `count` bristles of geometry `g` (levels per bristle)."""
     lv = friction_levels(g)
-    keys = ("static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd")
-    return {"type": g.section, "count": count, **{k: lv[k] for k in keys}, "viscous": 0.0,
+    from worm_env.physics.params import FRICTION_KEYS
+
+    return {"type": g.section, "count": count, **{k: lv[k] for k in FRICTION_KEYS}, "viscous": 0.0,
             "stribeck_velocity": stribeck_velocity}
 
 
