@@ -329,6 +329,8 @@ class _State:
     err_corr: dict | None = None
     best_named_rmse: float = 0.0
     structure: dict = dataclasses.field(default_factory=dict)
+    input_floor: float = 0.0  # m: what the voltage estimate's own uncertainty moves the predictions
+    eff_floor: float = 0.0  # m: sqrt(position floor^2 + input floor^2), the selection's floor
 
 
 def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True, bootstrap: int = 0) -> dict:
@@ -339,10 +341,12 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     """
     st = _load(dataset_dir)
     _fit_base_stage(st)
+    st.input_floor = input_floor(st.base, st.val_rd, st.vest)
+    st.eff_floor = float(np.hypot(st.floor, st.input_floor))
     _analyse_base(st)
     _candidates_stage(st, progress)
     _unmodelled_stage(st)
-    st.structure = residual_structure(st.val_rd, st.final_preds, st.floor, st.err_after["rmse_m"])
+    st.structure = residual_structure(st.val_rd, st.final_preds, st.eff_floor, st.err_after["rmse_m"])
     return _write(st, Path(out_dir), bootstrap)
 
 
@@ -382,7 +386,7 @@ def _candidates_stage(st: _State, progress: bool) -> None:
     ]
     st.fitted = fit_candidates(cands, progress=progress)
     meas_val, _ = pooled(st.val_rd, st.base_preds)
-    st.floor_nrmse = st.floor / float(np.std(meas_val))
+    st.floor_nrmse = st.eff_floor / float(np.std(meas_val))
     st.sel = sel = select(st.err_base["nrmse"], st.base_bic, st.fitted, floor_nrmse=st.floor_nrmse)
     st.indist = [{"effect": c.effect, "like": f.extra["absorbers"], "outside_span": f.extra["outside_span"]}
                  for c, f in st.fitted if f.extra["outside_span"] < INDISTINGUISHABLE_TOL]
@@ -402,7 +406,7 @@ def _unmodelled_stage(st: _State) -> None:
     accepted named one, else the base; its nrmse no better than the best named one's)."""
     fitted, acc = st.fitted, st.sel.accepted
     st.best_named_rmse = min([st.err_base["rmse_m"], *[f.extra["errors"]["rmse_m"] for _, f in fitted]])
-    if st.best_named_rmse <= UNMODELLED_FACTOR * st.floor:
+    if st.best_named_rmse <= UNMODELLED_FACTOR * st.eff_floor:
         return
     res_c, preds_c, named_c = fit_correction(st.base, st.fit_rd, st.val_rd, st.floor)
     st.err_corr = err_corr = _errors(st.val_rd, preds_c)
@@ -433,7 +437,7 @@ def _evidence(st: _State) -> str:
         used = sorted({k.split(".")[2] for k in corr},
                       key=lambda s: -max(abs(corr.get(f"correction.x{b}.{s}", 0.0)) for b in (1, 2)))
         evidence = (
-            f"every named model leaves an error of {st.best_named_rmse / st.floor:.1f}x the noise floor; "
+            f"every named model leaves an error of {st.best_named_rmse / st.eff_floor:.1f}x the noise floor; "
             f"the base-model residual depends on {', '.join(sorted(deps, key=lambda s: -deps[s])[:2])} "
             f"(binned R^2 {max(deps.values()):.2f}) and a sparse correction in {', '.join(used)} "
             f"lowers the validation nrmse from {err_base['nrmse']:.3g} to {st.err_corr['nrmse']:.3g}"
@@ -498,6 +502,8 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
                           f"{voltage.LOWPASS_HZ:g} Hz low-pass elsewhere (sysid.voltage)",
                           "lam_v": {n: v[2] for n, v in st.vest.items()}},
         params_bootstrap_interval=boot,
+        input_noise_floor_m=st.input_floor,
+        effective_floor_m=st.eff_floor,
         residual_structure=st.structure,
         error_nominal=st.err_nominal,
         params_base_fit=base.values,
@@ -520,6 +526,28 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
     )
     write_report(out, rep, plots, title="Worm-robot identification report", notes=notes)
     return rep
+
+
+def input_floor(base: FitResult, val_rd: list[RunData], vest: dict, seed: int = 0) -> float:
+    """The part of the validation error that the voltage estimate's own uncertainty makes (m, RMS).
+
+    A parametric bootstrap of the input: noise of the estimated std is added to each validation
+    run's estimate, the estimate is made again from that, and the fitted base model is driven by
+    both; the RMS difference of the (offset-free) positions is what the input alone can move. The
+    selection margin, the ``unmodelled`` trigger and the residual-structure rule use
+    ``hypot(position floor, input floor)``: a candidate has to explain more than the input's noise.
+    """
+    rng = np.random.default_rng(seed)
+    diffs = []
+    for rd in val_rd:
+        _, s, _ = vest[rd.name]
+        if s < voltage.CLEAN_V:
+            continue
+        v2 = voltage.estimate(rd.volt + rng.normal(0.0, s, rd.volt.size), s, rd.dt)[0]
+        a, b = predictions(base.model, base.theta, [rd, dataclasses.replace(rd, volt=v2)])
+        m = rd.mask > 0
+        diffs.append((np.asarray(demean(a, rd.mask)) - np.asarray(demean(b, rd.mask)))[m])
+    return float(np.sqrt(np.mean(np.square(np.concatenate(diffs))))) if diffs else 0.0
 
 
 def residual_structure(val_rd, preds, floor: float, rmse: float) -> dict:
