@@ -50,7 +50,7 @@ def cell_commands(out: Path, cell: str, cond: str, seed: int, runs: int, samples
 
 def run_cell(out: Path, cell: str, cond: str, seed: int, runs: int, samples: int, collect: bool = False) -> dict:
     synth, ident = cell_commands(out, cell, cond, seed, runs, samples)
-    rep_path = Path(ident[3]) / "report.json"
+    rep_path = Path(ident[ident.index("--out") + 1]) / "report.json"
     row = {"cell": cell, "condition": cond, "seed": seed, "expected": EFFECT_CELLS[cell][2],
            "commands": [" ".join(synth), " ".join(ident)]}
     t0 = time.perf_counter()
