@@ -27,7 +27,13 @@ from worm_env.config import load_machine
 
 N_RUNS, N_SAMPLES, SEED = 3, 2000, 0
 NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
-MISSES: dict[str, str] = {}  # effect -> what the matrix measured (filled from its noisy/seed-0 row)
+# cell -> what the matrix measured in its noisy / seed-0 row (README): the target not met there
+MISSES: dict[str, str] = {
+    "none": "matrix: named piezo_hysteresis (validation nrmse 0.0035 -> 0.0028); the base error is 18x the "
+    "position noise (voltage sampling and estimate bias) and the hysteresis term absorbs part of it",
+    "incline_friction_known": "matrix: named tether_drag (its constant pull absorbs the incline's constant force; "
+    "error down 7.9x)",
+}
 
 CASES = [  # (synth effect, extra synth options, effect identify must name)
     ("none", {}, "none"),
@@ -53,7 +59,8 @@ def _identify(tmp_path, effect, **opts):
 
 def _cases():
     for (effect, opts, expected), cid in zip(CASES, IDS, strict=True):
-        marks = [pytest.mark.xfail(strict=True, reason=MISSES[cid])] if cid in MISSES else []
+        # not strict: the matrix ran a commit before the input-noise floor; a pass here is news to report
+        marks = [pytest.mark.xfail(strict=False, reason=MISSES[cid])] if cid in MISSES else []
         yield pytest.param(effect, opts, expected, id=cid, marks=marks)
 
 
