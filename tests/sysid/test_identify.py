@@ -31,6 +31,8 @@ NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
 MISSES: dict[str, str] = {
     "none": "matrix: named piezo_hysteresis (validation nrmse 0.0035 -> 0.0028); the base error is 18x the "
     "position noise (voltage sampling and estimate bias) and the hysteresis term absorbs part of it",
+    "tether_drag": "matrix: named piezo_hysteresis; at these values and 20 ms runs the tether's effect (base error "
+    "15x the noise) is no larger than the no-effect cell's error",
     "incline_friction_known": "matrix: named tether_drag (its constant pull absorbs the incline's constant force; "
     "error down 7.9x)",
 }
