@@ -178,6 +178,8 @@ class FitResult:
     starts: int
     jac: np.ndarray | None = field(default=None, repr=False)  # data Jacobian at theta (scaled)
     sigma: float = 0.0  # m, the noise std the residuals were scaled by
+    resid: np.ndarray | None = field(default=None, repr=False)  # scaled data residuals at theta
+    run_rows: tuple[int, ...] = ()  # residual rows per run (to split `resid` by run)
 
     @property
     def k(self) -> int:
@@ -293,7 +295,8 @@ def fit(
     r, j = obj._eval(best.x)
     nd = obj.data_rows()
     rss = float(np.sum(r[:nd] ** 2)) * sigma**2
-    return FitResult(model, best.x, float(best.cost), rss, n_data, nfev, used, jac=j[:nd], sigma=sigma)
+    return FitResult(model, best.x, float(best.cost), rss, n_data, nfev, used, jac=j[:nd], sigma=sigma,
+                     resid=r[:nd], run_rows=tuple(rd.meas.size for rd in runs))
 
 
 def _solve(obj: Objective, th0: np.ndarray, model: Model, max_nfev: int):

@@ -6,9 +6,12 @@ used), cov(theta) = s^2 (J^T J + P)^-1 where s^2 = RSS / (sigma^2 (n - k)) is th
 in units of the assumed noise (so a model that does not reach the noise widens its own intervals).
 The interval for each parameter is theta_i +- t_{0.975, n-k} se_i (scipy.stats t-quantile) mapped to
 its value (log parameters stay positive); the standard error of the value is the delta method.
-Open-loop output errors are not white, so these intervals are optimistic where the residual has
-structure; `sysid.identify` checks them against a bootstrap over runs when asked to
-(``--bootstrap N``).
+Open-loop output errors are not white: neighbouring samples share one model error, so the data
+hold far fewer independent samples than rows. The covariance is therefore inflated by the residual's
+integrated autocorrelation, 1 + 2 sum_k rho_k (Bartlett window, summed to the first negative
+rho_k, per run and block, pooled), the long-run-variance correction of HAC estimators. Measured
+before this correction on the matrix cells: 0-2 of 7-9 intervals held the true value. `sysid.identify`
+also checks them against a bootstrap over runs when asked to (``--bootstrap N``).
 """
 
 from __future__ import annotations
@@ -29,7 +32,33 @@ def covariance(res: FitResult) -> np.ndarray:
         a[i, i] += 1.0 / std**2
     dof = max(res.n - res.k, 1)
     s2 = res.rss_m2 / (res.sigma**2 * dof) if res.sigma else 1.0
-    return s2 * np.linalg.pinv(a)
+    return s2 * inflation(res) * np.linalg.pinv(a)
+
+
+def inflation(res: FitResult, max_lag: int = 2000) -> float:
+    """Integrated autocorrelation time of the residual (>= 1): how many rows one independent
+    sample is worth."""
+    if res.resid is None or not res.run_rows:
+        return 1.0
+    taus, weights = [], []
+    start = 0
+    for rows in res.run_rows:
+        r = res.resid[start : start + rows].reshape(-1, 2)
+        start += rows
+        for b in range(2):
+            x = r[:, b][r[:, b] != 0.0]  # masked samples are exact zeros
+            if x.size < 20:
+                continue
+            x = x - x.mean()
+            f = np.fft.rfft(x, 2 * x.size)
+            acf = np.fft.irfft(f * np.conj(f))[: min(max_lag, x.size // 2)]
+            acf = acf / acf[0]
+            neg = np.nonzero(acf < 0)[0]
+            k = int(neg[0]) if neg.size else acf.size
+            lags = np.arange(1, k)
+            taus.append(1.0 + 2.0 * float(np.sum((1.0 - lags / x.size) * acf[1:k])))
+            weights.append(x.size)
+    return max(float(np.average(taus, weights=weights)), 1.0) if taus else 1.0
 
 
 def intervals(res: FitResult, level: float = 0.95) -> tuple[dict[str, float], dict[str, list[float]]]:

@@ -1,0 +1,33 @@
+"""The residual-correlation inflation of the Jacobian covariance (sysid.uncertainty)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sysid.fit import FitResult
+from sysid.uncertainty import bootstrap_intervals, inflation
+
+
+def _res(resid: np.ndarray) -> FitResult:
+    return FitResult(None, np.zeros(1), 0.0, 0.0, resid.size // 2, 0, 1, resid=resid, run_rows=(resid.size,))
+
+
+def test_white_residual_is_not_inflated():
+    r = np.random.default_rng(0).normal(size=(20000, 2)).ravel()
+    assert inflation(_res(r)) == pytest.approx(1.0, abs=0.1)
+
+
+def test_ar1_residual_is_inflated_by_its_correlation_time():
+    """AR(1) with rho = 0.9: integrated autocorrelation time (1 + rho) / (1 - rho) = 19."""
+    rng = np.random.default_rng(1)
+    e = rng.normal(size=(40000, 2))
+    x = np.zeros_like(e)
+    for i in range(1, e.shape[0]):
+        x[i] = 0.9 * x[i - 1] + e[i]
+    assert inflation(_res(x.ravel())) == pytest.approx(19.0, rel=0.15)
+
+
+def test_bootstrap_percentiles():
+    samples = [{"a": float(v)} for v in range(101)]
+    assert bootstrap_intervals(samples)["a"] == pytest.approx([2.5, 97.5])
