@@ -27,16 +27,13 @@ def __getattr__(name: str):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    from worm_env.errors import InputError
+    from worm_env.cli_common import cli_main
 
-    try:
+    def body(args) -> int:
         mod, fn = args.func.split(":")
         return int(getattr(importlib.import_module(mod), fn)(args))
-    except InputError as exc:
-        msg = " ".join(str(exc).split())  # guaranteed single line
-        print(f"worm-sysid {args.command}: error: {msg}", file=sys.stderr)
-        return 2
+
+    return cli_main("worm-sysid", build_parser(), body, argv)
 
 
 if __name__ == "__main__":

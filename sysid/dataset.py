@@ -300,11 +300,13 @@ def _check_voltage(path: Path, v: np.ndarray, cfg: MachineConfig) -> None:
 # ----------------------------------------------------------------------------- json
 
 
-def _read_meta(path: Path) -> tuple[MachineConfig, tuple[str, ...], float | None, str]:
+def _json_object(path: Path) -> dict:
+    from worm_env.files import read_text
+
     if not path.exists():
         raise DatasetError(f"{path}: missing; every run needs <stem>.csv and <stem>.json")
     try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
+        meta = json.loads(read_text(path, "run sidecar JSON", DatasetError))
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
     if not isinstance(meta, dict):
@@ -312,13 +314,10 @@ def _read_meta(path: Path) -> tuple[MachineConfig, tuple[str, ...], float | None
     for key in meta:
         if key not in JSON_KEYS:
             raise DatasetError(f"{path}: {key}: unknown key; expected one of {', '.join(JSON_KEYS)}")
-    if "machine" not in meta:
-        raise DatasetError(f"{path}: machine: missing; expected the nominal machine (DESIGN section 2)")
-    try:
-        cfg = from_dict(meta["machine"], source=f"{path}: machine")
-    except ConfigError as exc:
-        raise DatasetError(str(exc)) from None
-    known = meta.get("known", [])
+    return meta
+
+
+def _known(path: Path, known, cfg: MachineConfig) -> tuple[str, ...]:
     if not isinstance(known, list) or not all(isinstance(k, str) for k in known):
         raise DatasetError(f"{path}: known: expected a list of dotted parameter names, got {known!r}")
     for k in known:
@@ -327,7 +326,10 @@ def _read_meta(path: Path) -> tuple[MachineConfig, tuple[str, ...], float | None
                 f"{path}: known: unknown parameter name {k!r}; expected one of the machine's names "
                 f"({', '.join(sorted(cfg.flat))})"
             )
-    sensor = meta.get("sensor", {})
+    return tuple(known)
+
+
+def _sensor(path: Path, sensor) -> dict[str, float]:
     if not isinstance(sensor, dict):
         raise DatasetError(f"{path}: sensor: expected an object like {{\"noise_std_m\": 1e-8}}")
     for key, value in sensor.items():
@@ -338,11 +340,21 @@ def _read_meta(path: Path) -> tuple[MachineConfig, tuple[str, ...], float | None
             raise DatasetError(
                 f"{path}: sensor.{key} = {value!r}: expected a number in [{lo:g}, {hi:g}] {unit} (wrong units?)"
             )
-    sensor = {k: float(v) for k, v in sensor.items()}
+    return {k: float(v) for k, v in sensor.items()}
+
+
+def _read_meta(path: Path) -> tuple[MachineConfig, tuple[str, ...], dict[str, float], str]:
+    meta = _json_object(path)
+    if "machine" not in meta:
+        raise DatasetError(f"{path}: machine: missing; expected the nominal machine (docs/formats.md, machine config)")
+    try:
+        cfg = from_dict(meta["machine"], source=f"{path}: machine")
+    except ConfigError as exc:
+        raise DatasetError(str(exc)) from None
     notes = meta.get("notes", "")
     if not isinstance(notes, str):
         raise DatasetError(f"{path}: notes: expected a string")
-    return cfg, tuple(known), sensor, notes
+    return cfg, _known(path, meta.get("known", []), cfg), _sensor(path, meta.get("sensor", {})), notes
 
 
 # ----------------------------------------------------------------------------- public

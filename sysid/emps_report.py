@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -317,17 +318,34 @@ def _plain(obj):
 def run_emps_command(args: argparse.Namespace) -> int:
     if args.substeps < 1:
         raise InputError(f"--substeps must be >= 1, got {args.substeps}")
+    from worm_env.cli_common import check_out_folder, clear_folder
+
+    out = check_out_folder(args.out, "--out", marker="report.json", overwrite=args.overwrite)
     est, val = load_dataset(args.data_dir)
+    if args.overwrite and out.is_dir():
+        clear_folder(out)
     study = run_study(est, val, progress=not args.no_progress, substeps=args.substeps)
-    paths = write_outputs(study, args.data_dir, args.out)
+    paths = write_outputs(study, args.data_dir, out)
     b, a = study.base, study.after
-    print(
-        f"EMPS: base force error {b.rel_err_pct:.2f} % (estimation) / "
-        f"{metrics.relative_error_pct(*study.base_val):.2f} % (validation); "
-        f"accepted {study.selection.effect}: {a.rel_err_pct:.2f} % / "
-        f"{metrics.relative_error_pct(*study.after_val):.2f} %; simulated position RMSE "
-        f"{metrics.rmse(val.qm, study.sim_before['q']):.3g} m -> "
-        f"{metrics.rmse(val.qm, study.sim_after['q']):.3g} m; "
+    summary = {
+        "base_force_error_pct": [b.rel_err_pct, metrics.relative_error_pct(*study.base_val)],
+        "effect": study.selection.effect,
+        "accepted_force_error_pct": [a.rel_err_pct, metrics.relative_error_pct(*study.after_val)],
+        "position_rmse_m": [metrics.rmse(val.qm, study.sim_before["q"]), metrics.rmse(val.qm, study.sim_after["q"])],
+        "report": str(paths["report_json"]),
+    }
+    line = (
+        f"EMPS: base force error {summary['base_force_error_pct'][0]:.2f} % (estimation) / "
+        f"{summary['base_force_error_pct'][1]:.2f} % (validation); accepted {summary['effect']}: "
+        f"{summary['accepted_force_error_pct'][0]:.2f} % / {summary['accepted_force_error_pct'][1]:.2f} %; "
+        f"simulated position RMSE {summary['position_rmse_m'][0]:.3g} m -> {summary['position_rmse_m'][1]:.3g} m; "
         f"wrote {paths['report_json']}"
     )
+    if args.json:
+        from worm_env.cli_common import print_json
+
+        print(line, file=sys.stderr)
+        print_json({k: (list(map(float, v)) if isinstance(v, list) else v) for k, v in summary.items()})
+    else:
+        print(line)
     return 0

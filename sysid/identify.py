@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -634,9 +635,17 @@ def _plots(out, val_rd, base_preds, final_preds, corr, an_base, r_base, signals,
 def run_command(args: argparse.Namespace) -> int:
     if args.bootstrap < 0:
         raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
-    rep = identify(args.dataset, args.out, progress=not args.quiet, bootstrap=args.bootstrap)
-    print(
-        f"effect: {rep['effect']}; validation nrmse {rep['error_before']['nrmse']:.4g} -> "
-        f"{rep['error_after']['nrmse']:.4g}; report: {args.out / 'report.md'}"
-    )
+    from worm_env.cli_common import check_out_folder, clear_folder, print_json
+
+    out = check_out_folder(args.out, "--out", marker="report.json", overwrite=args.overwrite)
+    if args.overwrite and out.is_dir():
+        clear_folder(out)
+    rep = identify(args.dataset, out, progress=not args.no_progress, bootstrap=args.bootstrap)
+    line = (f"effect: {rep['effect']}; validation nrmse {rep['error_before']['nrmse']:.4g} -> "
+            f"{rep['error_after']['nrmse']:.4g}; report: {out / 'report.md'}")
+    if args.json:
+        print(line, file=sys.stderr)
+        print_json({k: rep[k] for k in ("effect", "error_before", "error_after", "confidence") if k in rep})
+    else:
+        print(line)
     return 0

@@ -43,8 +43,8 @@ def cell_commands(out: Path, cell: str, cond: str, seed: int, runs: int, samples
     effect, extra, _ = EFFECT_CELLS[cell]
     data = out / f"{cell}__{cond}__s{seed}"
     synth = ["worm-sysid", "synth", "--effect", effect, "--out", str(data), "--seed", str(seed),
-             "--runs", str(runs), "--samples", str(samples), "--quiet", *extra, *CONDITIONS[cond]]
-    ident = ["worm-sysid", "identify", str(data), "--out", f"{data}_id", "--quiet"]
+             "--runs", str(runs), "--samples", str(samples), "--no-progress", *extra, *CONDITIONS[cond]]
+    ident = ["worm-sysid", "identify", str(data), "--out", f"{data}_id", "--no-progress"]
     return synth, ident
 
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from worm_env.cli_common import Parser, add_common_flags
+
 HYSTERESIS_LAWS = ("bouc_wen", "prandtl_ishlinskii")
 INTEGRATORS = ("oracle", "jax")
 VOLTAGE_NOISE = 3e-4  # of the drive range: a typical acquisition card
@@ -19,8 +21,8 @@ def add_identify_parser(sub) -> None:
     p = sub.add_parser(
         "identify",
         help="fit the worm model to measured runs, trace the residual to a missing effect, report",
-        description="Identify the worm-robot model from a dataset folder (DESIGN section 3); writes "
-        "report.json (DESIGN section 4), report.md with plots, calibrated.yaml and "
+        description="Identify the worm-robot model from a dataset folder (docs/formats.md, measured runs); writes "
+        "report.json (docs/formats.md), report.md with plots, calibrated.yaml and "
         "calibrated_uncertainty.yaml into OUT_DIR.",
     )
     p.add_argument("dataset", type=Path, metavar="DATASET_DIR", help="folder of <stem>.csv + <stem>.json runs")
@@ -28,7 +30,7 @@ def add_identify_parser(sub) -> None:
     p.add_argument("--bootstrap", type=int, default=0, metavar="N",
                    help="refit the accepted model on N resamplings of the fit runs to check the intervals "
                    "(default 0: Jacobian intervals only)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_common_flags(p, overwrite=True)
     p.set_defaults(func="sysid.identify:run_command")
 
 
@@ -36,7 +38,7 @@ def add_synth_parser(sub) -> None:
     p = sub.add_parser(
         "synth",
         help="write measured-like runs of the lab twin with one effect switched on",
-        description="Lab twin: measured-like runs (DESIGN section 3) of a machine off nominal with one "
+        description="Lab twin: measured-like runs (docs/formats.md, measured runs) of a machine off nominal with one "
         "effect on (a+b for two), simulated by the independent event-driven integrator, plus "
         "true_machine.yaml (the twin's true machine, not a run).",
     )
@@ -64,7 +66,7 @@ def add_synth_parser(sub) -> None:
                    "from shifted friction levels")
     p.add_argument("--equal-masses", action="store_true",
                    help="m1 = m2 = 5 g: then a constant incline force equals shifted shared friction levels exactly")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_common_flags(p, overwrite=True)
     p.set_defaults(func="sysid.synth:run_command")
 
 
@@ -90,12 +92,12 @@ def add_emps_parser(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("out/emps"), metavar="OUT_DIR",
                    help="output folder (default: out/emps)")
     p.add_argument("--substeps", type=int, default=10, help="integration steps per 1 ms sample (default 10)")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_common_flags(p, overwrite=True)
     p.set_defaults(func="sysid.emps_report:run_emps_command")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="worm-sysid",
         description="System identification: worm-robot runs and the EMPS benchmark rig.",
     )

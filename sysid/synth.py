@@ -264,11 +264,20 @@ def synth_dataset(
 
 
 def run_command(args: argparse.Namespace) -> int:
+    """Refuse a non-empty --out (runs of two twins must never mix) unless --overwrite clears it."""
+    from worm_env.cli_common import check_out_folder, clear_folder, print_json
+
+    out = check_out_folder(args.out, "--out", marker="true_machine.yaml", overwrite=args.overwrite)
+    if args.overwrite and out.is_dir():
+        clear_folder(out)
     paths = synth_dataset(
         args.effect, args.out, n_runs=args.runs, n_samples=args.samples, seed=args.seed,
         friction_known=args.friction_known, equal_masses=args.equal_masses, integrator=args.integrator,
         voltage_noise=args.voltage_noise, adc_bits=args.adc_bits, amp_bandwidth_hz=args.amp_bandwidth,
-        off_nominal=args.off_nominal, hysteresis=args.hysteresis, progress=not args.quiet,
+        off_nominal=args.off_nominal, hysteresis=args.hysteresis, progress=not args.no_progress,
     )
-    print(f"wrote {len(paths)} runs and true_machine.yaml to {args.out}")
+    if args.json:
+        print_json({"runs": [str(p) for p in paths], "true_machine": str(out / "true_machine.yaml")})
+    else:
+        print(f"wrote {len(paths)} runs and true_machine.yaml to {out}")
     return 0

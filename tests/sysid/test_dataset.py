@@ -244,7 +244,7 @@ def test_cli_bad_dataset_exits_2_with_one_line(ds, tmp_path, capsys):
     rows = _rows(p)
     rows[12][0] = rows[11][0]
     _write(p, rows)
-    code = main(["identify", str(ds), "--out", str(tmp_path / "out"), "--quiet"])
+    code = main(["identify", str(ds), "--out", str(tmp_path / "out"), "--no-progress"])
     err = capsys.readouterr().err
     assert code == 2
     assert err.count("\n") == 1 and "row 13, column t" in err

@@ -191,7 +191,7 @@ def _rewrite(src, dst, fn):
 
 def test_too_short_is_refused(small, tmp_path, capsys):
     d = _rewrite(small, tmp_path / "short", lambda lines: lines[:101])
-    code = main(["identify", str(d), "--out", str(tmp_path / "o"), "--quiet"])
+    code = main(["identify", str(d), "--out", str(tmp_path / "o"), "--no-progress"])
     err = capsys.readouterr().err
     assert code == 2 and "too short to fit" in err and err.count("\n") == 1
     assert not (tmp_path / "o" / "report.json").exists()

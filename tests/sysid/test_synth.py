@@ -97,3 +97,30 @@ def test_crosstalk_is_in_the_measurement_only(tmp_path):
 def test_unknown_effect_is_rejected(tmp_path, capsys):
     assert main(["synth", "--effect", "gravity_waves", "--out", str(tmp_path)]) == 2
     assert "unknown 'gravity_waves'" in capsys.readouterr().err
+
+
+def test_synth_into_an_existing_dataset_is_refused_and_overwrite_leaves_no_stale_run(tmp_path, capsys):
+    """Issue 10: a second synth used to overwrite run01-02 and leave a stale run03 of another effect."""
+    from sysid.cli import main
+
+    out = tmp_path / "twin"
+    args = ["synth", "--out", str(out), "--samples", "200", "--no-progress"]
+    assert main([*args, "--effect", "none", "--runs", "3"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert main([*args, "--effect", "viscous_friction", "--runs", "2"]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # untouched
+    assert main([*args, "--effect", "viscous_friction", "--runs", "2", "--overwrite"]) == 0
+    assert sorted(p.name for p in out.glob("*.csv")) == sorted(p for p in before if p.endswith(".csv"))[:2]
+    assert "viscous_friction" in (out / "true_machine.yaml").read_text()
+
+
+def test_synth_json_prints_one_object(tmp_path, capsys):
+    import json
+
+    from sysid.cli import main
+
+    assert main(["synth", "--effect", "none", "--out", str(tmp_path / "t"), "--runs", "1", "--samples", "200",
+                 "--no-progress", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["runs"]) == 1 and out["true_machine"].endswith("true_machine.yaml")
