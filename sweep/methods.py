@@ -223,7 +223,7 @@ def drive_power_w(cfg: MachineConfig, table, freq: float, cycles: int = 4) -> fl
 
 
 def save_best(cfg: MachineConfig, table, freq: float, out: Path, header: str) -> tuple[Path, Path]:
-    """The best machine as a machine YAML and its drive as a waveform CSV (DESIGN section 5)."""
+    """The best machine as a machine YAML and its drive as a waveform CSV (docs/formats.md, command outputs)."""
     from worm_env.waveforms import save_waveform_csv
 
     machine_path, drive_path = out / "best_machine.yaml", out / "best_drive.csv"

@@ -67,7 +67,7 @@ class CandidateResult:
     fit: CandidateFit | None = None
 
     def row(self) -> dict:
-        """The DESIGN section 4 entry: effect, nrmse, bic, accepted."""
+        """The docs/formats.md, report.json entry: effect, nrmse, bic, accepted."""
         return {"effect": self.effect, "nrmse": self.nrmse, "bic": self.bic, "accepted": self.accepted}
 
 

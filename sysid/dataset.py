@@ -1,4 +1,4 @@
-"""Measured worm-robot runs (DESIGN section 3): load a dataset folder and validate every run.
+"""Measured worm-robot runs (docs/formats.md, measured runs): load a dataset folder and validate every run.
 
 A run is ``<stem>.csv`` (columns ``t, voltage, x1, x2``; at least one position; extra columns
 kept) plus ``<stem>.json`` (``machine``, ``known``, optional ``sensor`` and ``notes``). Every
@@ -41,7 +41,7 @@ UNIFORM_TOL = 0.01  # time steps uniform within 1 %
 
 
 class DatasetError(InputError):
-    """A run or dataset that breaks DESIGN section 3."""
+    """A run or dataset that breaks docs/formats.md, measured runs."""
 
 
 @dataclass

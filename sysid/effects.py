@@ -23,7 +23,7 @@ from worm_env.config import TERMS, MachineConfig
 
 # What the base model never fits: the drive range and the amplifier (the measured voltage is the
 # voltage at the stack, so its slew limit is already in the data), integer bristle counts, and
-# the viscous part (0 in the base model, DESIGN section 4).
+# the viscous part (0 in the base model, docs/formats.md, report.json).
 HELD_SUFFIXES = ("v_min", "v_max", "capacitance", "max_current", "max_slew_rate", "count", "viscous")
 # Held at nominal because the positions show them only through the stack's ~20 kHz ringing: the
 # output error is then rugged in them (1 % in stiffness changes the cost by 10x, non-monotonically)

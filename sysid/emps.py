@@ -1,4 +1,4 @@
-"""EMPS benchmark rig (DESIGN section 6): load, IDIM-LS identification, candidates, closed-loop sim.
+"""EMPS benchmark rig (docs/formats.md; the EMPS benchmark): load, IDIM-LS identification, candidates, closed-loop sim.
 
 Data: ``DATA_EMPS.mat`` (estimation) and ``DATA_EMPS_PULSES.mat`` (cross-test validation) of
 Janot, Gautier and Brunot (2019), "Data set and reference models of EMPS". Base model (their

@@ -7,7 +7,7 @@ Steps (each documented where it is done):
    than three runs the last one is. Validation runs are never used in a fit.
 3. Noise floor: :func:`sysid.metrics.noise_floor` of every measured position column (third
    differences, robust), pooled as an RMS; it weights the loss and sets the selection margin.
-4. Base model (DESIGN section 4): nominal machine without terms; fitted as in :mod:`sysid.fit`
+4. Base model (docs/formats.md, report.json): nominal machine without terms; fitted as in :mod:`sysid.fit`
    (parameters of :func:`sysid.effects.base_specs`; starts: nominal, staged, then friction levels
    x0.6 / x1.6 unless the first start already reaches the noise).
 5. Residual analysis of the base model on the validation runs (:mod:`sysid.residuals`).

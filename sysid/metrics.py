@@ -1,4 +1,4 @@
-"""Error metrics of the identification: the one place that defines them (DESIGN section 7).
+"""Error metrics of the identification: the one place that defines them (README, Architecture).
 
 Every report (EMPS, worm runs) takes its numbers from here so that "nrmse" or "relative force
 error" means the same thing everywhere:
@@ -42,7 +42,7 @@ def rmse(measured, predicted) -> float:
 
 
 def nrmse(measured, predicted) -> float:
-    """RMSE divided by the standard deviation of the measured signal (DESIGN section 4)."""
+    """RMSE divided by the standard deviation of the measured signal (docs/formats.md, report.json)."""
     m, p = _pair(measured, predicted)
     scale = float(np.std(m))
     if scale == 0.0:

@@ -1,6 +1,6 @@
 """The lab twin's independent integrator and test oracle: NumPy/SciPy integrations of the machine.
 
-Written from the equations of motion alone (DESIGN section 2), not from `worm_env.physics`; the only
+Written from the equations of motion alone (docs/formats.md, machine config), not from `worm_env.physics`; the only
 shared inputs are the flat machine parameters and the command samples. It simulates every effect of
 the identification vocabulary (viscous friction, bristle compliance with damping, stack hysteresis as
 Bouc-Wen or as Prandtl-Ishlinskii, incline, tether drag), so `worm-sysid synth` never makes test data
@@ -31,7 +31,7 @@ Model (SI, index 0/1 = front/rear, x forward)::
     v = 0:  Ft = applied force if that lies in [-fs_b, fs_f], else the block breaks away.
 
 Friction levels are per-bristle values times the block's bristle count; `front.*` / `rear.*` keys
-override `bristles.*` per block. Optional terms (independent formulations, same physics as DESIGN):
+override `bristles.*` per block. Optional terms (independent formulations, same physics as docs/formats.md):
 
 - incline: a constant force -m g sin(angle) on each block; tether drag: F + per_metre * max(x2, 0)
   pulling the rear block back;

@@ -1,4 +1,4 @@
-"""Identification report writer: ``report.json`` with the DESIGN section 4 keys and ``report.md``.
+"""Identification report writer: ``report.json`` with the docs/formats.md, report.json keys and ``report.md``.
 
 The JSON is strict: every value is plain JSON (numpy scalars and arrays, paths and tuples are
 converted), and a NaN or infinite number anywhere raises ``ValueError`` naming where it is,
@@ -74,7 +74,7 @@ def build_report(
     params_after: dict,
     **extra: Any,
 ) -> dict:
-    """Assemble and check a report dict (required keys first, in DESIGN order, then extras)."""
+    """Assemble and check a report dict (required keys first, in the documented order, then extras)."""
     rep = {
         "dataset": str(dataset),
         "fit_runs": list(fit_runs),
@@ -95,7 +95,7 @@ def build_report(
 
 
 def validate_report(rep: dict) -> None:
-    """Raise ValueError when ``rep`` breaks the DESIGN section 4 contract."""
+    """Raise ValueError when ``rep`` breaks the docs/formats.md, report.json contract."""
     missing = [k for k in REPORT_KEYS if k not in rep]
     if missing:
         raise ValueError(f"report lacks key(s): {', '.join(missing)}")

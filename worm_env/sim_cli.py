@@ -1,4 +1,4 @@
-"""`worm-sim`: simulate the machine under a drive waveform (DESIGN section 5).
+"""`worm-sim`: simulate the machine under a drive waveform (docs/formats.md, command outputs).
 
     worm-sim --machine round --waveform sine --freq 400 --cycles 20 --json
     worm-sim --waveform my_drive.csv --freq 800 --trace out/run.csv --plot out/run.png
@@ -133,7 +133,7 @@ def check_cost(args, freq: float) -> dict:
 
 
 def write_trace(path: Path, run, cfg, notes: str, noise: float = 0.0, seed: int = 0) -> None:
-    """Write a run in the measured-run format (DESIGN section 3): `<stem>.csv` + `<stem>.json`.
+    """Write a run in the measured-run format (docs/formats.md, measured runs): `<stem>.csv` + `<stem>.json`.
 
     `noise` (m) is added to x1, x2 and declared; an exact trace declares TRACE_FLOOR_M, so that
     `worm-sysid identify` (which needs a positive sensor noise) accepts the simulator's own runs."""

@@ -1,4 +1,4 @@
-"""Measured-run loading (DESIGN section 3): every malformed case names file, row/field, expectation."""
+"""Measured-run loading (docs/formats.md, measured runs): every malformed case names file, row/field, expectation."""
 
 from __future__ import annotations
 

@@ -3,8 +3,8 @@
 The representative slice of the benchmark matrix (``python -m sysid.matrix``, README): every effect
 once, data from the independent event-driven integrator (``sysid.oracle``), true base parameters off
 nominal by up to +-20 % (seed 0), a noisy voltage channel (0.03 % of the range), 3 runs x 2000
-samples (the matrix's size, so the matrix's noisy/seed-0 row IS this slice). Checks the DESIGN
-section 4 report: the named effect and ``error_after <= error_before / 3`` (for ``none``: no effect
+samples (the matrix's size, so the matrix's noisy/seed-0 row IS this slice). Checks the report
+(docs/formats.md): the named effect and ``error_after <= error_before / 3`` (for ``none``: no effect
 named), the uncertainty keys and calibrated_uncertainty.yaml. Cells where the matrix measured a
 miss are marked xfail(strict): they document the target not met, and fail loudly once it is.
 """

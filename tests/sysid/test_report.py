@@ -1,4 +1,4 @@
-"""report.json: exactly the DESIGN section 4 keys, plain JSON, NaN rejected."""
+"""report.json: exactly the docs/formats.md, report.json keys, plain JSON, NaN rejected."""
 
 import json
 
