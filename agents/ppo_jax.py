@@ -4,7 +4,7 @@
 SB3's PPO spends most of its wall-clock in Python and torch between env steps; here rollout, GAE
 and the epochs of minibatch updates are one jitted function (`lax.scan` over rollout steps, epochs
 and minibatches, the envs vmapped), so the machine's physics is nearly all that is left.
-SB3 stays the user-facing default (`worm-train`); `python -m benchmarks.trainers` compares the two.
+SB3 stays the user-facing default (`worm-train`); `python -m worm_pipe.benchmarks.trainers` compares the two.
 
 ## Algorithm
 The SB3 defaults of `configs/train/ppo.yaml`: separate tanh MLPs for policy and value (orthogonal
@@ -54,7 +54,7 @@ class PPOConfig:
 
 
 def config_from_hyperparams(hp: dict, n_envs: int = 64, n_steps: int = 16) -> PPOConfig:
-    """The PPOConfig of an SB3 zoo block (`agents.sb3.load_hyperparams("ppo")`), with PureJaxRL's wider batch
+    """The PPOConfig of an SB3 zoo block (`worm_pipe.agents.sb3.load_hyperparams("ppo")`), with PureJaxRL's wider batch
     of envs: `n_envs * n_steps` transitions per update, as SB3's 16 x 64 by default."""
     arch = hp.get("policy_kwargs", {})
     return PPOConfig(n_envs=n_envs, n_steps=n_steps, n_epochs=hp["n_epochs"], batch_size=hp["batch_size"],

@@ -1,6 +1,6 @@
 """Reference optimum: CMA-ES over the K knots of `worm_env.waveforms.knots_table` (+ frequency).
 
-Same machine, voltage range and slew limit as the env; scored by `agents.baselines`' evaluator (its
+Same machine, voltage range and slew limit as the env; scored by `worm_pipe.agents.baselines`' evaluator (its
 reward speed). The budget doubles until doubling it gains under `tol` (the issue's stopping rule).
 """
 
@@ -14,10 +14,10 @@ import cma
 import jax.numpy as jnp
 import numpy as np
 
-from agents.baselines import evaluate_table, table_rates
 from worm_env.config import MachineConfig
 from worm_env.metrics import MICRO, reward_um
 from worm_env.waveforms import TABLE_SIZE, knots_table, log_frequency
+from worm_pipe.agents.baselines import evaluate_table, table_rates
 
 SEARCH_S = 0.02  # s settle and s window during the search (the evaluation uses 0.05 s each: 0.3 % apart)
 SEARCH_DT = 5e-6
@@ -27,7 +27,7 @@ SEARCH_DT = 5e-6
 class TrajoptResult:
     knots: np.ndarray
     frequency_hz: float
-    metrics: dict  # re-scored with agents.baselines.evaluate_table (float64, the full window)
+    metrics: dict  # re-scored with worm_pipe.agents.baselines.evaluate_table (float64, the full window)
     evaluations: int
     history: list = field(default_factory=list)  # (evaluations, best reward speed m/s) per doubling
     seconds: float = 0.0

@@ -114,10 +114,10 @@ def measure_scipy(cycles: int = CYCLES) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from sysid.oracle import simulate_lsoda_regularised
     from worm_env.config import load_machine
     from worm_env.simulate import simulate_waveform
     from worm_env.waveforms import sample_table, shape_table
+    from worm_pipe.sysid.oracle import simulate_lsoda_regularised
 
     cfg = load_machine("round")
     table = shape_table("sine", 0.0, 150.0)
@@ -140,7 +140,7 @@ LSODA_SETTINGS: dict = {"eps": (1e-5, 1e-5), "rtol": 1e-6, "atol": 1e-12}
 
 def measure_vec_env_safe(n_envs: int = 64) -> dict:
     try:
-        from benchmarks.vec_env import measure_vec_env
+        from worm_pipe.benchmarks.vec_env import measure_vec_env
     except ImportError as exc:  # the environment is optional for the model benchmark
         return {"error": f"vec env benchmark unavailable: {exc}"}
     return measure_vec_env(n_envs=n_envs)

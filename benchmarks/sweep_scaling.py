@@ -1,6 +1,6 @@
 """The same sweep on local Ray with 1 and with 2 workers (CPUs), one after the other: the speed-up.
 
-    python -m benchmarks.sweep_scaling --json          # configs/sweep/scaling_16.yaml, 1 and 2 workers
+    python -m worm_pipe.benchmarks.sweep_scaling --json          # configs/sweep/scaling_16.yaml, 1 and 2 workers
 
 Each run is a fresh `worm-sweep` process (Ray start-up included, as a user sees it). The load
 average before and after is reported: on a shared machine the ratio moves with the other jobs.
@@ -23,7 +23,7 @@ SPEC = Path(__file__).resolve().parent.parent / "configs" / "sweep" / "scaling_1
 
 def run_once(spec: Path, out: Path, workers: int) -> dict:
     """Wall time of one sweep with `workers` CPUs for local Ray, and its mean trial seconds."""
-    cmd = [sys.executable, "-m", "sweep.cli", str(spec), "--out", str(out), "--num-cpus", str(workers),
+    cmd = [sys.executable, "-m", "worm_pipe.sweep.cli", str(spec), "--out", str(out), "--num-cpus", str(workers),
            "--no-progress"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)

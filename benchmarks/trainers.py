@@ -1,6 +1,6 @@
-"""Wall-clock to the same reward: SB3 PPO (the `worm-train` path) against the JAX PPO of `agents.ppo_jax`.
+"""Wall-clock to the same reward: SB3 PPO (the `worm-train` path) against the JAX PPO of `worm_pipe.agents.ppo_jax`.
 
-    python -m benchmarks.trainers --timesteps 100000 --json
+    python -m worm_pipe.benchmarks.trainers --timesteps 100000 --json
 
 Both train on the same env options (`configs/env/default.yaml` unless `--env-config`) with the
 hyperparameters of `configs/train/ppo.yaml` (the JAX trainer runs 64 envs x 16 steps: the same 1024
@@ -42,8 +42,8 @@ def run_sb3(env_opts: dict, timesteps: int, seed: int) -> list[tuple[int, float,
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from agents.sb3 import load_hyperparams, make_model
     from worm_env.vec_env import JaxVecEnv
+    from worm_pipe.agents.sb3 import load_hyperparams, make_model
 
     torch.set_num_threads(1)  # worm-train's default
     hp = load_hyperparams("ppo")
@@ -70,8 +70,8 @@ def run_sb3(env_opts: dict, timesteps: int, seed: int) -> list[tuple[int, float,
 
 
 def run_jax(env_opts: dict, timesteps: int, seed: int) -> list[tuple[int, float, float]]:
-    from agents.ppo_jax import config_from_hyperparams, train
-    from agents.sb3 import load_hyperparams
+    from worm_pipe.agents.ppo_jax import config_from_hyperparams, train
+    from worm_pipe.agents.sb3 import load_hyperparams
 
     cfg = config_from_hyperparams(load_hyperparams("ppo"), JAX_ENVS, JAX_STEPS)
     return train(env_opts, cfg, total_timesteps=timesteps, seed=seed, chunk_updates=1).history
@@ -94,7 +94,7 @@ def compare(env_opts: dict, timesteps: int, seed: int = 0) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.trainers", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m worm_pipe.benchmarks.trainers", description=__doc__.splitlines()[0])
     ap.add_argument("--timesteps", type=int, default=100_000, help="env steps per trainer (default 100000)")
     ap.add_argument("--env-config", default="default", help="env config name or YAML path (default: default)")
     ap.add_argument("--seed", type=int, default=0)

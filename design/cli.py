@@ -41,8 +41,8 @@ def run(args: argparse.Namespace) -> int:
     out = check_out_folder(args.out, "--out", marker=MARKER, overwrite=args.overwrite)
     if args.overwrite and out.is_dir():
         clear_folder(out)
-    from design import pipeline, report
-    from sysid.identify import identify
+    from worm_pipe.design import pipeline, report
+    from worm_pipe.sysid.identify import identify
 
     budget = pipeline.QUICK if args.quick else pipeline.DEFAULT
     if args.no_learner:

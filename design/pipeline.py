@@ -3,7 +3,7 @@
 Why this order: a drive is only worth what the model it was designed on is worth, so every
 candidate is designed on the calibrated machine (never the nominal one), inside the frequency band
 where that model is trusted (`worm_env.trusted`), and every candidate is scored the same way
-(`agents.baselines.evaluate_tables`, float64) on the calibrated machine and on machines drawn over
+(`worm_pipe.agents.baselines.evaluate_tables`, float64) on the calibrated machine and on machines drawn over
 the identified 95 % intervals (`calibrated_uncertainty.yaml`). The user gets the candidate with the
 best MEAN reward speed over those draws, whichever method found it; the report says which won.
 """
@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import qmc
 
-from agents.baselines import evaluate_tables
-from agents.trajopt import optimise_knots
 from worm_env.config import MachineConfig, load_machine
 from worm_env.errors import InputError
 from worm_env.files import load_yaml
 from worm_env.trusted import trusted_band_hz
 from worm_env.waveforms import shape_table
+from worm_pipe.agents.baselines import evaluate_tables
+from worm_pipe.agents.trajopt import optimise_knots
 
 Progress = Callable[[str], None]
 
@@ -155,8 +155,8 @@ def learned(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], ba
     import jax
     import jax.numpy as jnp
 
-    from agents import ppo_jax
     from worm_env import core
+    from worm_pipe.agents import ppo_jax
 
     scale = {k: (lo / cfg.flat[k], hi / cfg.flat[k]) for k, (lo, hi) in intervals.items()
              if cfg.flat[k] > 0 and lo > 0}

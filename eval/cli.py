@@ -7,7 +7,7 @@ Every output path is checked before the (minutes of) evaluation starts: an exist
 only with --overwrite. `--json` prints the results object on stdout (as every command's --json does);
 `--results FILE` writes it. The 95 % intervals use Student's t (scipy.stats.t) for the episode count.
 
-Every drive is scored by `agents.baselines.evaluate_tables` (from rest, float64, first two cycles
+Every drive is scored by `worm_pipe.agents.baselines.evaluate_tables` (from rest, float64, first two cycles
 skipped): `reward_speed_m_s` = (advance - regress_weight * regress) per cycle * frequency.
 The policy's waveform is its action at the end of each episode (waveform mode) or one period of its
 command at the dominant frequency (voltage mode); its closed-loop episode speed is reported too.
@@ -118,7 +118,7 @@ def reference_optimum(machine, env: dict, last_action, w: float, seed: int, budg
     """
     import numpy as np
 
-    from agents.trajopt import optimise_knots
+    from worm_pipe.agents.trajopt import optimise_knots
 
     freq = None if env["freq_action"] else env["frequency_hz"]
     common = dict(regress_weight=w, seed=seed, first_budget=min(3200, budget), max_budget=budget)
@@ -178,7 +178,7 @@ def main(argv=None) -> int:
 
 def load_run(run_dir: Path, model_name: str):
     """The run's config, its model and its VecNormalize statistics (`VecNormalize.load`), checked."""
-    from agents.sb3 import load_model, load_vec_normalize, read_run_config
+    from worm_pipe.agents.sb3 import load_model, load_vec_normalize, read_run_config
 
     if not Path(run_dir).is_dir():
         raise UsageError(f"--policy: {run_dir} is not a folder; expected a worm-train run folder")
@@ -209,7 +209,7 @@ def _check_outputs(args) -> None:
 def _policy_result(args, run_cfg, model, vecnorm):
     import numpy as np
 
-    from agents.baselines import evaluate_table, evaluate_tables
+    from worm_pipe.agents.baselines import evaluate_table, evaluate_tables
 
     w = float(run_cfg["env"].get("regress_weight", 1.0))
     eps, machine = policy_episodes(model, run_cfg, args.episodes, args.seed, vecnorm)
@@ -229,9 +229,9 @@ def run(args) -> int:
     torch.set_num_threads(1)
     run_cfg, model, vecnorm = load_run(Path(args.policy), args.model)
 
-    from agents.baselines import all_baselines
     from worm_env.measured_run import atomic_write_text
     from worm_env.waveforms import save_waveform_csv
+    from worm_pipe.agents.baselines import all_baselines
 
     policy, eps, machine, tables, w = _policy_result(args, run_cfg, model, vecnorm)
     freq = policy["frequency_hz"]
@@ -269,8 +269,8 @@ def robustness(machine, table, freq: float, baselines: dict, w: float) -> dict:
     """
     import numpy as np
 
-    from agents.baselines import evaluate_table
     from worm_env.waveforms import shape_table
+    from worm_pipe.agents.baselines import evaluate_table
 
     sine = shape_table("sine", machine.flat["actuator.v_min"], machine.flat["actuator.v_max"])
     f_best = baselines["sine_best_tuned"]["frequency_hz"]

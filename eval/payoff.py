@@ -2,13 +2,13 @@
 
     worm-sysid synth --effect bristle_compliance --out twin
     worm-sysid identify twin --out twin_id
-    python -m eval.payoff --dataset twin --calibrated twin_id/calibrated.yaml --out twin_payoff.json
+    python -m worm_pipe.eval.payoff --dataset twin --calibrated twin_id/calibrated.yaml --out twin_payoff.json
 
-Three drives are optimised by the trajectory optimiser (`agents.trajopt`, CMA-ES over the 16 knots
+Three drives are optimised by the trajectory optimiser (`worm_pipe.agents.trajopt`, CMA-ES over the 16 knots
 and the frequency): on the nominal machine of the dataset (the `machine` block of its runs), on the
 calibrated machine from `worm-sysid identify`, and, as the ceiling, on the twin's true machine
 (`true_machine.yaml`, written by `worm-sysid synth`). Each drive and the best-tuned sine of each
-model are then scored on the true machine with the common evaluator (`agents.baselines`).
+model are then scored on the true machine with the common evaluator (`worm_pipe.agents.baselines`).
 """
 
 from __future__ import annotations
@@ -47,11 +47,11 @@ def nominal_of(dataset: Path) -> MachineConfig:
 
 
 def payoff(nominal: MachineConfig, calibrated: MachineConfig, true: MachineConfig, *, budget: int, seed: int) -> dict:
-    from agents.baselines import best_tuned, evaluate_table
-    from agents.trajopt import optimise_knots
+    from worm_pipe.agents.baselines import best_tuned, evaluate_table
+    from worm_pipe.agents.trajopt import optimise_knots
 
     models = {"nominal": nominal, "calibrated": calibrated, "true": true}
-    out: dict = {"scored_on": "true machine", "optimiser": "agents.trajopt (CMA-ES, 16 knots + frequency)",
+    out: dict = {"scored_on": "true machine", "optimiser": "worm_pipe.agents.trajopt (CMA-ES, 16 knots + frequency)",
                  "drives": {}}
     for name, machine in models.items():
         opt = optimise_knots(machine, freq=None, first_budget=budget, max_budget=4 * budget, seed=seed)
@@ -87,7 +87,7 @@ def _sine_table(machine: MachineConfig):
 def main(argv: Sequence[str] | None = None) -> int:
     from worm_env.cli_common import Parser, add_common_flags, cli_main, positive
 
-    parser = Parser(prog="python -m eval.payoff", description=__doc__.splitlines()[0])
+    parser = Parser(prog="python -m worm_pipe.eval.payoff", description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", type=Path, required=True, help="a `worm-sysid synth` output folder")
     parser.add_argument("--calibrated", type=Path, required=True, help="calibrated.yaml from `worm-sysid identify`")
     parser.add_argument("--true", type=Path, default=None, help="true machine (default: DATASET/true_machine.yaml)")

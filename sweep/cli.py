@@ -120,9 +120,9 @@ def make_tuner(spec, out: Path, args: argparse.Namespace):
     """A Tuner for the SPEC, or the one restored from DIR/tune (finished trials kept, errored ones not rerun)."""
     from ray import tune
 
-    from sweep.progress import Progress
-    from sweep.spec import tune_space
-    from sweep.trial import run_trial
+    from worm_pipe.sweep.progress import Progress
+    from worm_pipe.sweep.spec import tune_space
+    from worm_pipe.sweep.trial import run_trial
 
     trainable = tune.with_resources(
         tune.with_parameters(run_trial, spec=spec.resolved(), out_dir=str(out), retry_failed=args.retry_failed),
@@ -164,7 +164,7 @@ def _scheduler(spec):
 
 def write_outputs(spec, out: Path, results) -> dict:
     """Table, best machine and drive, plots and summary.json; returns the summary."""
-    from sweep import results as res
+    from worm_pipe.sweep import results as res
 
     table = res.build_table(spec, out, results)
     res.write_table(table, out)
@@ -182,7 +182,7 @@ def write_outputs(spec, out: Path, results) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sweep.spec import load_spec
+    from worm_pipe.sweep.spec import load_spec
 
     for name, value in (("--num-cpus", args.num_cpus), ("--max-concurrent", args.max_concurrent)):
         if value is not None and value < 1:

@@ -1,7 +1,7 @@
 """The one adapter between worm-sweep and the project: config schema, drive methods, file writers.
 
 Only this module imports `agents` and `worm_env`; when a signature there changes, this file is the
-one to fix. Every drive is scored by `agents.baselines.evaluate_table` (via `best_tuned`,
+one to fix. Every drive is scored by `worm_pipe.agents.baselines.evaluate_table` (via `best_tuned`,
 `optimise_knots` or directly for a policy's waveform), so a trial's numbers equal a direct call.
 The electrical power is the env's own charge energy C * V * |dV| (WormPipe-v0's `energy_j`) per
 second, measured with the drive's table as a waveform action on the same machine.
@@ -21,7 +21,7 @@ from worm_env.errors import InputError, one_line
 
 __all__ = ["ConfigError", "InputError", "MachineConfig", "from_dict", "load_machine", "one_line", "to_dict"]
 
-SB3_ALGOS = ("ppo", "sac", "td3")  # agents.sb3.ALGOS (not imported here: that would import SB3 eagerly)
+SB3_ALGOS = ("ppo", "sac", "td3")  # worm_pipe.agents.sb3.ALGOS (not imported here: that would import SB3 eagerly)
 METHODS = ("best_sine", "trajopt", *SB3_ALGOS)
 #: drive options per method: name -> expected type ("int", "number", "str", "numbers", "mapping", "path")
 DRIVE_OPTIONS: dict[str, dict[str, str]] = {
@@ -65,7 +65,7 @@ def sb3_hyperparam_names(algo: str) -> tuple[str, ...]:
     """Names a `hyperparams` block may set: the algorithm's constructor arguments and the zoo keys."""
     import inspect
 
-    from agents.sb3 import _META, algo_class
+    from worm_pipe.agents.sb3 import _META, algo_class
 
     skip = {"self", "policy", "env", "seed", "verbose", "device", "tensorboard_log", "_init_setup_model"}
     params = [p for p in inspect.signature(algo_class(algo)).parameters if p not in skip]
@@ -118,8 +118,8 @@ def finish_metrics(cfg: MachineConfig, metrics: Mapping[str, float], table, freq
 
 
 def _best_sine(cfg: MachineConfig, options, env) -> tuple[dict, np.ndarray, float]:
-    from agents.baselines import SINE_GRID_HZ, best_tuned
     from worm_env.waveforms import shape_table
+    from worm_pipe.agents.baselines import SINE_GRID_HZ, best_tuned
 
     shape = options.get("shape", "sine")
     grid = tuple(float(f) for f in options.get("freqs", SINE_GRID_HZ))
@@ -129,7 +129,7 @@ def _best_sine(cfg: MachineConfig, options, env) -> tuple[dict, np.ndarray, floa
 
 
 def _trajopt(cfg: MachineConfig, options, env, seed: int) -> tuple[dict, np.ndarray, float]:
-    from agents.trajopt import optimise_knots
+    from worm_pipe.agents.trajopt import optimise_knots
 
     freq = None if env["freq_action"] else float(env["frequency_hz"])
     res = optimise_knots(cfg, int(env["n_knots"]), freq, tuple(float(f) for f in env["freq_bounds"]),
@@ -142,8 +142,8 @@ def _sb3(cfg: MachineConfig, algo: str, options, env, seed: int, report: Report 
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from agents.sb3 import load_hyperparams, make_model
     from worm_env.vec_env import JaxVecEnv
+    from worm_pipe.agents.sb3 import load_hyperparams, make_model
 
     torch.set_num_threads(int(options.get("threads", 1)))
     hp = {**load_hyperparams(algo, options.get("train_config")), **dict(options.get("hyperparams", {}))}
@@ -178,8 +178,8 @@ def policy_drive(cfg: MachineConfig, model, opts: Mapping[str, Any], seed: int) 
     """A waveform policy's drive (its deterministic action at the end of an episode, as worm-eval), scored."""
     import jax.numpy as jnp
 
-    from agents.baselines import evaluate_table
     from worm_env.env import WormPipeEnv, action_to_drive
+    from worm_pipe.agents.baselines import evaluate_table
 
     env = WormPipeEnv(**{**opts, "randomise": None})
     if env.spec_.action_mode != "waveform":

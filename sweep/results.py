@@ -1,7 +1,7 @@
 """The sweep's outputs: the tidy table (CSV + Parquet), the best machine and its drive, the plots.
 
 One row per trial: `trial_id`, `seed`, one column per swept name, one per metric
-(`sweep.methods.METRICS`), `seconds`, `status` (ok | error | early_stopped | unfinished), `error`.
+(`worm_pipe.sweep.methods.METRICS`), `seconds`, `status` (ok | error | early_stopped | unfinished), `error`.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from sweep import methods
-from sweep.spec import SweepSpec
-from sweep.trial import point_of, read_marker, trial_key
+from worm_pipe.sweep import methods
+from worm_pipe.sweep.spec import SweepSpec
+from worm_pipe.sweep.trial import point_of, read_marker, trial_key
 
 BASE_COLUMNS = ("trial_id", "seed")
 TAIL_COLUMNS = ("seconds", "status", "error")
@@ -80,7 +80,7 @@ def best_row(table, metric: str, mode: str) -> dict[str, Any] | None:
 
 def write_best(spec: SweepSpec, out: Path, best: dict[str, Any]) -> dict[str, str]:
     """The best trial's machine (YAML) and drive (waveform CSV), from its marker."""
-    from sweep.trial import split_values
+    from worm_pipe.sweep.trial import split_values
 
     values = {name: best[name] for name in spec.swept}
     marker = read_marker(out, trial_key(values, int(best["seed"])))

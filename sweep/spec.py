@@ -30,8 +30,8 @@ from typing import Any
 
 import yaml
 
-from sweep import methods
-from sweep.methods import InputError
+from worm_pipe.sweep import methods
+from worm_pipe.sweep.methods import InputError
 
 TOP_KEYS = ("machine", "grid", "space", "num_samples", "search", "env", "drive", "seeds", "objective",
             "early_stopping", "resources", "name", "notes")
@@ -398,6 +398,6 @@ def tune_space(spec: SweepSpec) -> dict[str, Any]:
         (kind, args), = dist.items()
         # randint's upper bound is inclusive in the SPEC (as the bounds of uniform are)
         out[name] = tune.choice(args) if kind == "choice" else dists[kind](args[0], args[1] + (kind == "randint"))
-    if spec.search != "optuna":  # optuna: the seeds come from a Repeater (sweep.cli)
+    if spec.search != "optuna":  # optuna: the seeds come from a Repeater (worm_pipe.sweep.cli)
         out["seed"] = tune.grid_search(spec.seeds)
     return out

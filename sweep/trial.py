@@ -78,7 +78,7 @@ def split_values(values: Mapping[str, Any]) -> tuple[dict, dict, dict]:
 
 def evaluate_point(spec: Mapping[str, Any], values: Mapping[str, Any], seed: int, report=None):
     """Metrics, drive table and frequency of one point of a resolved SPEC (no Tune: tests call it too)."""
-    from sweep import methods
+    from worm_pipe.sweep import methods
 
     base = methods.from_dict(spec["machine_config"], source=spec["machine"])
     machine_v, env_v, drive_v = split_values(values)
@@ -99,7 +99,7 @@ def run_trial(config: dict, spec: dict, out_dir: str, retry_failed: bool = False
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     from ray import tune
 
-    from sweep.methods import one_line
+    from worm_pipe.sweep.methods import one_line
 
     values, seed = point_of(config, spec["seeds"])
     key = trial_key(values, seed)

@@ -1,6 +1,6 @@
 """``worm-sysid``: identification commands.
 
-The parsers live in :mod:`sysid.parsers` (argparse only: ``--help`` answers without importing JAX);
+The parsers live in :mod:`worm_pipe.sysid.parsers` (argparse only: ``--help`` answers without importing JAX);
 each subcommand's ``func`` names its ``module:function``, imported after parsing. Bad input is
 reported by raising :class:`InputError` (one line, exit code 2); anything else is a bug and keeps
 its traceback.
@@ -12,7 +12,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from sysid.parsers import build_parser
+from worm_pipe.sysid.parsers import build_parser
 
 __all__ = ["build_parser", "main"]  # and InputError, lazily
 
@@ -37,8 +37,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # `python -m sysid.cli`: run the importable module's main, so that InputError raised by the
-    # subcommand modules (imported from `sysid.cli`) is the class caught here
-    from sysid.cli import main as _main
+    # `python -m worm_pipe.sysid.cli`: run the importable module's main, so that InputError raised by the
+    # subcommand modules (imported from `worm_pipe.sysid.cli`) is the class caught here
+    from worm_pipe.sysid.cli import main as _main
 
     sys.exit(_main())

@@ -43,9 +43,9 @@ import scipy.io
 from scipy import optimize
 from scipy import signal as sps
 
-from sysid import metrics
-from sysid.candidates import Candidate, CandidateFit, Selection, fit_candidates, select
 from worm_env.errors import InputError
+from worm_pipe.sysid import metrics
+from worm_pipe.sysid.candidates import Candidate, CandidateFit, Selection, fit_candidates, select
 
 ESTIMATION_FILE = "DATA_EMPS.mat"
 VALIDATION_FILE = "DATA_EMPS_PULSES.mat"

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from sysid import metrics, residuals
-from sysid.emps import (
+from worm_env.errors import InputError
+from worm_pipe.sysid import metrics, residuals
+from worm_pipe.sysid.emps import (
     PUBLISHED,
     SATURATION_V,
     UNITS,
@@ -22,8 +23,7 @@ from sysid.emps import (
     predict_force,
     run_study,
 )
-from sysid.report import build_report, write_report
-from worm_env.errors import InputError
+from worm_pipe.sysid.report import build_report, write_report
 
 
 def model_equation(model: EmpsModel) -> str:

@@ -2,7 +2,7 @@
 
 Loss: for every run and measured block, ``(x_meas - mean) - (x_model - mean)`` over the samples
 that exist (missing ones masked, so the per-run constant offset is removed by the masked means),
-divided by the noise std, plus the Gaussian priors of :mod:`sysid.effects` that regularise weakly
+divided by the noise std, plus the Gaussian priors of :mod:`worm_pipe.sysid.effects` that regularise weakly
 visible parameters toward nominal. Minimised by ``scipy.optimize.least_squares`` (trust region,
 bounds) with the Jacobian from ``jax.jacfwd`` through the JAX rollout, one jit per model
 structure (which terms are on and ``n_sub`` are static, so a fit compiles once).
@@ -28,14 +28,14 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import optimize
 
-from sysid.dataset import Run
-from sysid.effects import ParamSpec
 from worm_env.config import MachineConfig
 from worm_env.physics import initial_state, make_params, rollout
 from worm_env.simulate import substeps_for
+from worm_pipe.sysid.dataset import Run
+from worm_pipe.sysid.effects import ParamSpec
 
 # s, integrator step of the fit: twice worm_env.simulate.DEFAULT_MAX_DT, for speed. At 100 kHz samples that
-# is 10 sub-steps; the lab twin (sysid.synth) is simulated with the same step.
+# is 10 sub-steps; the lab twin (worm_pipe.sysid.synth) is simulated with the same step.
 MAX_DT = 1e-6
 CORR_UNIT = 1e-9  # m: scale of the output correction's coefficients in theta
 

@@ -2,27 +2,27 @@
 
 Steps (each documented where it is done):
 
-1. Load and validate every run (:mod:`sysid.dataset`); refuse data that cannot be fitted.
+1. Load and validate every run (:mod:`worm_pipe.sysid.dataset`); refuse data that cannot be fitted.
 2. Split: runs sorted by stem, every third run (3rd, 6th, ...) is a validation run; with fewer
    than three runs the last one is. Validation runs are never used in a fit.
-3. Noise floor: :func:`sysid.metrics.noise_floor` of every measured position column (third
+3. Noise floor: :func:`worm_pipe.sysid.metrics.noise_floor` of every measured position column (third
    differences, robust), pooled as an RMS; it weights the loss and sets the selection margin.
-4. Base model (docs/formats.md, report.json): nominal machine without terms; fitted as in :mod:`sysid.fit`
-   (parameters of :func:`sysid.effects.base_specs`; starts: nominal, staged, then friction levels
+4. Base model (docs/formats.md, report.json): nominal machine without terms; fitted as in :mod:`worm_pipe.sysid.fit`
+   (parameters of :func:`worm_pipe.sysid.effects.base_specs`; starts: nominal, staged, then friction levels
    x0.6 / x1.6 unless the first start already reaches the noise).
-5. Residual analysis of the base model on the validation runs (:mod:`sysid.residuals`).
+5. Residual analysis of the base model on the validation runs (:mod:`worm_pipe.sysid.residuals`).
 6. Candidates: every vocabulary effect added to the base model, all parameters refitted from two
    starts: the base fit with the effect at its null value (so a nested candidate is never worse
    than the base), and a staged fit from the nominal values with the effect's grid point of lowest
-   short-horizon cost (:func:`sysid.effects.effect_specs`); accepted by
-   :func:`sysid.candidates.select`.
+   short-horizon cost (:func:`worm_pipe.sysid.effects.effect_specs`); accepted by
+   :func:`worm_pipe.sysid.candidates.select`.
    For each candidate the Jacobian tells whether its effect can be told apart from changes of
    the base parameters on these data (its sensitivity columns inside their span).
 7. ``unmodelled``: when even the best named model leaves an error above twice the noise floor,
    a sparse output correction (sequentially thresholded least squares over a library of
    drive signals: voltage, voltage squared, voltage rate, time) is fitted to the base model's
    residual on the fit runs and refitted jointly; it goes through the same
-   :func:`sysid.candidates.select` rule as the named effects, against the best model so far (the
+   :func:`worm_pipe.sysid.candidates.select` rule as the named effects, against the best model so far (the
    accepted named model, else the base model; its nrmse no better than the best named one's); if
    selected, the effect is ``unmodelled`` and the evidence names the signals it uses.
 
@@ -43,11 +43,13 @@ from pathlib import Path
 
 import numpy as np
 
-from sysid import metrics, residuals, uncertainty, voltage
-from sysid.candidates import Candidate, CandidateFit, fit_candidates, select
-from sysid.dataset import Dataset, load_dataset
-from sysid.effects import VOCABULARY, base_specs, effect_specs
-from sysid.fit import (
+from worm_env.config import TERMS, save_machine
+from worm_env.errors import InputError
+from worm_pipe.sysid import metrics, residuals, uncertainty, voltage
+from worm_pipe.sysid.candidates import Candidate, CandidateFit, fit_candidates, select
+from worm_pipe.sysid.dataset import Dataset, load_dataset
+from worm_pipe.sysid.effects import VOCABULARY, base_specs, effect_specs
+from worm_pipe.sysid.fit import (
     CORR_UNIT,
     HORIZONS,
     MIN_HORIZON,
@@ -62,9 +64,7 @@ from sysid.fit import (
     predictions,
     truncate,
 )
-from sysid.report import build_report, write_report
-from worm_env.config import TERMS, save_machine
-from worm_env.errors import InputError
+from worm_pipe.sysid.report import build_report, write_report
 
 MIN_SAMPLES = 200
 INDISTINGUISHABLE_TOL = 1e-4  # fraction of an effect's sensitivity outside the base span (structural
@@ -403,7 +403,7 @@ def _candidates_stage(st: _State, progress: bool) -> None:
 
 def _unmodelled_stage(st: _State) -> None:
     """When every named model leaves structure above the noise: a sparse data-driven correction,
-    through the same :func:`sysid.candidates.select` rule, against the best model so far (the
+    through the same :func:`worm_pipe.sysid.candidates.select` rule, against the best model so far (the
     accepted named one, else the base; its nrmse no better than the best named one's)."""
     fitted, acc = st.fitted, st.sel.accepted
     st.best_named_rmse = min([st.err_base["rmse_m"], *[f.extra["errors"]["rmse_m"] for _, f in fitted]])
@@ -500,7 +500,7 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
         voltage_noise_std_v=float(np.sqrt(np.mean([v[1] ** 2 for v in st.vest.values()]))),
         voltage_noise_declared=all("voltage_noise_std_v" in r.sensor for r in ds.runs),
         voltage_estimate={"method": "corner-aware: l1 trend filter (lam by SURE) near corners, zero-phase "
-                          f"{voltage.LOWPASS_HZ:g} Hz low-pass elsewhere (sysid.voltage)",
+                          f"{voltage.LOWPASS_HZ:g} Hz low-pass elsewhere (worm_pipe.sysid.voltage)",
                           "lam_v": {n: v[2] for n, v in st.vest.items()}},
         params_bootstrap_interval=boot,
         input_noise_floor_m=st.input_floor,

@@ -1,7 +1,7 @@
-"""``python -m sysid.matrix --out DIR``: the identification benchmark matrix.
+"""``python -m worm_pipe.sysid.matrix --out DIR``: the identification benchmark matrix.
 
 Every cell is one ``worm-sysid synth`` dataset from the independent event-driven integrator
-(:mod:`sysid.oracle`) with its true base parameters drawn off nominal by up to +-20 %, then one
+(:mod:`worm_pipe.sysid.oracle`) with its true base parameters drawn off nominal by up to +-20 %, then one
 ``worm-sysid identify`` that is not told the effect. Cells: each effect of the vocabulary and none
 (stack hysteresis twice: Bouc-Wen and Prandtl-Ishlinskii machines; the incline with the friction
 declared known, since with free levels it is indistinguishable, see README) x voltage channel
@@ -59,7 +59,7 @@ def run_cell(out: Path, cell: str, cond: str, seed: int, runs: int, samples: int
         return row
     if not rep_path.exists():
         for cmd in (synth, ident):
-            p = subprocess.run([sys.executable, "-m", "sysid.cli", *cmd[1:]], capture_output=True, text=True)
+            p = subprocess.run([sys.executable, "-m", "worm_pipe.sysid.cli", *cmd[1:]], capture_output=True, text=True)
             if p.returncode != 0:
                 row.update(error=(p.stderr or p.stdout).strip().splitlines()[-1:], seconds=time.perf_counter() - t0)
                 return row
@@ -102,7 +102,7 @@ def table(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sysid.matrix", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m worm_pipe.sysid.matrix", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, required=True, help="folder for the cells' datasets, reports and the table")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds (default 0 1)")
     ap.add_argument("--cells", nargs="+", choices=list(EFFECT_CELLS), default=list(EFFECT_CELLS))

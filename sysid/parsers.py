@@ -1,6 +1,6 @@
 """Argument parsers of ``worm-sysid``: argparse only, so ``--help`` never imports JAX or SciPy.
 
-Each subcommand's ``func`` is a ``"module:function"`` string that :mod:`sysid.cli` imports only
+Each subcommand's ``func`` is a ``"module:function"`` string that :mod:`worm_pipe.sysid.cli` imports only
 after the arguments parsed. Choices that the commands also use live here (their one place).
 """
 
@@ -31,7 +31,7 @@ def add_identify_parser(sub) -> None:
                    help="refit the accepted model on N resamplings of the fit runs to check the intervals "
                    "(default 0: Jacobian intervals only)")
     add_common_flags(p, overwrite=True)
-    p.set_defaults(func="sysid.identify:run_command")
+    p.set_defaults(func="worm_pipe.sysid.identify:run_command")
 
 
 def add_synth_parser(sub) -> None:
@@ -67,7 +67,7 @@ def add_synth_parser(sub) -> None:
     p.add_argument("--equal-masses", action="store_true",
                    help="m1 = m2 = 5 g: then a constant incline force equals shifted shared friction levels exactly")
     add_common_flags(p, overwrite=True)
-    p.set_defaults(func="sysid.synth:run_command")
+    p.set_defaults(func="worm_pipe.sysid.synth:run_command")
 
 
 def default_emps_dir() -> Path | None:
@@ -93,7 +93,7 @@ def add_emps_parser(sub) -> None:
                    help="output folder (default: out/emps)")
     p.add_argument("--substeps", type=int, default=10, help="integration steps per 1 ms sample (default 10)")
     add_common_flags(p, overwrite=True)
-    p.set_defaults(func="sysid.emps_report:run_emps_command")
+    p.set_defaults(func="worm_pipe.sysid.emps_report:run_emps_command")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,6 +1,6 @@
 """``worm-sysid synth``: the lab twin, measured-like runs of a machine with one effect (or none).
 
-The runs come from :mod:`sysid.oracle`, an event-driven SciPy integration written independently of
+The runs come from :mod:`worm_pipe.sysid.oracle`, an event-driven SciPy integration written independently of
 the JAX rollout that ``identify`` fits (``--integrator jax`` exists for comparison only), so a fit
 never meets data made by its own code (no inverse crime).
 
@@ -34,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sysid.parsers import ADC_BITS, HYSTERESIS_LAWS, INTEGRATORS, VOLTAGE_NOISE
 from worm_env.config import TERMS, MachineConfig, load_machine, save_machine, to_dict
 from worm_env.errors import InputError
 from worm_env.measured_run import write_run
+from worm_pipe.sysid.parsers import ADC_BITS, HYSTERESIS_LAWS, INTEGRATORS, VOLTAGE_NOISE
 
 VOCABULARY = tuple(TERMS)
 OUTSIDE = ("sensor_crosstalk",)
@@ -156,7 +156,7 @@ def _stack_drive(cmd: np.ndarray, bandwidth_hz: float | None) -> np.ndarray:
 def simulate_truth(truth: MachineConfig, cmd: np.ndarray, integrator: str = "oracle", pi=None):
     """Positions (n, 2) and the stack voltage (n,) of the true machine at the sample times."""
     if integrator == "oracle":
-        from sysid.oracle import simulate_event_driven
+        from worm_pipe.sysid.oracle import simulate_event_driven
 
         ref = simulate_event_driven(truth.flat, cmd, DT, max_dt=MAX_DT, pi_hysteresis=pi)
         return ref.x, ref.volt

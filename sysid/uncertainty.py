@@ -10,7 +10,7 @@ Open-loop output errors are not white: neighbouring samples share one model erro
 hold far fewer independent samples than rows. The covariance is therefore inflated by the residual's
 integrated autocorrelation, 1 + 2 sum_k rho_k (Bartlett window, summed to the first negative
 rho_k, per run and block, pooled), the long-run-variance correction of HAC estimators. Measured
-before this correction on the matrix cells: 0-2 of 7-9 intervals held the true value. `sysid.identify`
+before this correction on the matrix cells: 0-2 of 7-9 intervals held the true value. `worm_pipe.sysid.identify`
 also checks them against a bootstrap over runs when asked to (``--bootstrap N``).
 """
 
@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
-from sysid.fit import FitResult
+from worm_pipe.sysid.fit import FitResult
 
 
 def covariance(res: FitResult) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""``python -m sysid.voltage_study DATASET_DIR``: why the fit drives the model with `sysid.voltage.estimate`.
+"""``python -m worm_pipe.sysid.voltage_study DATASET_DIR``: why the fit drives the model with
+`worm_pipe.sysid.voltage.estimate`.
 
 For each run of a ``worm-sysid synth`` folder (its ``true_machine.yaml`` and drives known), the TRUE
 machine is simulated by the fit's JAX model, driven by five voltages, and compared with the clean
@@ -22,12 +23,12 @@ import numpy as np
 def study(dataset: Path) -> list[tuple[str, dict[str, float]]]:
     from scipy.signal import butter, sosfiltfilt
 
-    from sysid import voltage
-    from sysid.dataset import load_dataset
-    from sysid.fit import Model, RunData, predictions
-    from sysid.oracle import simulate_event_driven
-    from sysid.synth import DRIVES, DT, MAX_DT, drive
     from worm_env.config import load_machine
+    from worm_pipe.sysid import voltage
+    from worm_pipe.sysid.dataset import load_dataset
+    from worm_pipe.sysid.fit import Model, RunData, predictions
+    from worm_pipe.sysid.oracle import simulate_event_driven
+    from worm_pipe.sysid.synth import DRIVES, DT, MAX_DT, drive
 
     ds = load_dataset(dataset)
     truth = load_machine(dataset / "true_machine.yaml")
@@ -58,7 +59,7 @@ def study(dataset: Path) -> list[tuple[str, dict[str, float]]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sysid.voltage_study", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m worm_pipe.sysid.voltage_study", description=__doc__.split("\n\n")[0])
     ap.add_argument("dataset", type=Path, help="a worm-sysid synth folder")
     args = ap.parse_args(argv)
     rows = study(args.dataset)

@@ -75,9 +75,9 @@ def main(argv=None) -> int:
 
 def _fresh_plan(args) -> dict:
     """The resolved config of a new run, every part validated."""
-    from agents.sb3 import load_hyperparams
     from worm_env.env import load_env_config, machine_config, resolve_options
     from worm_env.files import exists, read_text
+    from worm_pipe.agents.sb3 import load_hyperparams
 
     if args.env_config is not None and exists(args.env_config):  # a path: a folder, binary, non-UTF-8 is one line
         read_text(args.env_config, "env config YAML", UsageError)
@@ -98,7 +98,7 @@ def _fresh_plan(args) -> dict:
 
 
 def _resume_plan(args, out: Path) -> dict:
-    from agents.sb3 import check_hyperparams, read_run_config
+    from worm_pipe.agents.sb3 import check_hyperparams, read_run_config
 
     cfg = read_run_config(out)
     if cfg["algo"] != args.algo:
@@ -120,8 +120,8 @@ def _resume_plan(args, out: Path) -> dict:
 def build_envs(env_opts: dict, hp: dict, n_envs: int, seed: int, out: Path, resume: bool):
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from agents.sb3 import load_vec_normalize, normalize_kwargs
     from worm_env.vec_env import JaxVecEnv
+    from worm_pipe.agents.sb3 import load_vec_normalize, normalize_kwargs
 
     venv = VecMonitor(JaxVecEnv(n_envs, **env_opts))
     venv.seed(seed)
@@ -139,7 +139,7 @@ def build_envs(env_opts: dict, hp: dict, n_envs: int, seed: int, out: Path, resu
 
 
 def _resumed_model(args, plan: dict, venv, out: Path):
-    from agents.sb3 import OFF_POLICY, load_model
+    from worm_pipe.agents.sb3 import OFF_POLICY, load_model
 
     model = load_model(plan["algo"], out / "model.zip", env=venv)
     if plan["timesteps"] <= model.num_timesteps:
@@ -181,7 +181,7 @@ def _atomic_save(save, path: Path) -> None:
 
 
 def _save(model, out: Path, plan: dict) -> None:
-    from agents.sb3 import OFF_POLICY, normalize_kwargs
+    from worm_pipe.agents.sb3 import OFF_POLICY, normalize_kwargs
 
     _atomic_save(model.save, out / "model.zip")
     if plan["algo"] in OFF_POLICY:
@@ -193,7 +193,7 @@ def _save(model, out: Path, plan: dict) -> None:
 def _callbacks(args, plan: dict, eval_env, out: Path):
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
 
-    from agents.sb3 import OFF_POLICY
+    from worm_pipe.agents.sb3 import OFF_POLICY
 
     n_envs = plan["n_envs"]
     callbacks = [CheckpointCallback(max(1, args.checkpoint_freq // n_envs), str(out / "checkpoints"),
@@ -211,7 +211,7 @@ def _callbacks(args, plan: dict, eval_env, out: Path):
 
 def _prepare(args) -> tuple[dict, Path, object, object]:
     """Validate everything and build the model; nothing is written yet."""
-    from agents.sb3 import make_model
+    from worm_pipe.agents.sb3 import make_model
 
     out = check_out_folder(args.out, "--out", marker="config.yaml", resume=args.resume,
                            overwrite=args.overwrite, resumable=True)

@@ -2,7 +2,7 @@
 
 ## Why
 One jitted step serves every wrapper: the Gymnasium env (`worm_env.env`), the SB3 and Gymnasium
-vector envs (`worm_env.vec_env`) and the JAX PPO trainer (`agents.ppo_jax`). Nothing here imports
+vector envs (`worm_env.vec_env`) and the JAX PPO trainer (`worm_pipe.agents.ppo_jax`). Nothing here imports
 Gymnasium, SB3 or torch; randomisation uses JAX PRNG keys, so a vmapped batch and a single env draw
 the same machines from the same keys.
 

@@ -1,6 +1,6 @@
 # The README's scaling measurement: 16 independent trials (4 bristle counts x 4 front masses), each
 # a trajectory optimum (CMA-ES over 16 knots at 500 Hz, 1280 evaluations: about 5 s on a free core).
-# `python -m benchmarks.sweep_scaling --json` runs it with 1 and with 2 workers.
+# `python -m worm_pipe.benchmarks.sweep_scaling --json` runs it with 1 and with 2 workers.
 name: scaling_16
 machine: round
 grid:

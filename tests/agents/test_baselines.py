@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from agents.baselines import all_baselines, best_tuned, evaluate_table, evaluate_tables
 from worm_env.config import load_machine
 from worm_env.simulate import simulate_waveform
 from worm_env.waveforms import shape_table
+from worm_pipe.agents.baselines import all_baselines, best_tuned, evaluate_table, evaluate_tables
 
 
 @pytest.fixture(scope="module")

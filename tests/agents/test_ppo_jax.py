@@ -4,8 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from agents.ppo_jax import PPOConfig, _gae, mean_episode_reward, train
-from benchmarks.trainers import time_to_reward
+from worm_pipe.agents.ppo_jax import PPOConfig, _gae, mean_episode_reward, train
+from worm_pipe.benchmarks.trainers import time_to_reward
 
 ENV = {"cycles_per_step": 2}  # the default machine and drive, half the physics per step
 
@@ -21,7 +21,7 @@ def test_ppo_beats_random_and_rest_policies():
 
 def test_gae_matches_a_hand_computation():
     cfg = PPOConfig(gamma=0.5, gae_lambda=0.9)
-    from agents.ppo_jax import Transition
+    from worm_pipe.agents.ppo_jax import Transition
 
     z = jnp.zeros((2, 1))
     traj = Transition(obs=z, action=z, log_prob=z[:, 0], value=jnp.array([[1.0], [2.0]]),
@@ -41,8 +41,8 @@ def test_time_to_reward_uses_a_running_mean():
 
 
 def test_hyperparameters_follow_the_sb3_config():
-    from agents.ppo_jax import config_from_hyperparams
-    from agents.sb3 import load_hyperparams
+    from worm_pipe.agents.ppo_jax import config_from_hyperparams
+    from worm_pipe.agents.sb3 import load_hyperparams
 
     hp = load_hyperparams("ppo")
     cfg = config_from_hyperparams(hp)
@@ -55,7 +55,7 @@ def test_hyperparameters_follow_the_sb3_config():
 def test_policy_round_trips_through_npz(tmp_path):
     import jax
 
-    from agents.ppo_jax import init_policy, load_policy, policy_mean, save_policy
+    from worm_pipe.agents.ppo_jax import init_policy, load_policy, policy_mean, save_policy
 
     policy = init_policy(jax.random.PRNGKey(0), 19, 16, PPOConfig(net_arch=(8, 8)))
     save_policy(tmp_path / "p.npz", policy)

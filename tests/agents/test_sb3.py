@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from agents.sb3 import (
+from worm_pipe.agents.sb3 import (
     ALGOS,
     LinearSchedule,
     TrainConfigError,
@@ -82,7 +82,7 @@ def test_kwargs_strings_accept_the_zoo_forms():
 
 @pytest.mark.slow
 def test_rl_zoo3_trains_from_the_projects_own_sac_file(tmp_path):
-    from agents.sb3 import TRAIN_CONFIG_DIR
+    from worm_pipe.agents.sb3 import TRAIN_CONFIG_DIR
 
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--gym-packages", "worm_env", "--env", "WormPipe-v0",
            "--algo", "sac", "--conf-file", str(TRAIN_CONFIG_DIR / "sac.yaml"), "-n", "64", "--log-folder",

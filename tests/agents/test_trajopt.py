@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from agents.baselines import evaluate_table
-from agents.trajopt import optimise_knots
 from worm_env.config import load_machine
 from worm_env.waveforms import shape_table
+from worm_pipe.agents.baselines import evaluate_table
+from worm_pipe.agents.trajopt import optimise_knots
 
 
 def test_small_budget_improves_and_stops_by_doubling_rule():

@@ -5,7 +5,7 @@ Speeds are measured by the benchmark and written in the README; they are never a
 
 import json
 
-from benchmarks.bench import main, run
+from worm_pipe.benchmarks.bench import main, run
 
 
 def test_quick_run_has_the_contract_keys():

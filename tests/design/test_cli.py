@@ -8,12 +8,12 @@ import sys
 import numpy as np
 import pytest
 
-from design import pipeline
-from design.cli import main
+from worm_pipe.design import pipeline
+from worm_pipe.design.cli import main
 
 
 def test_help_does_not_import_jax():
-    code = "import sys; from design.cli import main; rc = main(['--help']); print('jax' in sys.modules, rc)"
+    code = "import sys; from worm_pipe.design.cli import main; rc = main(['--help']); print('jax' in sys.modules, rc)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip().endswith("False 0")
 
@@ -56,11 +56,11 @@ def test_learner_gives_a_drive_in_the_band(round_cfg):
 
 @pytest.mark.slow
 def test_designed_drive_holds_on_the_true_machine(tmp_path):
-    from agents.baselines import evaluate_tables
-    from sysid.synth import synth_dataset
     from worm_env.config import load_machine
     from worm_env.trusted import trusted_band_hz
     from worm_env.waveforms import load_waveform_csv
+    from worm_pipe.agents.baselines import evaluate_tables
+    from worm_pipe.sysid.synth import synth_dataset
 
     data, out = tmp_path / "twin", tmp_path / "design"
     synth_dataset("bristle_compliance", data, n_runs=3, n_samples=3000, seed=1)

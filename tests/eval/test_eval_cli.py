@@ -6,9 +6,9 @@ import sys
 
 import pytest
 
-from eval import cli as eval_cli
-from train import cli as train_cli
 from worm_env.waveforms import load_waveform_csv
+from worm_pipe.eval import cli as eval_cli
+from worm_pipe.train import cli as train_cli
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,7 @@ def run_dir(tmp_path_factory):
 
 
 def test_help_exits_zero():
-    res = subprocess.run([sys.executable, "-m", "eval.cli", "--help"], capture_output=True, text=True)
+    res = subprocess.run([sys.executable, "-m", "worm_pipe.eval.cli", "--help"], capture_output=True, text=True)
     assert res.returncode == 0 and "--export-waveform" in res.stdout
 
 

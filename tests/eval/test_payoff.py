@@ -1,11 +1,11 @@
-"""eval.payoff: drives optimised on three models, all scored on the true machine."""
+"""worm_pipe.eval.payoff: drives optimised on three models, all scored on the true machine."""
 
 import json
 
 import pytest
 
-from eval.payoff import main, payoff
 from worm_env.config import load_machine, save_machine, to_dict
+from worm_pipe.eval.payoff import main, payoff
 
 
 @pytest.mark.slow

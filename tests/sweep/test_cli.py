@@ -10,8 +10,8 @@ import pandas as pd
 import pytest
 import yaml
 
-from sweep.cli import main
 from tests.sweep.conftest import SMALL
+from worm_pipe.sweep.cli import main
 
 
 @pytest.fixture(scope="module")
@@ -32,8 +32,8 @@ def sweep_2x2(tmp_path_factory):
 
 
 def test_2x2_table_has_4_finite_rows_matching_a_direct_call(sweep_2x2):
-    from agents.baselines import best_tuned
     from worm_env.config import load_machine
+    from worm_pipe.agents.baselines import best_tuned
 
     _, out = sweep_2x2
     table = pd.read_csv(out / "results.csv")
@@ -72,9 +72,9 @@ def test_best_machine_drive_and_plots(sweep_2x2):
 
 def _drive_file_scores_as_its_row(out, best) -> None:
     """The exported best machine + drive, scored directly by the evaluator, give the row's numbers."""
-    from agents.baselines import evaluate_table
     from worm_env.config import load_machine
     from worm_env.waveforms import load_waveform_csv
+    from worm_pipe.agents.baselines import evaluate_table
 
     volts, period = load_waveform_csv(out / "best_drive.csv")
     direct = evaluate_table(load_machine(out / "best_machine.yaml"), volts, 1.0 / period)
@@ -147,7 +147,7 @@ def test_kill_midway_then_resume_loses_and_repeats_no_trial(tmp_path, write_spec
     spec["grid"] = {"m1": [0.004, 0.005, 0.006, 0.007]}
     spec["resources"] = {"cpu": 2}  # one trial at a time on 2 cores: the kill lands between trials
     path, out = write_spec(spec), tmp_path / "out"
-    cmd = [sys.executable, "-m", "sweep.cli", str(path), "--out", str(out), "--no-progress"]
+    cmd = [sys.executable, "-m", "worm_pipe.sweep.cli", str(path), "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     t0 = time.monotonic()
     try:
@@ -218,7 +218,7 @@ def test_a_trial_larger_than_local_ray_is_refused(tmp_path, write_spec, capsys, 
 
 @pytest.mark.slow
 def test_resume_keeps_failed_trials_unless_retry_failed(tmp_path, write_spec, ray_shutdown):
-    from sweep.trial import trial_key
+    from worm_pipe.sweep.trial import trial_key
 
     path, out = write_spec(_failing_spec()), tmp_path / "out"
     assert main([str(path), "--out", str(out), "--no-progress"]) == 0

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sweep import methods
+from worm_pipe.sweep import methods
 
 
 def test_power_of_a_sine_below_the_slew_limit_is_c_vmax2_f(round_cfg):
@@ -32,7 +32,7 @@ def test_no_power_for_a_linear_motor():
 
 
 def test_best_sine_equals_a_direct_best_tuned_call(round_cfg):
-    from agents.baselines import best_tuned
+    from worm_pipe.agents.baselines import best_tuned
 
     cfg = methods.with_values(round_cfg, {"m1": 0.006})
     env = methods.check_env_options({"regress_weight": 0.5})

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from sweep.results import _error_line, best_row, pareto_front
+from worm_pipe.sweep.results import _error_line, best_row, pareto_front
 
 
 def test_pareto_front_keeps_only_non_dominated_points():

@@ -6,9 +6,9 @@ import copy
 
 import pytest
 
-from sweep.cli import main
-from sweep.spec import SpecError, from_mapping, load_spec, tune_space
 from tests.sweep.conftest import SMALL
+from worm_pipe.sweep.cli import main
+from worm_pipe.sweep.spec import SpecError, from_mapping, load_spec, tune_space
 
 
 def _with(**changes) -> dict:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sweep.trial import INDEX_KEY, point_of, split_values, trial_key
+from worm_pipe.sweep.trial import INDEX_KEY, point_of, split_values, trial_key
 
 
 def test_trial_key_is_stable_and_order_free():
@@ -13,7 +13,7 @@ def test_trial_key_is_stable_and_order_free():
     import subprocess
     import sys
 
-    code = "from sweep.trial import trial_key; print(trial_key({'m1': 0.004, 'bristles.count': 2}, 0))"
+    code = "from worm_pipe.sweep.trial import trial_key; print(trial_key({'m1': 0.004, 'bristles.count': 2}, 0))"
     other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert other == a  # another process (another hash seed) names the point the same: resume relies on it
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from sysid import metrics
-from sysid.candidates import Candidate, CandidateFit, fit_candidates, select
+from worm_pipe.sysid import metrics
+from worm_pipe.sysid.candidates import Candidate, CandidateFit, fit_candidates, select
 
 
 def _data(quadratic: float, seed: int = 0, n: int = 2000, sigma: float = 0.05):

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import worm_env  # noqa: F401  (float64)
-from sysid.cli import InputError, main
-from sysid.dataset import load_dataset, load_run
-from sysid.synth import synth_dataset
+from worm_pipe.sysid.cli import InputError, main
+from worm_pipe.sysid.dataset import load_dataset, load_run
+from worm_pipe.sysid.synth import synth_dataset
 
 
 @pytest.fixture(scope="module")

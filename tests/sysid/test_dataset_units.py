@@ -14,9 +14,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import worm_env  # noqa: F401  (float64)
-from sysid.dataset import DatasetError, load_dataset, load_run
-from sysid.synth import synth_dataset
 from worm_env.errors import InputError
+from worm_pipe.sysid.dataset import DatasetError, load_dataset, load_run
+from worm_pipe.sysid.synth import synth_dataset
 
 
 @pytest.fixture(scope="module")

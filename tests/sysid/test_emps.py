@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from sysid import cli, emps, metrics
+from worm_pipe.sysid import cli, emps, metrics
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "emps"
 needs_data = pytest.mark.skipif(
@@ -141,9 +141,9 @@ def test_cli_end_to_end_writes_files(tmp_path):
 
 
 def test_module_entry_point_reports_bad_input(tmp_path):
-    """`python -m sysid.cli` must catch the same InputError class as the console script."""
+    """`python -m worm_pipe.sysid.cli` must catch the same InputError class as the console script."""
     res = subprocess.run(
-        [sys.executable, "-m", "sysid.cli", "emps", str(tmp_path / "nope"), "--out", str(tmp_path / "o")],
+        [sys.executable, "-m", "worm_pipe.sysid.cli", "emps", str(tmp_path / "nope"), "--out", str(tmp_path / "o")],
         capture_output=True,
         text=True,
         cwd=Path(__file__).resolve().parents[2],

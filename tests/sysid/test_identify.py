@@ -1,7 +1,7 @@
 """End to end: identify finds the twin's effect without being told, and says when it cannot.
 
-The representative slice of the benchmark matrix (``python -m sysid.matrix``, README): every effect
-once, data from the independent event-driven integrator (``sysid.oracle``), true base parameters off
+The representative slice of the benchmark matrix (``python -m worm_pipe.sysid.matrix``, README): every effect
+once, data from the independent event-driven integrator (``worm_pipe.sysid.oracle``), true base parameters off
 nominal by up to +-20 % (seed 0), a noisy voltage channel (0.03 % of the range), 3 runs x 2000
 samples (the matrix's size, so the matrix's noisy/seed-0 row IS this slice). Checks the report
 (docs/formats.md): the named effect and ``error_after <= error_before / 3`` (for ``none``: no effect
@@ -19,11 +19,11 @@ import pytest
 import yaml
 
 import worm_env  # noqa: F401  (float64)
-from sysid.cli import InputError, main
-from sysid.identify import identify, split_runs
-from sysid.report import REPORT_KEYS
-from sysid.synth import synth_dataset
 from worm_env.config import load_machine
+from worm_pipe.sysid.cli import InputError, main
+from worm_pipe.sysid.identify import identify, split_runs
+from worm_pipe.sysid.report import REPORT_KEYS
+from worm_pipe.sysid.synth import synth_dataset
 
 N_RUNS, N_SAMPLES, SEED = 3, 2000, 0
 NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
@@ -120,7 +120,7 @@ def test_outside_the_vocabulary_is_unmodelled(tmp_path):
 def test_pair_names_the_dominant_effect_and_flags_the_rest(tmp_path):
     """Viscous friction and tether drag at once: the named effect is the one whose single-effect
     candidate lowers the validation error most, and the residual-structure rule
-    (`sysid.identify.residual_structure`) says something is left."""
+    (`worm_pipe.sysid.identify.residual_structure`) says something is left."""
     rep, _ = _identify(tmp_path, "viscous_friction+tether_drag")
     rows = {c["effect"]: c for c in rep["candidates"]}
     dominant = min(("viscous_friction", "tether_drag"), key=lambda e: rows[e]["nrmse"])
@@ -145,9 +145,9 @@ def test_incline_against_shifted_friction_is_reported_not_guessed(tmp_path):
 
 def test_incline_equals_shifted_friction_levels_in_the_model():
     """Why the case above cannot be told apart: with m1 = m2 the shift is exact, sample by sample."""
-    from sysid.synth import DRIVES, drive, true_machine
     from worm_env.physics.params import GRAVITY
     from worm_env.simulate import simulate_samples
+    from worm_pipe.sysid.synth import DRIVES, drive, true_machine
 
     truth = true_machine("incline", equal_masses=True)
     per_bristle = 0.005 * GRAVITY * np.sin(np.radians(truth.flat["terms.incline.angle_deg"])) / 3

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sysid import metrics
+from worm_pipe.sysid import metrics
 
 
 def test_known_values():

@@ -1,6 +1,6 @@
 """Fidelity of the JAX model: against an independent SciPy reference, time step, symmetries, balances.
 
-The reference (`sysid.oracle`) integrates the same equations as a hybrid system with events
+The reference (`worm_pipe.sysid.oracle`) integrates the same equations as a hybrid system with events
 (true sticking, DOP853 at rtol 1e-10) and shares only the input (command samples and slew limiter)
 with the JAX model. Tolerances are relative to the stroke g * (v_max - v_min) = 16.2 um of the
 `round` preset or to the travelled path (mean block position at the end); every assertion message
@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 import worm_env  # noqa: F401
-from sysid.oracle import simulate_event_driven, simulate_lsoda_regularised
 from worm_env.config import MachineConfig, from_dict, load_machine, to_dict
 from worm_env.simulate import DEFAULT_MAX_DT, Run, simulate_waveform
 from worm_env.waveforms import shape_table
+from worm_pipe.sysid.oracle import simulate_event_driven, simulate_lsoda_regularised
 
 CYCLES = 20
 SAMPLES_PER_CYCLE = 200
@@ -165,8 +165,8 @@ def test_every_term_matches_jax(term):
     solved exactly on the voltage knots, and the JAX time stepper), gives the same trajectories: the
     500 Hz sine, 2000 samples, unequal masses. (Measured at the introduction of the damped bristle:
     1-60 nm; a sliding tip re-held early in the JAX model before, 0.85 um.)"""
-    from sysid.synth import DRIVES, drive
     from worm_env.simulate import simulate_samples
+    from worm_pipe.sysid.synth import DRIVES, drive
 
     cfg = machine("round").with_values({"m1": 0.006, "m2": 0.004, **TERM_CASES[term]})
     assert term in cfg.terms
@@ -184,8 +184,8 @@ def test_every_term_matches_jax(term):
 def test_prandtl_ishlinskii_loop_width_is_exact():
     """On 0 -> 150 -> 0 V, a play of radius r has V - p = r at 75 V going up and max(r - 75, -r) coming
     down (it needs a 2r reversal to flip), so the stroke's loop width there is g sum(w min(2r, 75))."""
-    from sysid.oracle import _machine, stroke_knots
-    from sysid.synth import PI_PLAYS
+    from worm_pipe.sysid.oracle import _machine, stroke_knots
+    from worm_pipe.sysid.synth import PI_PLAYS
 
     mc = _machine(machine("round").flat)
     v = np.concatenate([np.linspace(0, 150, 1501), np.linspace(150, 0, 1501)[1:]])

@@ -8,7 +8,7 @@ import sys
 
 def test_help_imports_no_jax():
     code = (
-        "import sys; from sysid.cli import main\n"
+        "import sys; from worm_pipe.sysid.cli import main\n"
         "try:\n    main(['identify', '--help'])\nexcept SystemExit as e:\n    assert e.code == 0\n"
         "assert 'jax' not in sys.modules and 'scipy' not in sys.modules, sorted(sys.modules)\n"
     )

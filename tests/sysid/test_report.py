@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from sysid.report import REPORT_KEYS, build_report, write_report
+from worm_pipe.sysid.report import REPORT_KEYS, build_report, write_report
 
 
 def _kwargs(**over):

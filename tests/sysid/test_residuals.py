@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import signal as sps
 
-from sysid import residuals
+from worm_pipe.sysid import residuals
 
 
 @pytest.fixture

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import worm_env  # noqa: F401  (float64)
-from sysid.cli import main
-from sysid.dataset import load_dataset
-from sysid.synth import CROSSTALK, EFFECTS, NOISE_STD, true_machine
 from worm_env.config import TERMS, load_machine
+from worm_pipe.sysid.cli import main
+from worm_pipe.sysid.dataset import load_dataset
+from worm_pipe.sysid.synth import CROSSTALK, EFFECTS, NOISE_STD, true_machine
 
 
 def test_cli_writes_runs_and_true_machine(tmp_path, capsys):
@@ -42,8 +42,8 @@ def test_every_effect_switches_its_term_on():
 
 def _replay(ds_dir, i: int, n: int):
     """The oracle's positions and stack voltage for run i of a synth folder (from its command)."""
-    from sysid.oracle import simulate_event_driven
-    from sysid.synth import DRIVES, DT, MAX_DT, drive
+    from worm_pipe.sysid.oracle import simulate_event_driven
+    from worm_pipe.sysid.synth import DRIVES, DT, MAX_DT, drive
 
     truth = load_machine(ds_dir / "true_machine.yaml")
     ref = simulate_event_driven(truth.flat, drive(DRIVES[i], n, 0.0, 150.0), DT, max_dt=MAX_DT)
@@ -53,7 +53,7 @@ def _replay(ds_dir, i: int, n: int):
 def test_runs_replay_on_the_independent_machine_to_the_noise(tmp_path):
     """Positions are the oracle's plus the sensor's noise, offset and drift; the voltage column is
     the stack voltage plus the channel's noise, quantised to 12 bits over the range +-5 %."""
-    from sysid.synth import ADC_BITS, VOLTAGE_NOISE, synth_dataset
+    from worm_pipe.sysid.synth import ADC_BITS, VOLTAGE_NOISE, synth_dataset
 
     synth_dataset("piezo_hysteresis", tmp_path, n_runs=2, n_samples=1200, seed=1)
     ds = load_dataset(tmp_path)
@@ -70,7 +70,7 @@ def test_runs_replay_on_the_independent_machine_to_the_noise(tmp_path):
 
 
 def test_truth_is_off_nominal_within_the_bound():
-    from sysid.synth import OFF_NOMINAL, nominal_machine
+    from worm_pipe.sysid.synth import OFF_NOMINAL, nominal_machine
 
     nom = nominal_machine()
     for seed in (0, 1):
@@ -83,7 +83,7 @@ def test_truth_is_off_nominal_within_the_bound():
 
 
 def test_crosstalk_is_in_the_measurement_only(tmp_path):
-    from sysid.synth import synth_dataset
+    from worm_pipe.sysid.synth import synth_dataset
 
     synth_dataset("sensor_crosstalk", tmp_path, n_runs=1, n_samples=800, seed=2, voltage_noise=0.0, adc_bits=0)
     r = load_dataset(tmp_path).runs[0]
@@ -101,7 +101,7 @@ def test_unknown_effect_is_rejected(tmp_path, capsys):
 
 def test_synth_into_an_existing_dataset_is_refused_and_overwrite_leaves_no_stale_run(tmp_path, capsys):
     """Issue 10: a second synth used to overwrite run01-02 and leave a stale run03 of another effect."""
-    from sysid.cli import main
+    from worm_pipe.sysid.cli import main
 
     out = tmp_path / "twin"
     args = ["synth", "--out", str(out), "--samples", "200", "--no-progress"]
@@ -118,7 +118,7 @@ def test_synth_into_an_existing_dataset_is_refused_and_overwrite_leaves_no_stale
 def test_synth_json_prints_one_object(tmp_path, capsys):
     import json
 
-    from sysid.cli import main
+    from worm_pipe.sysid.cli import main
 
     assert main(["synth", "--effect", "none", "--out", str(tmp_path / "t"), "--runs", "1", "--samples", "200",
                  "--no-progress", "--json"]) == 0

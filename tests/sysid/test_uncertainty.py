@@ -1,12 +1,12 @@
-"""The residual-correlation inflation of the Jacobian covariance (sysid.uncertainty)."""
+"""The residual-correlation inflation of the Jacobian covariance (worm_pipe.sysid.uncertainty)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from sysid.fit import FitResult
-from sysid.uncertainty import bootstrap_intervals, inflation
+from worm_pipe.sysid.fit import FitResult
+from worm_pipe.sysid.uncertainty import bootstrap_intervals, inflation
 
 
 def _res(resid: np.ndarray) -> FitResult:

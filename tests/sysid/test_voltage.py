@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sysid import voltage
+from worm_pipe.sysid import voltage
 
 
 def _drive(n=6000, dt=1e-5):

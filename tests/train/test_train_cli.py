@@ -7,11 +7,11 @@ import sys
 import pytest
 import yaml
 
-from train import cli
+from worm_pipe.train import cli
 
 
 def test_help_exits_zero():
-    res = subprocess.run([sys.executable, "-m", "train.cli", "--help"], capture_output=True, text=True)
+    res = subprocess.run([sys.executable, "-m", "worm_pipe.train.cli", "--help"], capture_output=True, text=True)
     assert res.returncode == 0 and "--algo" in res.stdout
 
 
@@ -77,7 +77,7 @@ def test_real_sigint_saves_then_resume(tmp_path):
     import time
 
     out = tmp_path / "sig"
-    cmd = [sys.executable, "-m", "train.cli", "--algo", "sac", "--out", str(out), "--timesteps", "50000",
+    cmd = [sys.executable, "-m", "worm_pipe.train.cli", "--algo", "sac", "--out", str(out), "--timesteps", "50000",
            "--no-progress", "--eval-freq", "0"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120

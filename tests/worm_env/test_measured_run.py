@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from sysid.dataset import load_run
 from worm_env.config import load_machine, to_dict
 from worm_env.measured_run import csv_text, write_run
+from worm_pipe.sysid.dataset import load_run
 
 
 def test_nan_is_an_empty_cell_and_known_columns_come_first():

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from benchmarks.vec_env import measure_vec_env
 from worm_env.env import WormPipeEnv
 from worm_env.vec_env import JaxVecEnv
 from worm_env.vector_env import WormPipeVectorEnv
+from worm_pipe.benchmarks.vec_env import measure_vec_env
 
 
 def test_batch_matches_single_env():

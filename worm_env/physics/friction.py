@@ -103,7 +103,7 @@ def compliant_bristles(b: Block, z, slip, v_new, dt):
     Dahl or LuGre it does not creep under a force inside the band (the base model's stick is stick),
     and as kb -> inf it tends to the rigid set-valued law. Returns the new (z, slip) with
     slip = +1 / -1 / 0 for forward / backward / held. One implementation for the simulator, the env
-    and the identification candidate (`sysid.oracle` is the independent check).
+    and the identification candidate (`worm_pipe.sysid.oracle` is the independent check).
     """
     z_trial = z + v_new * dt
     lev_f = stribeck_level(b.fs_f, b.fk_f, b.inv_vs, jnp.maximum(v_new, 0.0))
