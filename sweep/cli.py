@@ -37,7 +37,9 @@ def UsageError(message: str) -> Exception:  # noqa: N802 (raised like a class)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="worm-sweep", description=__doc__.split("\n")[0])
+    from worm_env.cli_common import Parser, add_common_flags
+
+    ap = Parser(prog="worm-sweep", description=__doc__.split("\n")[0])
     ap.add_argument("spec", help="the SPEC YAML (see configs/sweep/)")
     ap.add_argument("--out", required=True, help="output folder (refused if it holds another sweep)")
     ap.add_argument("--address", default=None,
@@ -48,19 +50,18 @@ def parse_args(argv=None) -> argparse.Namespace:
     group.add_argument("--resume", action="store_true", help="continue the sweep in --out; finished trials are kept")
     group.add_argument("--overwrite", action="store_true", help="delete the sweep in --out and start over")
     ap.add_argument("--retry-failed", action="store_true", help="with --resume: run the failed trials again")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_common_flags(ap)  # -v, --json, --no-progress
     return ap.parse_args(argv)
 
 
 def main(argv=None) -> int:
-    args = parse_args(argv)
-    from worm_env.errors import EXIT_USAGE, InputError, one_line
+    from worm_env.cli_common import run_main
 
     try:
-        return run(args)
-    except InputError as exc:
-        print(f"worm-sweep: error: {one_line(exc)}", file=sys.stderr)
-        return EXIT_USAGE
+        args = parse_args(argv)
+    except SystemExit as exc:  # --help, or a one-line argparse error (exit 2)
+        return exc.code if isinstance(exc.code, int) else 2
+    return run_main("worm-sweep", lambda: run(args))
 
 
 def prepare_out(out: Path, resolved: dict, resume: bool, overwrite: bool) -> None:
@@ -69,7 +70,9 @@ def prepare_out(out: Path, resolved: dict, resume: bool, overwrite: bool) -> Non
     if resume:
         if not saved.exists():
             raise UsageError(f"--resume: {out} holds no sweep ({saved.name} is missing)")
-        if yaml.safe_load(saved.read_text(encoding="utf-8")) != resolved:
+        from worm_env.files import load_yaml
+
+        if load_yaml(saved, "sweep SPEC", UsageError) != resolved:
             raise UsageError(f"--resume: {saved} is another SPEC than the one given; resume with that SPEC "
                              "or start over with --overwrite")
         return
@@ -210,7 +213,15 @@ def run(args: argparse.Namespace) -> int:
            f"{time.perf_counter() - t0:.1f} s; results in {out / 'results.csv'}"
     if best is not None:
         line += f"; best {spec.metric} = {best[spec.metric]:.6g} (trial {best['trial_id']})"
-    print(line)
+    if args.json:
+        from worm_env.cli_common import print_json
+
+        print(line, file=sys.stderr)
+        print_json({"trials": info["trials"], "ok": info["ok"], "failed": info["error"],
+                    "results": str(out / "results.csv"),
+                    "best": None if best is None else {k: best[k] for k in ("trial_id", spec.metric) if k in best}})
+    else:
+        print(line)
     return 0 if info["ok"] or info["early_stopped"] else 1
 
 

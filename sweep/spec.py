@@ -28,8 +28,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from worm_pipe.sweep import methods
 from worm_pipe.sweep.methods import InputError
 
@@ -375,13 +373,10 @@ def from_mapping(raw: Any, source: str = "<spec>", spec_dir: Path | None = None)
 
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a SPEC YAML file."""
+    from worm_env.files import load_yaml
+
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise SpecError(f"{path}: cannot read the SPEC: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise SpecError(f"{path}: not valid YAML: {exc}".splitlines()[0]) from None
+    raw = load_yaml(path, "sweep SPEC", SpecError)  # duplicate keys, folders, binary files: one line
     return from_mapping(raw, source=str(path), spec_dir=path.parent)
 
 

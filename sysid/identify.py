@@ -514,6 +514,7 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
         indistinguishable=st.indist,
         sensor_noise_declared_m=ds.runs[0].noise_std_m,
         missing_samples={r.name: r.missing for r in ds.runs},
+        filled_voltage_samples={r.name: r.filled_voltage for r in ds.runs},
         selection=st.sel.reason,
         timing_s={"base_fit": st.t_base, **{f"candidate.{c.effect}": f.extra["seconds"] for c, f in st.fitted},
                   "total": time.perf_counter() - st.t_start},

@@ -158,7 +158,13 @@ def render_markdown(
         f"- validation runs: {', '.join(rep['validation_runs'])}",
     ]
     lines += [f"- noise floor: {_fmt(rep['noise_floor_m'])} m", f"- accepted effect: **{rep['effect']}**"]
-    lines += [f"- evidence: {rep['evidence']}", ""]
+    lines += [f"- evidence: {rep['evidence']}"]
+    for key, what in (("missing_samples", "missing position samples (masked in the loss)"),
+                      ("filled_voltage_samples", "empty voltage cells filled by interpolation")):
+        counts = {k: v for k, v in (rep.get(key) or {}).items() if v}
+        if counts:
+            lines.append(f"- {what}: {sum(counts.values())} ({', '.join(f'{k}: {v}' for k, v in counts.items())})")
+    lines.append("")
     if notes:
         lines += [notes.strip(), ""]
     lines += ["## Errors on the validation runs", "", "| metric | before | after |", "|---|---|---|"]

@@ -29,7 +29,6 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-import yaml
 
 from worm_env.config import ConfigError, MachineConfig, load_machine
 from worm_env.errors import InputError
@@ -90,12 +89,9 @@ def load_env_config(path: str | Path) -> dict[str, Any]:
     shipped = config_dir("env") / f"{path}.yaml"
     if not path.suffix and shipped.is_file():
         path = shipped
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except OSError as exc:
-        raise EnvOptionError(f"{path}: cannot read env config: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise EnvOptionError(f"{path}: not valid YAML: {exc}".splitlines()[0]) from None
+    from worm_env.files import load_yaml
+
+    raw = load_yaml(path, "env config", EnvOptionError) or {}  # duplicate keys refused
     if not isinstance(raw, Mapping):
         raise EnvOptionError(f"{path}: expected a mapping of env options")
     unknown = sorted(set(raw) - set(DEFAULTS))

@@ -76,3 +76,16 @@ def test_nan_or_inf_rejected(over, tmp_path):
 def test_contract_violations_rejected(over, msg):
     with pytest.raises(ValueError, match=msg):
         build_report(**_kwargs(**over))
+
+
+def test_markdown_counts_filled_voltage_and_missing_samples():
+    """Issue 10: an interpolated voltage cell is reported with its count, never silent."""
+    from worm_pipe.sysid.report import render_markdown
+
+    rep = {"dataset": "d", "fit_runs": ["a"], "validation_runs": ["b"], "noise_floor_m": 1e-8,
+           "effect": "none", "evidence": "e", "error_before": {"rmse_m": 1.0}, "error_after": {"rmse_m": 1.0},
+           "candidates": [], "params_before": {}, "params_after": {},
+           "missing_samples": {"a": 0, "b": 4}, "filled_voltage_samples": {"a": 2, "b": 0}}
+    text = render_markdown(rep)
+    assert "empty voltage cells filled by interpolation: 2 (a: 2)" in text
+    assert "missing position samples (masked in the loss): 4 (b: 4)" in text
