@@ -100,17 +100,30 @@ def load_env_config(path: str | Path) -> dict[str, Any]:
     return dict(raw)
 
 
+# Upper ends of the options: beyond them one env step allocates or integrates more than a machine
+# holds (a float like 1e10 samples per cycle used to be accepted and killed the process).
+LIMITS = {"n_knots": 256, "cycles_per_step": 1000, "samples_per_cycle": 4096, "max_episode_steps": 10**7,
+          "frequency_hz": 1e5, "control_rate_hz": 1e7, "max_dt": 1e-4, "regress_weight": 1e6,
+          "energy_weight": 1e6}
+LOW = {"frequency_hz": 1.0, "control_rate_hz": 10.0, "max_dt": 1e-9}
+MAX_STEP_SUBSTEPS = 5e7  # integrator sub-steps in one env step (about 5 s on one core)
+
+
 def _whole(opts: Mapping, key: str, minimum: int) -> None:
     v = opts[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or v != int(v) or v < minimum:
-        raise EnvOptionError(f"{key} must be a whole number >= {minimum}, got {v!r}")
+    top = LIMITS[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v != int(v) \
+            or not minimum <= v <= top:
+        raise EnvOptionError(f"{key} must be a whole number in [{minimum}, {top}], got {v!r}")
 
 
 def _real(opts: Mapping, key: str, *, positive: bool) -> None:
     v = opts[key]
     ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
-    if not ok or (v <= 0 if positive else v < 0):
-        raise EnvOptionError(f"{key} must be a finite number {'> 0' if positive else '>= 0'}, got {v!r}")
+    lo, hi = LOW.get(key, 0.0), LIMITS[key]
+    if not ok or (v <= 0 if positive else v < 0) or not lo <= v <= hi:
+        raise EnvOptionError(f"{key} must be a finite number in [{lo:g}, {hi:g}]{' (> 0)' if positive else ''}, "
+                             f"got {v!r}")
 
 
 def _choice(opts: Mapping, key: str, allowed: tuple) -> None:
@@ -142,8 +155,9 @@ def resolve_options(**kwargs) -> dict[str, Any]:
         lo, hi = (float(v) for v in bounds)
     except (TypeError, ValueError):
         raise EnvOptionError(f"freq_bounds must be two numbers (low, high), got {bounds!r}") from None
-    if not (math.isfinite(hi) and 0 < lo < hi):
-        raise EnvOptionError(f"freq_bounds must be 0 < low < high, got {bounds!r}")
+    if not (math.isfinite(hi) and LOW["frequency_hz"] <= lo < hi <= LIMITS["frequency_hz"]):
+        raise EnvOptionError(f"freq_bounds must be {LOW['frequency_hz']:g} <= low < high <= "
+                             f"{LIMITS['frequency_hz']:g} Hz, got {bounds!r}")
     return opts
 
 
@@ -252,6 +266,11 @@ def make_spec(opts: Mapping[str, Any], cfg: MachineConfig, ranges: Mapping | Non
         n_sub = substeps_for(1.0 / (f_min * spc), opts["max_dt"])
     else:
         n_sub = substeps_for(1.0 / opts["control_rate_hz"], opts["max_dt"])
+    per_step = n_sub * (int(opts["cycles_per_step"]) * spc if wave else 1)
+    if per_step > MAX_STEP_SUBSTEPS:
+        raise EnvOptionError(f"one env step would take {per_step:.3g} integrator sub-steps (limit "
+                             f"{MAX_STEP_SUBSTEPS:g}): raise max_dt or the frequency, or lower "
+                             "cycles_per_step / samples_per_cycle")
     steps = opts["max_episode_steps"] or (WAVEFORM_EPISODE_STEPS if wave else VOLTAGE_EPISODE_STEPS)
     if opts["energy_weight"] and cfg.kind != "piezo":
         raise EnvOptionError("energy_weight needs a piezo actuator (the energy is C * V * dV)")

@@ -108,9 +108,7 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
 
 def test_cli_help_works(capsys):
     for argv in (["--help"], ["emps", "--help"]):
-        with pytest.raises(SystemExit) as exc:
-            cli.main(argv)
-        assert exc.value.code == 0
+        assert cli.main(argv) == 0
     assert "OUT_DIR" in capsys.readouterr().out
 
 

@@ -24,6 +24,9 @@ BAD = [
     ("max_episode_steps", -1), ("max_episode_steps", 0), ("frequency_hz", 0.0), ("frequency_hz", -5.0),
     ("cycles_per_step", 0), ("control_rate_hz", 0.0), ("freq_bounds", (100.0, 50.0)), ("energy_weight", math.nan),
     ("dtype", "float16"), ("action_mode", "torque"), ("machine", ""),
+    # sizes that used to be accepted and exhaust the memory or hang in one step
+    ("samples_per_cycle", 1e10), ("max_dt", 1e-300), ("frequency_hz", 1e-300), ("n_knots", 10**6),
+    ("freq_bounds", (1e-300, 10.0)),
 ]
 
 
@@ -54,3 +57,8 @@ def test_arbitrary_options_give_an_env_or_an_input_error(opts):
         return
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs)
+
+
+def test_a_step_that_would_integrate_for_minutes_is_refused():
+    with pytest.raises(InputError, match="sub-steps"):
+        WormPipeEnv(frequency_hz=1.0, samples_per_cycle=4096, cycles_per_step=1000, max_dt=1e-9)
