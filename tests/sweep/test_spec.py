@@ -69,12 +69,16 @@ def test_command_exits_2_with_one_line(case, spec, message, write_spec, tmp_path
 
 
 def test_unreadable_and_invalid_yaml(tmp_path):
-    with pytest.raises(SpecError, match="cannot read the SPEC"):
+    with pytest.raises(SpecError, match="no such file"):
         load_spec(tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("grid: [1, 2\n", encoding="utf-8")
     with pytest.raises(SpecError, match="not valid YAML"):
         load_spec(bad)
+    dup = tmp_path / "dup.yaml"
+    dup.write_text("machine: round\nmachine: rectangular\n", encoding="utf-8")
+    with pytest.raises(SpecError, match="duplicate key 'machine'"):
+        load_spec(dup)
 
 
 def test_example_spec_resolves_with_defaults():
