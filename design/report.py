@@ -19,12 +19,10 @@ def drive_json(cfg: MachineConfig, result: dict, rep: dict, out: Path, seconds: 
     best = result["best"]
     by = {d.method: d for d in result["candidates"]}
     opt = by.get("trajopt")
+    predicted = {f"predicted_{k}": v for k, v in best.summary().items() if k != "frequency_hz"}
     return {
         "frequency_hz": best.frequency_hz,
-        "predicted_reward_speed_m_s": best.calibrated["reward_speed_m_s"],
-        "predicted_speed_m_s": best.calibrated["speed_m_s"],
-        "predicted_interval_m_s": best.interval(),
-        "predicted_mean_over_uncertainty_m_s": best.robust_reward_speed,
+        **predicted,  # reward_speed_m_s, speed_m_s, interval_m_s, mean_over_uncertainty_m_s
         "trusted_band_hz": [float(result["band"][0]), float(result["band"][1])],
         "method": best.method,
         "baselines": {"sine_tuned": by["sine_tuned"].summary(), "optimum": (opt or best).summary()},

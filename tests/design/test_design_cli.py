@@ -79,3 +79,18 @@ def test_designed_drive_holds_on_the_true_machine(tmp_path):
     sine = pipeline.tuned_sine(true, tuple(trusted_band_hz(true.flat, true.bristle_type)), 25)
     sine_true = evaluate_tables(true, sine.table[None], [sine.frequency_hz])[0]["reward_speed_m_s"]
     assert designed >= 0.95 * sine_true
+
+
+def test_drive_json_carries_the_contract_keys(round_cfg, tmp_path):
+    from design.report import drive_json
+
+    table = np.linspace(0.0, 150.0, 256)
+    sine = pipeline.Drive("sine_tuned", table, 300.0, {"reward_speed_m_s": 0.01, "speed_m_s": 0.011}, [0.009, 0.01])
+    opt = pipeline.Drive("trajopt", table, 400.0, {"reward_speed_m_s": 0.02, "speed_m_s": 0.021}, [0.018, 0.02])
+    result = {"best": opt, "candidates": [sine, opt], "band": (50.0, 500.0), "machines": [round_cfg]}
+    js = drive_json(round_cfg, result, {"effect": "none"}, tmp_path, 1.0)
+    assert js["predicted_reward_speed_m_s"] == 0.02 and js["predicted_speed_m_s"] == 0.021
+    lo, hi = js["predicted_interval_m_s"]
+    assert lo <= js["predicted_mean_over_uncertainty_m_s"] <= hi
+    assert js["baselines"]["sine_tuned"]["frequency_hz"] == 300.0 and js["method"] == "trajopt"
+    assert js["trusted_band_hz"] == [50.0, 500.0]
