@@ -15,11 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from worm_env.config import MachineConfig
+from worm_env.core import settled_rates
 from worm_env.metrics import MICRO, reward_um
-from worm_env.physics import MachineParams, backward_travel, initial_state, position, rollout
+from worm_env.physics import MachineParams
 from worm_env.precision import with_dtype_scope
 from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
-from worm_env.waveforms import sample_table, shape_table
+from worm_env.waveforms import shape_table
 
 EVAL_DT = 5e-6  # s, command sample step of the evaluator (tables are read with interpolation)
 SETTLE_S = 0.05  # s skipped from rest: the blocks take ~20 ms to build up their sliding speed
@@ -32,21 +33,8 @@ SINE_GRID_HZ = tuple(float(f) for f in np.round(np.geomspace(100.0, 4000.0, 41))
 
 @partial(jax.jit, static_argnames=("n_settle", "n_window", "n_sub"))
 def _rates(p: MachineParams, tables, freqs, dt, n_settle: int, n_window: int, n_sub: int):
-    """Advance and regress per second of a batch of periodic drives (vmapped over tables, freqs).
-
-    A fixed sample rate and a window in time (not in cycles) keep every frequency on equal terms:
-    a window of N cycles after 2 skipped would measure fast drives before they have settled.
-    """
-
-    def one(table, freq):
-        cmd = sample_table(table, freq, dt, n_settle + n_window)
-        s0 = initial_state(p, cmd[0])
-        s1, _ = rollout(p, s0, cmd[: n_settle + 1], dt, n_sub=n_sub, record=False)
-        s2, _ = rollout(p, s1, cmd[n_settle:], dt, n_sub=n_sub, record=False)
-        t = n_window * dt
-        return jnp.mean(position(s2) - position(s1)) / t, jnp.sum(backward_travel(s2) - backward_travel(s1)) / t
-
-    return jax.vmap(one)(tables, freqs)
+    """`worm_env.core.settled_rates` of a batch of periodic drives (vmapped over tables, freqs)."""
+    return jax.vmap(lambda table, freq: settled_rates(p, table, freq, dt, n_settle, n_window, n_sub))(tables, freqs)
 
 
 @with_dtype_scope

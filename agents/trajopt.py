@@ -1,7 +1,10 @@
-"""Reference optimum: CMA-ES over the K knots of `worm_env.waveforms.knots_table` (+ frequency).
+"""Reference optimum: CMA-ES over the env's waveform action (K knots, + frequency).
 
-Same machine, voltage range and slew limit as the env; scored by `worm_pipe.agents.baselines`' evaluator (its
-reward speed). The budget doubles until doubling it gains under `tol` (the issue's stopping rule).
+The action space is the env's own: candidates are mapped to drives by `worm_env.core.action_to_drive`
+of a `WormPipe-v0` spec with the same knots and frequency bounds, and scored by the evaluator
+(`worm_pipe.agents.baselines.table_rates`, i.e. `worm_env.core.settled_rates`: the env's transition),
+on the same machine, voltage range and slew limit. The budget doubles until doubling it gains under
+`tol` (the issue's stopping rule).
 """
 
 from __future__ import annotations
@@ -9,14 +12,17 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from functools import partial
 
 import cma
+import jax
 import jax.numpy as jnp
 import numpy as np
 
+from worm_env import core
 from worm_env.config import MachineConfig
 from worm_env.metrics import MICRO, reward_um
-from worm_env.waveforms import TABLE_SIZE, knots_table, log_frequency
+from worm_env.precision import with_dtype_scope
 from worm_pipe.agents.baselines import evaluate_table, table_rates
 
 SEARCH_S = 0.02  # s settle and s window during the search (the evaluation uses 0.05 s each: 0.3 % apart)
@@ -33,8 +39,26 @@ class TrajoptResult:
     seconds: float = 0.0
 
     def table(self, machine: MachineConfig) -> np.ndarray:
-        v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
-        return np.asarray(knots_table(jnp.asarray(self.knots), v_min, v_max, TABLE_SIZE))
+        spec = action_spec(machine, len(self.knots), self.frequency_hz)
+        return drives(spec, machine, self.knots[None])[0][0]
+
+
+def action_spec(machine: MachineConfig, n_knots: int, freq: float | None,
+                freq_bounds: tuple[float, float] = core.DEFAULTS["freq_bounds"]) -> core.EnvSpec:
+    """The `WormPipe-v0` spec whose waveform action the optimiser searches (frequency free if None)."""
+    opts = {"machine": machine, "n_knots": n_knots, "freq_action": freq is None, "freq_bounds": freq_bounds}
+    if freq is not None:
+        opts["frequency_hz"] = float(freq)
+    return core.make_env_params(**opts).spec
+
+
+@with_dtype_scope
+def drives(spec: core.EnvSpec, machine: MachineConfig, X, dtype=jnp.float64) -> tuple[np.ndarray, np.ndarray]:
+    """(tables, frequencies) of a batch of actions, mapped exactly as the env maps them."""
+    v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
+    to_drive = jax.vmap(partial(core.action_to_drive, spec), in_axes=(0, None, None))
+    tables, freqs = to_drive(jnp.asarray(X, dtype), v_min, v_max)
+    return np.asarray(tables, float), np.asarray(freqs, float)
 
 
 def optimise_knots(
@@ -55,12 +79,11 @@ def optimise_knots(
     """CMA-ES from a flat waveform (or `x0`); `freq=None` optimises the frequency too."""
     t0 = time.perf_counter()
     p = machine.to_params(jnp.float32)
-    v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
-    dim = n_knots + (freq is None)
+    spec = action_spec(machine, n_knots, freq, freq_bounds)
+    dim = spec.act_dim
 
     def score(X: np.ndarray) -> np.ndarray:
-        tables = knots_table(jnp.asarray(X[:, :n_knots], jnp.float32), v_min, v_max, TABLE_SIZE)
-        fr = np.full(len(X), freq) if freq is not None else np.asarray(log_frequency(X[:, -1], *freq_bounds))
+        tables, fr = drives(spec, machine, X, jnp.float32)
         adv, reg = table_rates(p, tables, fr, settle_s=SEARCH_S, window_s=SEARCH_S, dt=SEARCH_DT)
         return reward_um(adv, reg, regress_weight) / MICRO
 
@@ -81,8 +104,8 @@ def optimise_knots(
         if len(history) >= 2 and history[-1][1] < (1 + tol) * history[-2][1] or budget >= max_budget:
             break
         budget *= 2
+    tables, freqs = drives(spec, machine, best_x[None])
+    f_best = float(freqs[0])
+    metrics = evaluate_table(machine, tables[0], f_best, regress_weight=regress_weight)
     knots = best_x[:n_knots]
-    f_best = float(freq) if freq is not None else float(log_frequency(best_x[-1], *freq_bounds))
-    table = knots_table(jnp.asarray(knots), v_min, v_max, TABLE_SIZE)
-    metrics = evaluate_table(machine, np.asarray(table), f_best, regress_weight=regress_weight)
     return TrajoptResult(knots, f_best, metrics, evals, history, time.perf_counter() - t0)

@@ -2,7 +2,9 @@
 
 ## Why
 One jitted step serves every wrapper: the Gymnasium env (`worm_env.env`), the SB3 and Gymnasium
-vector envs (`worm_env.vec_env`) and the JAX PPO trainer (`worm_pipe.agents.ppo_jax`). Nothing here imports
+vector envs (`worm_env.vec_env`) and the JAX PPO trainer (`worm_pipe.agents.ppo_jax`); the evaluator
+and the trajectory optimiser (`worm_pipe.agents.baselines`, `.trajopt`) run the same transition
+(`drive`) and map actions with the same `action_to_drive`. Nothing here imports
 Gymnasium, SB3 or torch; randomisation uses JAX PRNG keys, so a vmapped batch and a single env draw
 the same machines from the same keys.
 
@@ -12,6 +14,8 @@ the same machines from the same keys.
   is compiled for, its data the nominal machine (MachineParams and its flat values).
 - `reset(params, key) -> (obs, state)`, `step(params, state, action, key) -> (obs, state, reward,
   done, info)`, `step_autoreset` (SB3's and PPO's same-step reset): jitted once per spec.
+- `drive(p, state, cmd, dt, n_sub)`: the transition under `step`; `settled_rates`: the evaluator's
+  pure scoring of a periodic drive on it (`worm_pipe.agents.baselines` vmaps and jits it).
 - `check_action`, `host_info`: the host-side checks the wrappers share.
 
 ## Precision
@@ -397,6 +401,34 @@ def _command(spec: EnvSpec, p: MachineParams, action):
     return jnp.stack([volt, volt]), dt_sample, jnp.asarray(0.0, dtype), dt_sample  # zero-order hold
 
 
+# ---------------------------------------------------------------- the transition
+
+
+def drive(p: MachineParams, s: MachineState, cmd, dt_sample, n_sub: int, *, record: bool = False):
+    """The one transition every wrapper shares: command samples `cmd` (n + 1, from the current one) ->
+    (state, trace or None, advance m of the mean block position, regress m of both blocks backward).
+
+    `step` wraps it with an action, a reward and an observation; `settled_rates` (the evaluator of
+    every drive: baselines, policies, the trajectory optimum) runs it twice, to settle and to measure.
+    """
+    s1, tr = rollout(p, s, cmd, dt_sample, n_sub=n_sub, record=record)
+    return s1, tr, jnp.mean(position(s1) - position(s)), jnp.sum(backward_travel(s1) - backward_travel(s))
+
+
+def settled_rates(p: MachineParams, table, freq, dt, n_settle: int, n_window: int, n_sub: int):
+    """Advance and regress per second of a periodic drive (one period `table` at `freq`), from rest.
+
+    The first `n_settle` samples (step `dt`) are skipped, the next `n_window` measured: a window in
+    time, not in cycles, keeps every frequency on equal terms (a window of N cycles after two skipped
+    measures fast drives before they have settled). jnp, vmappable over (table, freq).
+    """
+    cmd = sample_table(table, freq, dt, n_settle + n_window)
+    s1, _, _, _ = drive(p, initial_state(p, cmd[0]), cmd[: n_settle + 1], dt, n_sub)
+    _, _, advance, regress = drive(p, s1, cmd[n_settle:], dt, n_sub)
+    t = n_window * dt
+    return advance / t, regress / t
+
+
 # ---------------------------------------------------------------- reset and step
 
 
@@ -428,9 +460,7 @@ def step(params: EnvParams, state: EnvState, action, key: jax.Array):
     s = state.sim
     action = jnp.clip(jnp.asarray(action, p.dtype), -1.0, 1.0)
     cmd, dt_sample, freq, duration = _command(spec, p, action)
-    s1, tr = rollout(p, s, cmd, dt_sample, n_sub=spec.n_sub, record=spec.record)
-    advance = jnp.mean(position(s1) - position(s))
-    regress = jnp.sum(backward_travel(s1) - backward_travel(s))
+    s1, tr, advance, regress = drive(p, s, cmd, dt_sample, spec.n_sub, record=spec.record)
     energy = jnp.zeros((), p.dtype)
     if spec.record:  # charge energy C * V * |dV| moved through the stack
         v = jnp.concatenate([s.volt[None], tr.volt])

@@ -161,3 +161,27 @@ def test_vector_envs_compile_their_batched_step_once():
     for _ in range(4):  # two auto-resets
         venv.step(np.random.default_rng(0).uniform(-1, 1, (3, 16)))
     assert batch._b_step_autoreset._cache_size() == size
+
+
+def test_the_evaluator_runs_the_env_transition():
+    """`settled_rates` (every drive's score) over whole env steps equals what `step` reports for them."""
+    from worm_env.precision import float64
+
+    with float64():
+        params = core.make_env_params(machine="round", n_knots=8, frequency_hz=700.0, cycles_per_step=2,
+                                      samples_per_cycle=32, dtype="float64")
+        spec, p, key = params.spec, params.machine, jax.random.PRNGKey(0)
+        action = jnp.cos(jnp.linspace(0.0, 2 * jnp.pi, 8)) * -1.0  # starts at -1: v_min, as reset's state
+        _, state = core.reset(params, key)
+        infos = []
+        for _ in range(4):
+            _, state, _, _, info = core.step(params, state, action, key)
+            infos.append(info)
+        table, freq = core.action_to_drive(spec, action, p.v_min, p.v_max)
+        n = spec.samples_per_cycle * spec.cycles_per_step
+        dt = 1.0 / (freq * spec.samples_per_cycle)
+        adv, reg = core.settled_rates(p, table, freq, dt, 2 * n, 2 * n, spec.n_sub)
+        window = 2 * n * dt
+        assert float(adv * window) == pytest.approx(float(infos[2]["advance_m"] + infos[3]["advance_m"]), rel=1e-6)
+        assert float(reg * window) == pytest.approx(float(infos[2]["regress_m"] + infos[3]["regress_m"]), rel=1e-6)
+        assert float(adv) > 0  # a drive that crawls: the comparison is not 0 == 0
