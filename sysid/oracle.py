@@ -344,7 +344,7 @@ def simulate_event_driven(
     inp = _input(flat, mc, command, dt_sample, max_dt, pi_hysteresis)
     opts = dict(method=method, rtol=rtol, atol_x=atol_x, atol_v=atol_v, v_tol=v_tol, max_events=max_events)
     if mc.kb is not None:
-        return _simulate_compliant(mc, inp, dt_sample, **opts)
+        return _CompliantSim(mc, inp, dt_sample, **opts).run()
     return _RigidSim(mc, inp, dt_sample, **opts).run()
 
 
@@ -540,35 +540,31 @@ def _result(inp: _Input, out: np.ndarray, n_events: int, n_rhs: int, n_segments:
     )
 
 
-def _simulate_compliant(mc: _Machine, inp: _Input, dt_sample: float, *, method, rtol, atol_x, atol_v, v_tol,
-                        max_events) -> ReferenceRun:
+class _CompliantSim(_RigidSim):
     """Bristle compliance: state (x1, x2, v1, v2, b1, b2, z1, z2); per block the TIP is held (0:
     z' = v, bristle force kb z + cb v) or slides (+1 / -1: Stribeck level, z frozen); events: the
     held force reaches fs_f / -fs_b (breakaway), a sliding block's velocity turns back (re-hold with
     z at the static level). The block itself never sticks: it rides on its bristles."""
-    kb, cb = mc.kb, mc.cb
-    assert kb is not None
-    atol = np.array([atol_x, atol_x, atol_v, atol_v, atol_x, atol_x, atol_x, atol_x])
-    T, t_s = inp.T, inp.t_s
-    n = len(t_s) - 1
-    counter = [0]
 
-    def applied(tt, yy):
-        fa = mc.k * (inp.U(tt) - (yy[0] - yy[1] + inp.d0)) - mc.c * (yy[2] - yy[3])
-        return fa + mc.f_ext[0], -fa + mc.f_ext[1] - mc.rear_pull(yy[1])
+    def __init__(self, mc: _Machine, inp: _Input, dt_sample: float, *, atol_x, **opts):
+        super().__init__(mc, inp, dt_sample, atol_x=atol_x, **opts)
+        assert mc.kb is not None
+        self.atol = np.concatenate([self.atol, [atol_x, atol_x]])
 
-    def bristle(i, yy):
-        return kb[i] * yy[6 + i] + cb[i] * yy[2 + i]
+    def bristle(self, i: int, yy) -> float:
+        return self.mc.kb[i] * yy[6 + i] + self.mc.cb[i] * yy[2 + i]
 
-    def make_rhs(md):
+    def make_rhs(self, md: list[int]):
+        mc, md = self.mc, list(md)
+
         def rhs(tt, yy):
-            counter[0] += 1
-            ap = applied(tt, yy)
+            self.n_rhs += 1
+            ap = self.applied(tt, yy)
             dy = np.zeros(8)
             for i in (0, 1):
                 v = yy[2 + i]
                 if md[i] == 0:
-                    fr = bristle(i, yy) + mc.visc[i] * v
+                    fr = self.bristle(i, yy) + mc.visc[i] * v
                     dy[6 + i] = v
                 else:
                     fr = _sliding_friction(mc, i, md[i], v)
@@ -579,72 +575,81 @@ def _simulate_compliant(mc: _Machine, inp: _Input, dt_sample: float, *, method, 
 
         return rhs
 
-    def make_events(md):
+    def make_events(self, md: list[int]):
         evs, tags = [], []
         for i in (0, 1):
             if md[i] == 0:
-                def up(tt, yy, i=i):
-                    return bristle(i, yy) - mc.fs_f[i]
-
-                def down(tt, yy, i=i):
-                    return bristle(i, yy) + mc.fs_b[i]
-
-                up.terminal, up.direction = True, 1.0
-                down.terminal, down.direction = True, -1.0
-                evs += [up, down]
+                evs += self.breakaway_events(i)
                 tags += [(i, "up"), (i, "down")]
             else:
                 def back(tt, yy, i=i, s=md[i]):
-                    return yy[2 + i] + s * v_tol
+                    return yy[2 + i] + s * self.v_tol
 
                 back.terminal, back.direction = True, -md[i]
                 evs.append(back)
                 tags.append((i, "hold"))
         return evs, tags
 
-    def hold(i, yy, s):
-        yy[6 + i] = (mc.fs_f[i] if s > 0 else -mc.fs_b[i]) / kb[i]
+    def breakaway_events(self, i: int) -> list:
+        """The held tip's force reaching the forward (up) or backward (down) static level."""
+        mc = self.mc
 
-    def settle(yy, md) -> int:
-        changes = 0
+        def up(tt, yy):
+            return self.bristle(i, yy) - mc.fs_f[i]
+
+        def down(tt, yy):
+            return self.bristle(i, yy) + mc.fs_b[i]
+
+        up.terminal, up.direction = True, 1.0
+        down.terminal, down.direction = True, -1.0
+        return [up, down]
+
+    def hold(self, i: int, yy, s: int) -> None:
+        yy[6 + i] = (self.mc.fs_f[i] if s > 0 else -self.mc.fs_b[i]) / self.mc.kb[i]
+
+    def settle_modes(self, yy, md: list[int]) -> int:
+        """Mode changes already due at a segment start (see `_RigidSim.settle`); returns how many."""
+        mc, changes = self.mc, 0
         for i in (0, 1):
-            if md[i] == 0 and not -mc.fs_b[i] <= bristle(i, yy) <= mc.fs_f[i]:
-                md[i] = 1 if bristle(i, yy) > 0 else -1
+            if md[i] == 0 and not -mc.fs_b[i] <= self.bristle(i, yy) <= mc.fs_f[i]:
+                md[i] = 1 if self.bristle(i, yy) > 0 else -1
                 changes += 1
-            elif md[i] != 0 and md[i] * yy[2 + i] + v_tol <= 0.0:
-                hold(i, yy, md[i])
+            elif md[i] != 0 and md[i] * yy[2 + i] + self.v_tol <= 0.0:
+                self.hold(i, yy, md[i])
                 md[i] = 0
                 changes += 1
         return changes
 
-    out = np.zeros((n + 1, 8))
-    y = np.zeros(8)
-    t, j_next, n_events, n_segments = 0.0, 1, 0, 0
-    mode = [0, 0]
-    while t < T * (1.0 - 1e-14):
-        if n_events > max_events:
-            raise RuntimeError(f"more than {max_events} mode changes by t = {t:g} s (chattering?)")
-        n_events += settle(y, mode)
-        evs, tags = make_events(mode)
-        sol = solve_ivp(make_rhs(list(mode)), (t, T), y, method=method, t_eval=t_s[j_next:], events=evs,
-                        rtol=rtol, atol=atol, max_step=dt_sample)
-        n_segments += 1
-        if sol.status < 0:
-            raise RuntimeError(f"solve_ivp failed at t = {t:g} s in mode {mode}: {sol.message}")
-        j_next = _store(out, j_next, sol)
-        if sol.status == 0:
-            break
-        t, y, (i, kind) = _first_event(sol, tags)
-        n_events += 1
-        if kind == "hold":
-            hold(i, y, mode[i])
-            mode[i] = 0
-        else:
-            mode[i] = 1 if kind == "up" else -1
-    if j_next <= n:
-        out[j_next:] = y
-    return _result(inp, out[:, :6], n_events, counter[0], n_segments)
-
+    def run(self) -> ReferenceRun:
+        inp = self.inp
+        T, t_s = inp.T, inp.t_s
+        out = np.zeros((len(t_s), 8))
+        y = np.zeros(8)
+        t, j_next, n_events, n_segments = 0.0, 1, 0, 0
+        mode = [0, 0]
+        while t < T * (1.0 - 1e-14):
+            if n_events > self.max_events:
+                raise RuntimeError(f"more than {self.max_events} mode changes by t = {t:g} s (chattering?)")
+            n_events += self.settle_modes(y, mode)
+            evs, tags = self.make_events(mode)
+            sol = solve_ivp(self.make_rhs(mode), (t, T), y, method=self.method, t_eval=t_s[j_next:], events=evs,
+                            rtol=self.rtol, atol=self.atol, max_step=self.dt_sample)
+            n_segments += 1
+            if sol.status < 0:
+                raise RuntimeError(f"solve_ivp failed at t = {t:g} s in mode {mode}: {sol.message}")
+            j_next = _store(out, j_next, sol)
+            if sol.status == 0:
+                break
+            t, y, (i, kind) = _first_event(sol, tags)
+            n_events += 1
+            if kind == "hold":
+                self.hold(i, y, mode[i])
+                mode[i] = 0
+            else:
+                mode[i] = 1 if kind == "up" else -1
+        if j_next < len(t_s):
+            out[j_next:] = y
+        return _result(inp, out[:, :6], n_events, self.n_rhs, n_segments)
 
 
 def regularised_friction(mc: _Machine, i: int, v: float, eps: tuple[float, float]) -> float:
