@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -13,21 +12,6 @@ import pytest
 import worm_env  # noqa: F401  (float64)
 from worm_pipe.sysid.cli import InputError, main
 from worm_pipe.sysid.dataset import load_dataset, load_run
-from worm_pipe.sysid.synth import synth_dataset
-
-
-@pytest.fixture(scope="module")
-def clean(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("clean")
-    synth_dataset("none", d, n_runs=2, n_samples=300, seed=3)
-    return d
-
-
-@pytest.fixture
-def ds(clean, tmp_path) -> Path:
-    d = tmp_path / "ds"
-    shutil.copytree(clean, d)
-    return d
 
 
 def _csv(ds: Path) -> Path:
@@ -41,6 +25,21 @@ def _rows(path: Path) -> list[list[str]]:
 
 def _write(path: Path, rows) -> None:
     path.write_text("\n".join(",".join(r) for r in rows) + "\n")
+
+
+def _edit_csv(ds: Path, edit) -> Path:
+    """Apply `edit(rows)` (in place; rows[i] is line i + 1) to the first run's CSV; returns its path."""
+    p = _csv(ds)
+    rows = _rows(p)
+    edit(rows)
+    _write(p, rows)
+    return p
+
+
+def _scale_column(rows, col: int, factor: float) -> None:
+    for r in rows[1:]:
+        if r[col]:
+            r[col] = repr(float(r[col]) * factor)
 
 
 def _edit_json(path: Path, fn) -> None:
@@ -91,89 +90,65 @@ def test_single_position_column_is_accepted(ds):
 
 
 def test_non_monotonic_time(ds):
-    p = _csv(ds)
-    rows = _rows(p)
-    rows[10][0], rows[11][0] = rows[11][0], rows[10][0]
-    _write(p, rows)
+    def edit(rows):
+        rows[10][0], rows[11][0] = rows[11][0], rows[10][0]
+
+    p = _edit_csv(ds, edit)
     msg = _error(ds)
     assert p.name in msg and "row 12, column t" in msg and "strictly increasing" in msg
 
 
 def test_non_uniform_time(ds):
-    p = _csv(ds)
-    rows = _rows(p)
-    for r in rows[50:]:
-        r[0] = f"{float(r[0]) + 3e-6:.8e}"
-    _write(p, rows)
+    def edit(rows):
+        for r in rows[50:]:
+            r[0] = f"{float(r[0]) + 3e-6:.8e}"
+
+    p = _edit_csv(ds, edit)
     msg = _error(ds)
     assert p.name in msg and "row 51, column t" in msg and "uniform" in msg
 
 
 def test_time_in_milliseconds(ds):
-    p = _csv(ds)
-    rows = _rows(p)
-    for r in rows[1:]:
-        r[0] = repr(float(r[0]) * 1e3 * 1e3)  # 10 ms steps: a sensor rate far too low / wrong unit
-    _write(p, rows)
+    _edit_csv(ds, lambda rows: _scale_column(rows, 0, 1e6))  # 10 ms steps: far too slow / wrong unit
     msg = _error(ds)
     assert "column t" in msg and "wrong units" in msg
 
 
 def test_nan_in_the_middle_of_a_column(ds):
-    p = _csv(ds)
-    rows = _rows(p)
-    rows[40][2] = "nan"
-    _write(p, rows)
+    p = _edit_csv(ds, lambda rows: rows[40].__setitem__(2, "nan"))
     msg = _error(ds)
     assert p.name in msg and "row 41, column x1" in msg and "empty" in msg
 
 
 def test_text_in_a_number_cell(ds):
-    p = _csv(ds)
-    rows = _rows(p)
-    rows[7][1] = "12.5V"
-    _write(p, rows)
+    _edit_csv(ds, lambda rows: rows[7].__setitem__(1, "12.5V"))
     msg = _error(ds)
     assert "row 8, column voltage" in msg and "expected a number" in msg
 
 
 def test_wrong_field_count(ds):
-    p = _csv(ds)
-    rows = _rows(p)
-    rows[5] = rows[5][:-1]
-    _write(p, rows)
+    _edit_csv(ds, lambda rows: rows[5].pop())
     msg = _error(ds)
     assert "row 6" in msg and "expected 5" in msg
 
 
 def test_positions_in_micrometres(ds):
-    p = _csv(ds)
-    rows = _rows(p)
-    for r in rows[1:]:
-        if r[2]:
-            r[2] = repr(float(r[2]) * 1e6)
-    _write(p, rows)
+    _edit_csv(ds, lambda rows: _scale_column(rows, 2, 1e6))
     msg = _error(ds)
     assert "column x1" in msg and "wrong units" in msg
 
 
 def test_voltage_in_millivolts(ds):
-    p = _csv(ds)
-    rows = _rows(p)
-    for r in rows[1:]:
-        r[1] = repr(float(r[1]) * 1e3)
-    _write(p, rows)
+    _edit_csv(ds, lambda rows: _scale_column(rows, 1, 1e3))
     msg = _error(ds)
     assert "column voltage" in msg and "wrong units" in msg
 
 
 def test_empty_voltage_cell_is_filled_and_counted(ds):
-    p = _csv(ds)
-    rows = _rows(p)
-    rows[30][1] = ""
-    _write(p, rows)
+    p = _edit_csv(ds, lambda rows: rows[30].__setitem__(1, ""))
     run = load_run(p)
     assert run.filled_voltage == 1 and np.isfinite(run.voltage).all()
+    rows = _rows(p)
     v = [float(r[1]) for r in (rows[29], rows[31])]
     assert run.voltage[29] == pytest.approx(np.mean(v))
 
@@ -240,10 +215,7 @@ def test_not_a_folder_and_empty_folder(tmp_path):
 
 
 def test_cli_bad_dataset_exits_2_with_one_line(ds, tmp_path, capsys):
-    p = _csv(ds)
-    rows = _rows(p)
-    rows[12][0] = rows[11][0]
-    _write(p, rows)
+    _edit_csv(ds, lambda rows: rows[12].__setitem__(0, rows[11][0]))
     code = main(["identify", str(ds), "--out", str(tmp_path / "out"), "--no-progress"])
     err = capsys.readouterr().err
     assert code == 2

@@ -16,20 +16,11 @@ from hypothesis import strategies as st
 import worm_env  # noqa: F401  (float64)
 from worm_env.errors import InputError
 from worm_pipe.sysid.dataset import DatasetError, load_dataset, load_run
-from worm_pipe.sysid.synth import synth_dataset
-
-
-@pytest.fixture(scope="module")
-def clean(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("clean")
-    synth_dataset("none", d, n_runs=1, n_samples=300, seed=3)
-    return d
 
 
 @pytest.fixture
-def run_csv(clean, tmp_path) -> Path:
-    shutil.copytree(clean, tmp_path / "ds")
-    return sorted((tmp_path / "ds").glob("*.csv"))[0]
+def run_csv(ds) -> Path:
+    return sorted(ds.glob("*.csv"))[0]
 
 
 def _map_column(path: Path, name: str, fn) -> None:

@@ -10,6 +10,7 @@ import pytest
 import scipy.io
 
 from worm_pipe.sysid import cli, emps, metrics
+from worm_pipe.sysid.report import REPORT_KEYS
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "emps"
 needs_data = pytest.mark.skipif(
@@ -117,19 +118,7 @@ def test_cli_end_to_end_writes_files(tmp_path):
     out = tmp_path / "emps"
     assert cli.main(["emps", str(DATA), "--out", str(out), "--no-progress"]) == 0
     rep = json.loads((out / "report.json").read_text())
-    assert list(rep)[:11] == [
-        "dataset",
-        "fit_runs",
-        "validation_runs",
-        "noise_floor_m",
-        "error_before",
-        "error_after",
-        "effect",
-        "evidence",
-        "candidates",
-        "params_before",
-        "params_after",
-    ]
+    assert tuple(rep)[: len(REPORT_KEYS)] == REPORT_KEYS
     assert {"rmse_m", "nrmse", "relative_force_error"} <= set(rep["error_after"])
     assert rep["error_after"]["relative_force_error"] < 5.2 < rep["error_before"]["relative_force_error"]
     assert sum(c["accepted"] for c in rep["candidates"]) == 1

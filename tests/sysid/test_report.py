@@ -29,6 +29,16 @@ def _kwargs(**over):
     return kw
 
 
+def test_the_keys_are_the_documented_ones_in_order():
+    """REPORT_KEYS against the user-facing copy of the contract (docs/formats.md), not against itself."""
+    from pathlib import Path
+
+    doc = (Path(__file__).parents[2] / "docs" / "formats.md").read_text()
+    block = doc.split("## Identification report (`report.json`)", 1)[1].split("```json", 1)[1].split("```", 1)[0]
+    documented = json.loads(block)
+    assert tuple(documented)[: len(REPORT_KEYS)] == REPORT_KEYS
+
+
 def test_exact_keys_and_plain_types(tmp_path):
     rep = build_report(**_kwargs())
     assert tuple(rep) == REPORT_KEYS

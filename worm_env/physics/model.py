@@ -75,19 +75,9 @@ def initial_state(p: MachineParams, volt0: jax.Array | float | None = None) -> M
     """Machine at rest with the stack relaxed at voltage `volt0` (default v_min)."""
     dt = p.dtype
     v0 = p.v_min if volt0 is None else jnp.clip(jnp.asarray(volt0, dt), p.v_min, p.v_max)
-    zeros2 = jnp.zeros(p.m.shape, dt)
-    return MachineState(
-        d=p.g * v0,
-        v=zeros2,
-        volt=jnp.asarray(v0, dt),
-        h=jnp.zeros((), dt),
-        z=zeros2,
-        slip=zeros2,
-        pos=zeros2,
-        pos_c=zeros2,
-        back=zeros2,
-        back_c=zeros2,
-    )
+    z2 = jnp.zeros(p.m.shape, dt)  # every per-block quantity starts at zero
+    return MachineState(d=p.g * v0, v=z2, volt=jnp.asarray(v0, dt), h=jnp.zeros((), dt), z=z2, slip=z2,
+                        pos=z2, pos_c=z2, back=z2, back_c=z2)
 
 
 def _kahan_add(total: jax.Array, comp: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
