@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import partial
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -27,6 +28,9 @@ import numpy as np
 import optax
 
 from worm_env import core
+from worm_env.errors import InputError
+
+ENV_ID = "WormPipe-v0"
 
 
 @dataclass(frozen=True)
@@ -53,14 +57,33 @@ class PPOConfig:
         return max(1, self.n_envs * self.n_steps // self.batch_size)
 
 
-def config_from_hyperparams(hp: dict, n_envs: int = 64, n_steps: int = 16) -> PPOConfig:
-    """The PPOConfig of an SB3 zoo block (`worm_pipe.agents.sb3.load_hyperparams("ppo")`), with PureJaxRL's wider batch
-    of envs: `n_envs * n_steps` transitions per update, as SB3's 16 x 64 by default."""
-    arch = hp.get("policy_kwargs", {})
-    return PPOConfig(n_envs=n_envs, n_steps=n_steps, n_epochs=hp["n_epochs"], batch_size=hp["batch_size"],
-                     learning_rate=hp["learning_rate"], gamma=hp["gamma"], gae_lambda=hp["gae_lambda"],
-                     clip_range=hp["clip_range"], ent_coef=hp.get("ent_coef", 0.0),
-                     net_arch=tuple(arch.get("net_arch", (64, 64))), log_std_init=arch.get("log_std_init", 0.0))
+def load_config(path: str | Path | None = None) -> PPOConfig:
+    """The PPOConfig of `configs/train/ppo_jax.yaml` (or `path`): its `WormPipe-v0` block, every key a field."""
+    from worm_env.files import load_yaml
+    from worm_env.resources import config_dir
+
+    path = Path(path) if path else config_dir("train") / "ppo_jax.yaml"
+    raw = load_yaml(path, "train config", InputError)
+    block = raw.get(ENV_ID) if isinstance(raw, dict) else None
+    if not isinstance(block, dict):
+        raise InputError(f"{path}: expected a mapping with a {ENV_ID!r} block (rl_zoo3 layout)")
+    names = {f.name: f for f in fields(PPOConfig)}
+    unknown = sorted(set(block) - set(names))
+    if unknown:
+        raise InputError(f"{path}: unknown key(s) {unknown}; valid: {sorted(names)}")
+    out = {}
+    for key, v in block.items():
+        if key == "net_arch":
+            if not (isinstance(v, list) and v and all(isinstance(n, int) and n > 0 for n in v)):
+                raise InputError(f"{path}: net_arch must be a list of positive whole numbers, got {v!r}")
+            out[key] = tuple(v)
+        elif isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+            raise InputError(f"{path}: {key} must be a number, got {v!r} (write 1.0e-3, not 1e-3)")
+        elif isinstance(names[key].default, int) and (v != int(v) or v < 1):
+            raise InputError(f"{path}: {key} must be a whole number >= 1, got {v!r}")
+        else:
+            out[key] = int(v) if isinstance(names[key].default, int) else float(v)
+    return PPOConfig(**out)
 
 
 # ---------------------------------------------------------------- networks
@@ -207,6 +230,24 @@ def init_runner(params: core.EnvParams, cfg: PPOConfig, key) -> Runner:
 # ---------------------------------------------------------------- host side
 
 
+def shard_envs(r: Runner, n_envs: int) -> Runner:
+    """The envs split over the host's devices (when there are several and they divide n_envs).
+
+    Every env-batched leaf is sharded on its leading axis, the rest replicated; jit then runs each
+    device's envs on its own core (XLA's CPU backend runs one device's while-loop on one thread).
+    """
+    devices = jax.local_devices()
+    if len(devices) < 2 or n_envs % len(devices):
+        return r
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.asarray(devices), ("env",))
+    by_env, whole = NamedSharding(mesh, PartitionSpec("env")), NamedSharding(mesh, PartitionSpec())
+    return r._replace(env_state=jax.device_put(r.env_state, by_env), obs=jax.device_put(r.obs, by_env),
+                      policy=jax.device_put(r.policy, whole), opt_state=jax.device_put(r.opt_state, whole),
+                      key=jax.device_put(r.key, whole))
+
+
 @dataclass
 class PPOResult:
     policy: dict
@@ -228,7 +269,7 @@ def train(
     per_update = cfg.n_envs * cfg.n_steps
     n_updates = max(1, total_timesteps // per_update)
     t0 = time.perf_counter()
-    r = init_runner(params, cfg, jax.random.PRNGKey(seed))
+    r = shard_envs(init_runner(params, cfg, jax.random.PRNGKey(seed)), cfg.n_envs)
     result = PPOResult(policy=r.policy)
     done = 0
     while done < n_updates:

@@ -23,7 +23,8 @@ CYCLES = 20
 SAMPLES_PER_CYCLE = 100
 
 
-def _prepare_devices() -> None:
+def prepare_devices() -> None:
+    """One XLA host device per core, unless JAX is loaded or XLA_FLAGS is set (call before JAX starts)."""
     if "jax" not in sys.modules and "XLA_FLAGS" not in os.environ:
         os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={os.cpu_count() or 1}"
 
@@ -184,7 +185,7 @@ def run(quick: bool = False, vec_env: bool = True, scipy: bool = True) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    _prepare_devices()  # before anything imports JAX (worm_env does)
+    prepare_devices()  # before anything imports JAX (worm_env does)
     from worm_env.cli_common import Parser, add_common_flags, cli_main
 
     parser = Parser(prog="worm-bench", description=__doc__.splitlines()[0])

@@ -2,9 +2,11 @@
 
     python -m worm_pipe.benchmarks.trainers --timesteps 100000 --json
 
-Both train on the same env options (`configs/env/default.yaml` unless `--env-config`) with the
-hyperparameters of `configs/train/ppo.yaml` (the JAX trainer runs 64 envs x 16 steps: the same 1024
-transitions per update). Both log the mean env reward per step of their training rollouts
+Both train on the same env options (`configs/env/default.yaml` unless `--env-config`), SB3 with
+`configs/train/ppo.yaml` (16 envs x 64 steps, as `worm-train` runs it), the JAX trainer with
+`configs/train/ppo_jax.yaml` (256 envs x 4 steps: the same 1024 transitions per update, a larger
+step size; its envs split over one XLA device per core, set up before JAX starts as `worm-bench` does).
+Both log the mean env reward per step of their training rollouts
 (stochastic policy); the target is the lower of the two final rewards (mean of the last three
 logs), and each trainer's time is when its running mean of three logs first reaches it, compile
 and set-up included. Timing is never asserted by a test; the README quotes this command's output.
@@ -17,8 +19,6 @@ import json
 import sys
 import time
 from collections.abc import Sequence
-
-JAX_ENVS, JAX_STEPS = 64, 16
 
 
 def time_to_reward(history: Sequence[tuple[int, float, float]], target: float, window: int = 3):
@@ -70,11 +70,9 @@ def run_sb3(env_opts: dict, timesteps: int, seed: int) -> list[tuple[int, float,
 
 
 def run_jax(env_opts: dict, timesteps: int, seed: int) -> list[tuple[int, float, float]]:
-    from worm_pipe.agents.ppo_jax import config_from_hyperparams, train
-    from worm_pipe.agents.sb3 import load_hyperparams
+    from worm_pipe.agents.ppo_jax import load_config, train
 
-    cfg = config_from_hyperparams(load_hyperparams("ppo"), JAX_ENVS, JAX_STEPS)
-    return train(env_opts, cfg, total_timesteps=timesteps, seed=seed, chunk_updates=1).history
+    return train(env_opts, load_config(), total_timesteps=timesteps, seed=seed, chunk_updates=1).history
 
 
 def compare(env_opts: dict, timesteps: int, seed: int = 0) -> dict:
@@ -100,6 +98,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
+    from worm_pipe.benchmarks.bench import prepare_devices
+
+    prepare_devices()  # before JAX starts
     from worm_env.core import load_env_config
     from worm_env.errors import InputError
 

@@ -40,16 +40,62 @@ def test_time_to_reward_uses_a_running_mean():
     assert time_to_reward(hist, 99.0) == (None, None)
 
 
-def test_hyperparameters_follow_the_sb3_config():
-    from worm_pipe.agents.ppo_jax import config_from_hyperparams
+def test_shipped_config_poses_the_sb3_problem():
+    """Same discount, GAE, epochs, minibatch and transitions per update as SB3's PPO; only the env
+    batch shape and the step size differ (configs/train/ppo_jax.yaml says why)."""
+    from worm_pipe.agents.ppo_jax import load_config
     from worm_pipe.agents.sb3 import load_hyperparams
 
-    hp = load_hyperparams("ppo")
-    cfg = config_from_hyperparams(hp)
-    assert cfg.n_envs * cfg.n_steps == hp["n_envs"] * hp["n_steps"]  # same transitions per update
-    assert (cfg.gamma, cfg.gae_lambda, cfg.n_epochs, cfg.batch_size) == (hp["gamma"], hp["gae_lambda"],
-                                                                         hp["n_epochs"], hp["batch_size"])
+    hp, cfg = load_hyperparams("ppo"), load_config()
+    assert cfg.n_envs * cfg.n_steps == hp["n_envs"] * hp["n_steps"]
+    assert (cfg.gamma, cfg.gae_lambda, cfg.n_epochs, cfg.batch_size, cfg.clip_range) == (
+        hp["gamma"], hp["gae_lambda"], hp["n_epochs"], hp["batch_size"], hp["clip_range"])
     assert cfg.net_arch == tuple(hp["policy_kwargs"]["net_arch"])
+
+
+@pytest.mark.parametrize("line, words", [
+    ("n_envs: 256\n  gamma: 1e-3", "gamma must be a number"),  # YAML 1.1 reads 1e-3 as a string
+    ("n_envs: 25.5", "whole number"),
+    ("n_env: 256", "unknown key"),
+    ("net_arch: [64, -1]", "net_arch"),
+])
+def test_bad_config_is_one_input_error(tmp_path, line, words):
+    from worm_env.errors import InputError
+    from worm_pipe.agents.ppo_jax import load_config
+
+    path = tmp_path / "ppo_jax.yaml"
+    path.write_text(f"WormPipe-v0:\n  {line}\n")
+    with pytest.raises(InputError, match=words):
+        load_config(path)
+
+
+SHARDED = """
+import jax, numpy as np
+from worm_env import core
+from worm_pipe.agents import ppo_jax as P
+assert jax.local_device_count() == 2
+cfg = P.PPOConfig(n_envs=8, n_steps=2, batch_size=8)
+params = core.make_env_params(cycles_per_step=1, samples_per_cycle=16)
+r0 = P.init_runner(params, cfg, jax.random.PRNGKey(0))
+r1 = P.shard_envs(r0, cfg.n_envs)
+assert len(r1.obs.sharding.device_set) == 2
+out0, rew0 = P.train_updates(params, cfg, r0, 2)
+out1, rew1 = P.train_updates(params, cfg, r1, 2)
+assert len(out1.obs.sharding.device_set) == 2  # the envs stay split over the devices
+np.testing.assert_allclose(np.asarray(rew1), np.asarray(rew0), rtol=1e-4)
+print("ok")
+"""
+
+
+def test_envs_split_over_host_devices_give_the_same_training():
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    out = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().endswith("ok")
 
 
 def test_policy_round_trips_through_npz(tmp_path):
