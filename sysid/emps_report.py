@@ -102,161 +102,127 @@ def _compact(a: residuals.ResidualAnalysis) -> dict:
 
 
 def write_outputs(study: EmpsStudy, data_dir: Path, out_dir: Path) -> dict[str, Path]:
+    """report.json / report.md with plots and calibrated.yaml of a finished study (nothing re-simulated)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    s = study
-    val, est = s.val, s.est
-    sel = s.selection
-    base_m, after_m = s.base.model, s.after.model
-    rel_b_val = metrics.relative_error_pct(*s.base_val)
-    rel_a_val = metrics.relative_error_pct(*s.after_val)
-    plots: list[tuple[str, Path]] = []
+    plots = _force_plots(study, out)
+    analyses = {name: _analyse(model, sig, out, name, plots) for name, model, sig in (
+        ("base_estimation", study.base.model, study.sig_est),
+        ("base_validation", study.base.model, study.sig_val),
+        ("after_validation", study.after.model, study.sig_val),
+    )}
+    plots.append(("Simulated vs measured position (validation)", _position_plot(study, out)))
+    rep = _report(study, data_dir, analyses)
+    jpath, mpath = write_report(out, rep, plots, title="EMPS identification report",
+                                notes=_notes(study, analyses["after_validation"]))
+    ypath = write_calibrated(study, out / "calibrated.yaml")
+    return {"report_json": jpath, "report_md": mpath, "calibrated": ypath}
 
-    # force fits
+
+def _force_plots(s: EmpsStudy, out: Path) -> list[tuple[str, Path]]:
+    """The IDIM force fit and its residual, base and accepted model, on both runs."""
+    plots = []
+    after_name = s.after.model.name
     for tag, sig, fb, fa in (
         ("estimation", s.sig_est, (s.base.y, s.base.y_pred), (s.after.y, s.after.y_pred)),
         ("validation", s.sig_val, s.base_val, s.after_val),
     ):
         p = residuals.plot_timeseries(
-            sig.t_dec,
-            {"measured gtau*vir": fb[0], "base": fb[1], after_m.name: fa[1]},
-            out / f"force_{tag}.png",
-            ylabel="force (N)",
-            title=f"IDIM force, {sig.run.name} (decimated)",
-            lower={
-                f"base residual ({metrics.relative_error_pct(*fb):.2f} %)": fb[0] - fb[1],
-                f"{after_m.name} residual ({metrics.relative_error_pct(*fa):.2f} %)": fa[0] - fa[1],
-            },
+            sig.t_dec, {"measured gtau*vir": fb[0], "base": fb[1], after_name: fa[1]}, out / f"force_{tag}.png",
+            ylabel="force (N)", title=f"IDIM force, {sig.run.name} (decimated)",
+            lower={f"base residual ({metrics.relative_error_pct(*fb):.2f} %)": fb[0] - fb[1],
+                   f"{after_name} residual ({metrics.relative_error_pct(*fa):.2f} %)": fa[0] - fa[1]},
             lower_ylabel="residual (N)",
         )
         plots.append((f"Force fit on the {tag} run", p))
+    return plots
 
-    # residual analyses
-    a_base_est = _analyse(base_m, s.sig_est, out, "base_estimation", plots)
-    a_base_val = _analyse(base_m, s.sig_val, out, "base_validation", plots)
-    a_after_val = _analyse(after_m, s.sig_val, out, "after_validation", plots)
 
-    # closed-loop simulation
-    p = residuals.plot_timeseries(
-        val.t,
-        {
-            "measured qm": val.qm,
-            "simulated, base": s.sim_before["q"],
-            f"simulated, {after_m.name}": s.sim_after["q"],
-        },
-        out / "position_validation.png",
-        ylabel="position (m)",
+def _position_plot(s: EmpsStudy, out: Path) -> Path:
+    """The closed-loop simulations (logged controller and reference) against the measured position."""
+    val, name = s.val, s.after.model.name
+    return residuals.plot_timeseries(
+        val.t, {"measured qm": val.qm, "simulated, base": s.sim_before["q"], f"simulated, {name}": s.sim_after["q"]},
+        out / "position_validation.png", ylabel="position (m)",
         title=f"Closed-loop simulation on {val.name} (logged controller and reference)",
-        lower={
-            "qm - q_sim, base": val.qm - s.sim_before["q"],
-            f"qm - q_sim, {after_m.name}": val.qm - s.sim_after["q"],
-        },
+        lower={"qm - q_sim, base": val.qm - s.sim_before["q"], f"qm - q_sim, {name}": val.qm - s.sim_after["q"]},
         lower_ylabel="error (m)",
     )
-    plots.append(("Simulated vs measured position (validation)", p))
 
-    pos_b = _pos_errors(val, s.sim_before["q"])
-    pos_a = _pos_errors(val, s.sim_after["q"])
-    err_before = {
-        **pos_b,
-        "relative_force_error": rel_b_val,
-        "relative_force_error_estimation": s.base.rel_err_pct,
-    }
-    err_after = {
-        **pos_a,
-        "relative_force_error": rel_a_val,
-        "relative_force_error_estimation": s.after.rel_err_pct,
-    }
 
-    top_est, top_val = a_base_est.strongest, a_base_val.strongest
-    evidence = (
-        f"The base model's force residual depends most on {top_est.signal} on the estimation run "
-        f"(binned-mean R^2 = {top_est.r2:.2f}) and on {top_val.signal} on the validation run "
-        f"(R^2 = {top_val.r2:.2f}), and is not white (Ljung-Box p = {a_base_est.whiteness.p_value:.2g}); "
-        f"{sel.effect} lowers the validation force error from {rel_b_val:.2f} % to {rel_a_val:.2f} %."
-        if sel.effect != "none"
-        else f"The base model's force residual depends most on {top_est.signal} "
-        f"(R^2 = {top_est.r2:.2f}) but no candidate lowered BIC and validation error enough: {sel.reason}."
-    )
-    details = []
-    for r in sel.results:
-        details.append(
-            {
-                "effect": r.effect,
-                "n_extra_params": r.n_extra,
-                "bic": r.bic,
-                "nrmse_force_validation": r.nrmse,
-                "relative_force_error_estimation": r.fit.extra["rel_err_est_pct"],
-                "relative_force_error_validation": r.fit.extra["rel_err_val_pct"],
-                "eligible": r.eligible,
-                "accepted": r.accepted,
-                "reason": r.reason,
-                "params": r.fit.params,
-            }
-        )
-    rep = build_report(
-        dataset=str(data_dir),
-        fit_runs=[est.name],
-        validation_runs=[val.name],
-        noise_floor_m=metrics.noise_floor(val.qm),
-        error_before=err_before,
-        error_after=err_after,
+def _errors(s: EmpsStudy) -> tuple[dict, dict]:
+    """error_before / error_after: closed-loop position errors and the IDIM force errors (in %)."""
+    out = []
+    for fit, force_val, sim in ((s.base, s.base_val, s.sim_before), (s.after, s.after_val, s.sim_after)):
+        out.append({**_pos_errors(s.val, sim["q"]), "relative_force_error": metrics.relative_error_pct(*force_val),
+                    "relative_force_error_estimation": fit.rel_err_pct})
+    return out[0], out[1]
+
+
+def _evidence(s: EmpsStudy, a_est: residuals.ResidualAnalysis, a_val: residuals.ResidualAnalysis,
+              rel_before: float, rel_after: float) -> str:
+    sel, top_est, top_val = s.selection, a_est.strongest, a_val.strongest
+    if sel.effect == "none":
+        return (f"The base model's force residual depends most on {top_est.signal} "
+                f"(R^2 = {top_est.r2:.2f}) but no candidate lowered BIC and validation error enough: {sel.reason}.")
+    return (f"The base model's force residual depends most on {top_est.signal} on the estimation run "
+            f"(binned-mean R^2 = {top_est.r2:.2f}) and on {top_val.signal} on the validation run "
+            f"(R^2 = {top_val.r2:.2f}), and is not white (Ljung-Box p = {a_est.whiteness.p_value:.2g}); "
+            f"{sel.effect} lowers the validation force error from {rel_before:.2f} % to {rel_after:.2f} %.")
+
+
+def _candidate_details(sel) -> list[dict]:
+    return [{"effect": r.effect, "n_extra_params": r.n_extra, "bic": r.bic, "nrmse_force_validation": r.nrmse,
+             "relative_force_error_estimation": r.fit.extra["rel_err_est_pct"],
+             "relative_force_error_validation": r.fit.extra["rel_err_val_pct"], "eligible": r.eligible,
+             "accepted": r.accepted, "reason": r.reason, "params": r.fit.params} for r in sel.results]
+
+
+def _report(s: EmpsStudy, data_dir: Path, analyses: dict) -> dict:
+    """report.json: the contract keys (docs/formats.md), then the EMPS-specific blocks."""
+    sel, base_m, after_m = s.selection, s.base.model, s.after.model
+    err_before, err_after = _errors(s)
+    rel_b, rel_a = err_before["relative_force_error"], err_after["relative_force_error"]
+    return build_report(
+        dataset=str(data_dir), fit_runs=[s.est.name], validation_runs=[s.val.name],
+        noise_floor_m=metrics.noise_floor(s.val.qm), error_before=err_before, error_after=err_after,
         effect=sel.effect,
-        evidence=evidence,
-        candidates=sel.rows(),
-        params_before=base_m.all_params(),
-        params_after=after_m.all_params(),
-        noise_floor_estimation_m=metrics.noise_floor(est.qm),
-        model_before=model_equation(base_m),
-        model_after=model_equation(after_m),
-        force_error_pct={
-            "base": {"estimation": s.base.rel_err_pct, "validation": rel_b_val},
-            "after": {"estimation": s.after.rel_err_pct, "validation": rel_a_val},
-            "published": PUBLISHED,
-        },
-        selection={
-            "metric": "nrmse of the decimated force on the validation run; BIC on the estimation run",
-            "base_nrmse": sel.base_nrmse,
-            "base_bic": sel.base_bic,
-            "floor_nrmse": sel.floor_nrmse,
-            "margin": sel.margin,
-            "reason": sel.reason,
-        },
-        candidate_details=details,
-        simulation={
-            "controller": (
-                "vir = kp*kv*(qg - q) - kv*qd_f, qd_f from 0.5*q(k)+0.5*q(k-1), saturated, held 1 sample"
-            ),
-            "saturation_V": SATURATION_V,
-            "pulse_gain_V_per_unit": s.pulse_gain,
-            "estimation_before": _pos_errors(est, s.sim_est_before["q"]),
-            "estimation_after": _pos_errors(est, s.sim_est_after["q"]),
-        },
-        residuals={
-            "base_estimation": _compact(a_base_est),
-            "base_validation": _compact(a_base_val),
-            "after_validation": _compact(a_after_val),
-        },
+        evidence=_evidence(s, analyses["base_estimation"], analyses["base_validation"], rel_b, rel_a),
+        candidates=sel.rows(), params_before=base_m.all_params(), params_after=after_m.all_params(),
+        noise_floor_estimation_m=metrics.noise_floor(s.est.qm),
+        model_before=model_equation(base_m), model_after=model_equation(after_m),
+        force_error_pct={"base": {"estimation": s.base.rel_err_pct, "validation": rel_b},
+                         "after": {"estimation": s.after.rel_err_pct, "validation": rel_a}, "published": PUBLISHED},
+        selection={"metric": "nrmse of the decimated force on the validation run; BIC on the estimation run",
+                   "base_nrmse": sel.base_nrmse, "base_bic": sel.base_bic, "floor_nrmse": sel.floor_nrmse,
+                   "margin": sel.margin, "reason": sel.reason},
+        candidate_details=_candidate_details(sel),
+        simulation={"controller": "vir = kp*kv*(qg - q) - kv*qd_f, qd_f from 0.5*q(k)+0.5*q(k-1), saturated, "
+                                  "held 1 sample",
+                    "saturation_V": SATURATION_V, "pulse_gain_V_per_unit": s.pulse_gain,
+                    "estimation_before": _pos_errors(s.est, s.sim_est_before["q"]),
+                    "estimation_after": _pos_errors(s.est, s.sim_est_after["q"])},
+        residuals={name: _compact(a) for name, a in analyses.items()},
         units=UNITS,
     )
+
+
+def _notes(s: EmpsStudy, a_after_val: residuals.ResidualAnalysis) -> str:
+    base_m, after_m = s.base.model, s.after.model
     notes = (
         f"Base model `{model_equation(base_m)}`, accepted model `{model_equation(after_m)}`. "
         "Errors: `rmse_m`/`nrmse`: closed-loop simulated position on the validation run; "
         "`relative_force_error`: IDIM force error in % (benchmark eq. 11) on the validation run, "
         "`relative_force_error_estimation` on the estimation run. "
         "Candidate nrmse is the validation force nrmse. "
-        f"Selection: {sel.reason}. After the accepted effect the validation residual still depends most on "
+        f"Selection: {s.selection.reason}. After the accepted effect the validation residual still depends most on "
         f"{a_after_val.strongest.signal} (R^2 = {a_after_val.strongest.r2:.2f})."
     )
     if after_m.params.get("Fs_N", 0.0) < 0.0:
-        notes += (
-            " The Stribeck amplitude came out negative: friction at low speed lies below the "
-            "Coulomb + viscous line (no breakaway peak), so read that term as a low-velocity "
-            "shape correction."
-        )
-    jpath, mpath = write_report(out, rep, plots, title="EMPS identification report", notes=notes)
-    ypath = write_calibrated(study, out / "calibrated.yaml")
-    return {"report_json": jpath, "report_md": mpath, "calibrated": ypath}
+        notes += (" The Stribeck amplitude came out negative: friction at low speed lies below the "
+                  "Coulomb + viscous line (no breakaway peak), so read that term as a low-velocity "
+                  "shape correction.")
+    return notes
 
 
 def _pos_errors(run, q_sim) -> dict[str, float]:
