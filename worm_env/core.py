@@ -54,6 +54,7 @@ ACTION_MODES = ("waveform", "voltage")
 OBS_BOUND = 10.0  # every observation entry is clipped to [-OBS_BOUND, OBS_BOUND]
 UM_SCALE = 50.0  # um per cycle that maps to 1.0 in the observation
 VEL_SCALE = 0.05  # m/s that maps to 1.0 in the observation
+POS_SCALE = 1e-6  # m of measured position increment per control step that maps to 1.0
 WAVEFORM_EPISODE_STEPS = 16  # default truncation, waveform mode
 VOLTAGE_EPISODE_STEPS = 400  # default truncation, voltage mode (20 ms at 20 kHz)
 INFO_KEYS = ("advance_m", "regress_m", "energy_j", "speed_m_s", "reward_speed_m_s", "frequency_hz", "duration_s")
@@ -74,6 +75,8 @@ DEFAULTS: dict[str, Any] = {
     "regress_weight": 1.0,
     "energy_weight": 0.0,
     "randomise": None,
+    "position_history": 0,
+    "sensor_noise_m": 0.0,
     "max_dt": DEFAULT_MAX_DT,
     "dtype": "float32",
     "render_mode": None,
@@ -108,7 +111,7 @@ def load_env_config(path: str | Path) -> dict[str, Any]:
 # holds (a float like 1e10 samples per cycle used to be accepted and killed the process).
 LIMITS = {"n_knots": 256, "cycles_per_step": 1000, "samples_per_cycle": 4096, "max_episode_steps": 10**7,
           "frequency_hz": 1e5, "control_rate_hz": 1e7, "max_dt": 1e-4, "regress_weight": 1e6,
-          "energy_weight": 1e6}
+          "energy_weight": 1e6, "position_history": 64, "sensor_noise_m": 1e-4}
 LOW = {"frequency_hz": 1.0, "control_rate_hz": 10.0, "max_dt": 1e-9}
 MAX_STEP_SUBSTEPS = 5e7  # integrator sub-steps in one env step (about 5 s on one core)
 
@@ -150,6 +153,10 @@ def resolve_options(**kwargs) -> dict[str, Any]:
     _whole(opts, "samples_per_cycle", 2)
     if opts["max_episode_steps"] is not None:
         _whole(opts, "max_episode_steps", 1)
+    _whole(opts, "position_history", 0)
+    _real(opts, "sensor_noise_m", positive=False)
+    if opts["position_history"] and opts["action_mode"] != "voltage":
+        raise EnvOptionError("position_history is an observation of the voltage mode (action_mode='voltage')")
     for key in ("frequency_hz", "control_rate_hz", "max_dt"):
         _real(opts, key, positive=True)
     for key in ("regress_weight", "energy_weight"):
@@ -224,6 +231,8 @@ class EnvSpec:
     scale: tuple[tuple[str, float, float], ...] = ()  # (names joined by '+', lo, hi), sorted
     log_uniform: tuple[tuple[str, float, float], ...] = ()
     dtype: str = "float32"
+    position_history: int = 0  # voltage mode: measured position increments observed (0: velocities)
+    sensor_noise_m: float = 0.0  # std of the position sensor's noise per sample
 
     @property
     def act_dim(self) -> int:
@@ -231,7 +240,9 @@ class EnvSpec:
 
     @property
     def obs_dim(self) -> int:
-        return self.act_dim + 3 if self.action_mode == "waveform" else 5
+        if self.action_mode == "waveform":
+            return self.act_dim + 3
+        return 3 + 2 * self.position_history if self.position_history else 5
 
     @property
     def randomised(self) -> bool:
@@ -249,11 +260,15 @@ class EnvParams:
 
 @dataclass(frozen=True)
 class EnvState:
-    """One episode: the simulator state, this episode's machine (None: the nominal one), steps done."""
+    """One episode: the simulator state, this episode's machine (None: the nominal one), steps done,
+    and what the position sensor reported: the last `position_history` measured increments per block
+    (newest first, (H, 2)) and the noise of the last reading (2,)."""
 
     sim: MachineState
     machine: MachineParams | None
     steps: jax.Array
+    sensed: jax.Array
+    noise: jax.Array
 
 
 jax.tree_util.register_dataclass(EnvParams, data_fields=["machine", "flat"], meta_fields=["spec"])
@@ -299,6 +314,8 @@ def make_spec(opts: Mapping[str, Any], cfg: MachineConfig, ranges: Mapping | Non
         scale=tuple((n, lo_, hi_) for n, (lo_, hi_) in sorted(ranges.get("scale", {}).items())),
         log_uniform=tuple((n, lo_, hi_) for n, (lo_, hi_) in sorted(ranges.get("log_uniform", {}).items())),
         dtype=opts["dtype"],
+        position_history=int(opts["position_history"]),
+        sensor_noise_m=float(opts["sensor_noise_m"]),
     )
 
 
@@ -356,12 +373,15 @@ def action_to_drive(spec: EnvSpec, action, v_min, v_max):
     return table, freq
 
 
-def observe(spec: EnvSpec, p: MachineParams, s: MachineState, action, advance, regress, cycles) -> jax.Array:
+def observe(spec: EnvSpec, p: MachineParams, s: MachineState, action, advance, regress, cycles,
+            sensed=None) -> jax.Array:
     """What a real machine senses: its own last command, the stack voltage, block motion.
 
     waveform: [last action (K or K+1), advance per cycle, regress per cycle (both / 50 um),
     stack voltage in [-1, 1]]; voltage: [stack voltage, last command (both in [-1, 1]),
-    v1, v2 (/ 0.05 m/s), stack elongation / full stroke].
+    v1, v2 (/ 0.05 m/s), stack elongation / full stroke], or with `position_history` H the
+    sensor's view: [stack voltage, last command, elongation, then the H newest measured position
+    increments of (front, rear) per control step, / 1 um] (noisy when `sensor_noise_m` > 0).
     """
     vn = 2.0 * (s.volt - p.v_min) / (p.v_max - p.v_min) - 1.0
     a = jnp.asarray(action, vn.dtype)
@@ -369,6 +389,9 @@ def observe(spec: EnvSpec, p: MachineParams, s: MachineState, action, advance, r
         cyc = jnp.maximum(cycles, MIN_CYCLES)
         per = MICRO / UM_SCALE / cyc
         obs = jnp.concatenate([a, jnp.stack([advance * per, regress * per, vn])])
+    elif spec.position_history:
+        el = s.d / (p.g * (p.v_max - p.v_min))
+        obs = jnp.concatenate([vn[None], a, el[None], jnp.reshape(sensed, (-1,)).astype(vn.dtype) / POS_SCALE])
     else:
         el = s.d / (p.g * (p.v_max - p.v_min))
         obs = jnp.concatenate([vn[None], a, s.v / VEL_SCALE, el[None]])
@@ -437,8 +460,23 @@ def reset_to(params: EnvParams, machine: MachineParams | None) -> tuple[jax.Arra
     p = params.machine if machine is None else machine
     sim = initial_state(p)
     zero = jnp.zeros((), p.dtype)
-    obs = observe(params.spec, p, sim, rest_action(params.spec), zero, zero, zero + 1.0)
-    return obs, EnvState(sim=sim, machine=machine, steps=jnp.zeros((), jnp.int32))
+    sensed = jnp.zeros((params.spec.position_history, 2), p.dtype)  # at rest: no motion reported yet
+    obs = observe(params.spec, p, sim, rest_action(params.spec), zero, zero, zero + 1.0, sensed)
+    return obs, EnvState(sim=sim, machine=machine, steps=jnp.zeros((), jnp.int32), sensed=sensed,
+                         noise=jnp.zeros(2, p.dtype))
+
+
+def sense(spec: EnvSpec, state: EnvState, s1: MachineState, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The position sensor after a step: (history with the newest measured increment first, its noise).
+
+    A reading is the true position plus white noise of `sensor_noise_m`, so an increment carries the
+    difference of two readings' noise, as a differenced encoder or interferometer signal does.
+    """
+    if not spec.position_history:
+        return state.sensed, state.noise
+    noise = spec.sensor_noise_m * jax.random.normal(key, (2,), state.noise.dtype)
+    increment = position(s1) - position(state.sim) + noise - state.noise
+    return jnp.concatenate([increment[None], state.sensed[:-1]]), noise
 
 
 @jax.jit
@@ -451,10 +489,9 @@ def reset(params: EnvParams, key: jax.Array) -> tuple[jax.Array, EnvState]:
 def step(params: EnvParams, state: EnvState, action, key: jax.Array):
     """One env step -> (obs, state, reward, done, info); `done` is the time-limit truncation.
 
-    `key` is unused by the deterministic model (kept for the gymnax signature and sensor noise).
+    `key` draws the position sensor's noise (`sensor_noise_m`); the physics is deterministic.
     info: INFO_KEYS (SI units), plus trace_x / trace_volt / trace_cmd when the spec records.
     """
-    del key
     spec = params.spec
     p = machine_of(params, state)
     s = state.sim
@@ -472,8 +509,9 @@ def step(params: EnvParams, state: EnvState, action, key: jax.Array):
             "duration_s": duration}
     if spec.record:
         info.update(trace_x=tr.x, trace_volt=tr.volt, trace_cmd=cmd[1:])
-    obs = observe(spec, p, s1, action, advance, regress, duration * freq)
-    new = EnvState(sim=s1, machine=state.machine, steps=steps)
+    sensed, noise = sense(spec, state, s1, key)
+    obs = observe(spec, p, s1, action, advance, regress, duration * freq, sensed)
+    new = EnvState(sim=s1, machine=state.machine, steps=steps, sensed=sensed, noise=noise)
     return obs, new, reward, steps >= spec.max_episode_steps, info
 
 

@@ -30,6 +30,9 @@ from worm_env.registration import register_envs
 RENDER_HISTORY = 8  # steps drawn by render()
 
 
+_QUIET_KEY = np.zeros(2, np.uint32)  # a raw PRNG key for steps that draw nothing
+
+
 def _seed_key(rng: np.random.Generator) -> jax.Array:
     """A JAX key drawn from Gymnasium's seeded generator (so reset(seed=...) fixes every draw)."""
     return jax.random.PRNGKey(int(rng.integers(0, np.iinfo(np.int32).max)))
@@ -55,7 +58,9 @@ class WormPipeEnv(gym.Env):
     `Box(-10, 10, float32)`, only what the machine itself can sense. waveform: the last action, the
     last step's advance and regress per cycle (in units of 50 um) and the stack voltage (in [-1, 1]).
     voltage: stack voltage, last command, both block velocities (units of 0.05 m/s), stack elongation
-    over the full stroke.
+    over the full stroke; with `position_history=H` the sensor's view instead: stack voltage, last
+    command, elongation and the H newest measured position increments per block (units of 1 um per
+    control step), with white reading noise of `sensor_noise_m` (m).
 
     ## Rewards
     `worm_env.metrics.reward_um`: forward displacement of the mean block position minus
@@ -127,8 +132,9 @@ class WormPipeEnv(gym.Env):
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = core.check_action(action, self.spec_.act_dim)
+        key = _seed_key(self.np_random) if self.spec_.sensor_noise_m else _QUIET_KEY  # the sensor's noise
         with self._scope():
-            obs, self._state, reward, done, info = core.step(self.env_params, self._state, a, jax.random.PRNGKey(0))
+            obs, self._state, reward, done, info = core.step(self.env_params, self._state, a, key)
         host = {k: float(v) for k, v in core.host_info(info).items()}
         if self.render_mode is not None:
             self._history = [*self._history, jax.device_get(info)][-RENDER_HISTORY:]

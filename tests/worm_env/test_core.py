@@ -185,3 +185,33 @@ def test_the_evaluator_runs_the_env_transition():
         assert float(adv * window) == pytest.approx(float(infos[2]["advance_m"] + infos[3]["advance_m"]), rel=1e-6)
         assert float(reg * window) == pytest.approx(float(infos[2]["regress_m"] + infos[3]["regress_m"]), rel=1e-6)
         assert float(adv) > 0  # a drive that crawls: the comparison is not 0 == 0
+
+
+def test_position_history_is_a_voltage_mode_observation():
+    with pytest.raises(InputError, match="position_history"):
+        core.make_env_params(position_history=4)  # waveform mode
+    params = core.make_env_params(action_mode="voltage", position_history=4)
+    obs, _ = core.reset(params, jax.random.PRNGKey(0))
+    assert params.spec.obs_dim == 3 + 2 * 4 == obs.shape[0]
+
+
+def test_sensed_increments_are_the_motion_plus_differenced_reading_noise():
+    """Noise-free, the newest increment is the blocks' motion (its mean is the step's advance); with
+    noise sigma, the error is n_k - n_(k-1): std sigma * sqrt(2), lag-one correlation -1/2."""
+    sigma, n = 2e-8, 400
+    quiet = core.make_env_params(action_mode="voltage", position_history=3, dtype="float32")
+    noisy = core.make_env_params(action_mode="voltage", position_history=3, sensor_noise_m=sigma)
+    action = jnp.array([0.8])
+    _, s_q = core.reset(quiet, jax.random.PRNGKey(0))
+    _, s_n = core.reset(noisy, jax.random.PRNGKey(0))
+    errors = []
+    for k in jax.random.split(jax.random.PRNGKey(1), n):
+        _, s_q, _, _, info = core.step(quiet, s_q, action, k)
+        _, s_n, _, _, _ = core.step(noisy, s_n, action, k)
+        assert float(jnp.mean(s_q.sensed[0])) == pytest.approx(float(info["advance_m"]), abs=1e-12)
+        errors.append(np.asarray(s_n.sensed[0] - s_q.sensed[0], float))
+    e = np.asarray(errors)[1:, 0]  # the first reading follows a noise-free rest
+    assert np.std(e) == pytest.approx(sigma * math.sqrt(2), rel=0.15)
+    assert np.corrcoef(e[1:], e[:-1])[0, 1] == pytest.approx(-0.5, abs=0.12)
+    np.testing.assert_allclose(np.asarray(s_n.sensed[1]), np.asarray(errors[-2]) + np.asarray(s_q.sensed[1]),
+                               rtol=1e-5, atol=1e-15)

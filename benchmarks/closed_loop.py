@@ -1,0 +1,143 @@
+"""Does closing the loop pay? One sensing voltage-mode policy against each machine's open-loop drives.
+
+    python -m worm_pipe.benchmarks.closed_loop --json
+
+A JAX PPO policy (`configs/train/ppo_jax_closed_loop.yaml`) is trained in the voltage mode on the
+randomised family of `configs/env/closed_loop.yaml`: it sees the stack voltage, its last command,
+the stack elongation and the newest measured position increments (10 nm sensor noise), never the
+machine's parameters. On each test machine of the family (the nominal friction, bristle stiffness
+from soft to stiff) its deterministic drive is run from rest with the sensor noise on and measured
+as the evaluator measures every drive (`worm_pipe.agents.baselines`: 50 ms settling, the next
+50 ms); beside it, on THAT machine, the full-swing sine tuned in the machine's trusted band and the
+trajectory optimum (CMA-ES over 16 knots and the frequency, in the band). `high_band_power` is the
+share of the stack voltage's AC power above the trusted band's upper end: a closed-loop drive that
+wins by fast vibration is winning where the model is not trusted, and this says so.
+Timing is never asserted by a test; the README quotes this command's output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+
+ENV_CONFIG = "closed_loop"
+STIFFNESS_N_M = (3000.0, 10000.0, 30000.0, 100000.0)  # test machines: bristle stiffness per bristle
+STIFFNESS = "terms.bristle_compliance.stiffness"
+
+
+def closed_loop_drive(policy: dict, env_opts: dict, machine, seed: int, settle_s: float, window_s: float) -> dict:
+    """The policy's deterministic drive on `machine` from rest: reward speed over the window, in SI."""
+    import jax
+    import numpy as np
+
+    from worm_env import core
+    from worm_pipe.agents.ppo_jax import policy_mean
+
+    opts = {**env_opts, "machine": machine, "randomise": None}
+    params = core.make_env_params(**opts)
+    rate = float(opts["control_rate_hz"])
+    n_settle, n_window = round(settle_s * rate), round(window_s * rate)
+
+    @jax.jit
+    def run(key):
+        obs, state = core.reset_to(params, None)
+
+        def body(carry, k):
+            obs, state = carry
+            obs, state, _, _, info = core.step(params, state, policy_mean(policy, obs), k)
+            return (obs, state), (info["advance_m"], info["regress_m"], state.sim.volt)
+
+        _, out = jax.lax.scan(body, (obs, state), jax.random.split(key, n_settle + n_window))
+        return out
+
+    adv, reg, volt = (np.asarray(a, float)[n_settle:] for a in run(jax.random.PRNGKey(seed)))
+    w = float(opts.get("regress_weight", 1.0))
+    return {"reward_speed_m_s": (adv.sum() - w * reg.sum()) / window_s, "speed_m_s": adv.sum() / window_s,
+            "volt": volt, "rate_hz": rate}
+
+
+def high_band_power(volt, rate_hz: float, f_hi: float) -> float:
+    """Share of the AC power of a sampled signal above `f_hi` (periodogram)."""
+    import numpy as np
+
+    spec = np.abs(np.fft.rfft(np.asarray(volt) - np.mean(volt))) ** 2
+    f = np.fft.rfftfreq(len(volt), 1.0 / rate_hz)
+    total = spec.sum()
+    return float(spec[f > f_hi].sum() / total) if total > 0 else 0.0
+
+
+def open_loop(cfg, band: tuple[float, float], evals: int, seed: int) -> dict[str, dict]:
+    """The sine tuned in the band and the trajectory optimum in the band, on machine `cfg`."""
+    import numpy as np
+
+    from worm_pipe.agents.baselines import best_tuned
+    from worm_pipe.agents.trajopt import optimise_knots
+
+    sine = best_tuned(cfg, "sine", grid=tuple(np.geomspace(band[0], band[1], 25)))
+    opt = optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed)
+    return {"sine_tuned": sine, "optimum": opt.metrics}
+
+
+def speed_ratio(a: float, b: float) -> float | None:
+    """a / b where both are positive, else None (a ratio of two losses reads as a win)."""
+    return a / b if a > 0 and b > 0 else None
+
+
+def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int) -> dict:
+    from worm_env.trusted import trusted_band_hz
+
+    band = trusted_band_hz(cfg.flat, cfg.bristle_type)
+    loop = closed_loop_drive(policy, env_opts, cfg, seed, 0.05, 0.05)
+    base = open_loop(cfg, band, evals, seed)
+    row = {"stiffness_n_m": cfg.flat[STIFFNESS], "trusted_band_hz": list(band),
+           "closed_loop_m_s": loop["reward_speed_m_s"],
+           "high_band_power": high_band_power(loop["volt"], loop["rate_hz"], band[1])}
+    for name, r in base.items():
+        row[f"{name}_m_s"] = r["reward_speed_m_s"]
+        row[f"{name}_hz"] = r["frequency_hz"]
+        row[f"closed_loop_over_{name}"] = speed_ratio(loop["reward_speed_m_s"], r["reward_speed_m_s"])
+    return row
+
+
+def study(timesteps: int, evals: int, seed: int, progress=print) -> dict:
+    """Train once on the family, then one row per test machine."""
+    from worm_env.core import load_env_config, machine_config
+    from worm_env.resources import config_dir
+    from worm_pipe.agents.ppo_jax import load_config, train
+
+    env_opts = load_env_config(ENV_CONFIG)
+    cfg_ppo = load_config(config_dir("train") / "ppo_jax_closed_loop.yaml")
+    t0 = time.perf_counter()
+    res = train(env_opts, cfg_ppo, total_timesteps=timesteps, seed=seed, chunk_updates=20,
+                callback=lambda n, s, r: progress(f"  {n} steps, {s:.0f} s, {r:.3f} um/step"))
+    out = {"env": env_opts, "timesteps": timesteps, "train_s": time.perf_counter() - t0,
+           "final_reward_per_step_um": res.history[-1][2], "trajopt_evals": evals, "machines": []}
+    base = machine_config(env_opts["machine"])
+    for k in STIFFNESS_N_M:
+        cfg = base.with_values({STIFFNESS: k})
+        out["machines"].append(machine_row(res.policy, env_opts, cfg, evals, seed))
+        progress(json.dumps(out["machines"][-1]))
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m worm_pipe.benchmarks.closed_loop", description=__doc__.splitlines()[0])
+    ap.add_argument("--timesteps", type=int, default=600_000, help="policy training steps (default 600000)")
+    ap.add_argument("--trajopt-evals", type=int, default=3200, help="CMA-ES evaluations per machine (default 3200)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+    if args.timesteps < 4096 or args.trajopt_evals < 64:
+        print("error: --timesteps must be >= 4096 and --trajopt-evals >= 64", file=sys.stderr)
+        return 2
+    res = study(args.timesteps, args.trajopt_evals, args.seed,
+                progress=lambda m: print(m, file=sys.stderr, flush=True))
+    print(json.dumps(res, indent=2) if args.json else "\n".join(json.dumps(r) for r in res["machines"]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,31 @@
+"""The closed-loop study's measurements: the band-power share and the drive runner."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from worm_pipe.benchmarks.closed_loop import closed_loop_drive, high_band_power, speed_ratio
+
+
+@pytest.mark.parametrize("freq, share", [(300.0, 0.0), (1200.0, 1.0)])
+def test_high_band_power_of_pure_tones(freq, share):
+    t = np.arange(1000) / 5000.0
+    assert high_band_power(75 + 75 * np.sin(2 * np.pi * freq * t), 5000.0, 524.0) == pytest.approx(share, abs=1e-6)
+
+
+def test_ratio_only_between_two_positive_speeds():
+    assert speed_ratio(2.0, 1.0) == 2.0
+    assert speed_ratio(-20.67, -18.45) is None and speed_ratio(1.0, 0.0) is None
+
+
+def test_a_constant_command_does_not_crawl():
+    """A policy whose output is constant holds the stack still: no advance after settling."""
+    obs_dim, hidden = 3 + 2 * 8, 4
+    zero = lambda a, b: {"w": jnp.zeros((a, b)), "b": jnp.zeros(b)}  # noqa: E731
+    last = {"w": jnp.zeros((hidden, 1)), "b": jnp.array([0.3])}
+    policy = {"pi": [zero(obs_dim, hidden), last], "vf": [zero(obs_dim, 1)], "log_std": jnp.zeros(1)}
+    env = {"machine": "round", "action_mode": "voltage", "control_rate_hz": 5000.0, "position_history": 8,
+           "sensor_noise_m": 1e-8}
+    out = closed_loop_drive(policy, env, "round", seed=0, settle_s=0.01, window_s=0.01)
+    assert abs(out["speed_m_s"]) < 1e-7 and len(out["volt"]) == 50
+    assert np.ptp(out["volt"]) == pytest.approx(0.0, abs=1e-3)  # the stack sits at its held command
