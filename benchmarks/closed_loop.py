@@ -69,6 +69,14 @@ def high_band_power(volt, rate_hz: float, f_hi: float) -> float:
     return float(spec[f > f_hi].sum() / total) if total > 0 else 0.0
 
 
+def dominant_hz(volt, rate_hz: float) -> float:
+    """The frequency of the largest periodogram peak of a sampled signal (its fundamental, usually)."""
+    import numpy as np
+
+    spec = np.abs(np.fft.rfft(np.asarray(volt) - np.mean(volt))) ** 2
+    return float(np.fft.rfftfreq(len(volt), 1.0 / rate_hz)[int(np.argmax(spec))])
+
+
 def open_loop(cfg, band: tuple[float, float], evals: int, seed: int) -> dict[str, dict]:
     """The sine tuned in the band and the trajectory optimum in the band, on machine `cfg`."""
     import numpy as np
@@ -93,8 +101,8 @@ def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int) -> dic
     loop = closed_loop_drive(policy, env_opts, cfg, seed, 0.05, 0.05)
     base = open_loop(cfg, band, evals, seed)
     row = {"stiffness_n_m": cfg.flat[STIFFNESS], "trusted_band_hz": list(band),
-           "closed_loop_m_s": loop["reward_speed_m_s"],
-           "high_band_power": high_band_power(loop["volt"], loop["rate_hz"], band[1])}
+           "closed_loop_m_s": loop["reward_speed_m_s"], "closed_loop_hz": dominant_hz(loop["volt"], loop["rate_hz"]),
+           "high_band_power": high_band_power(loop["volt"], loop["rate_hz"], band[1]), "volt": loop["volt"]}
     for name, r in base.items():
         row[f"{name}_m_s"] = r["reward_speed_m_s"]
         row[f"{name}_hz"] = r["frequency_hz"]
@@ -104,6 +112,8 @@ def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int) -> dic
 
 def study(timesteps: int, evals: int, seed: int, progress=print) -> dict:
     """Train once on the family, then one row per test machine."""
+    import numpy as np
+
     from worm_env.core import load_env_config, machine_config
     from worm_env.resources import config_dir
     from worm_pipe.agents.ppo_jax import load_config, train
@@ -117,9 +127,14 @@ def study(timesteps: int, evals: int, seed: int, progress=print) -> dict:
            "final_reward_per_step_um": res.history[-1][2], "trajopt_evals": evals, "machines": []}
     base = machine_config(env_opts["machine"])
     for k in STIFFNESS_N_M:
-        cfg = base.with_values({STIFFNESS: k})
-        out["machines"].append(machine_row(res.policy, env_opts, cfg, evals, seed))
-        progress(json.dumps(out["machines"][-1]))
+        row = machine_row(res.policy, env_opts, base.with_values({STIFFNESS: k}), evals, seed)
+        first = out["machines"][0]["volt"] if out["machines"] else row["volt"]
+        # does the policy use what it senses? its stack voltage on this machine against the first one's
+        row["volt_rms_diff_from_first_v"] = float(np.sqrt(np.mean((row["volt"] - first) ** 2)))
+        out["machines"].append(row)
+        progress(json.dumps({k: v for k, v in row.items() if k != "volt"}))
+    for row in out["machines"]:
+        row.pop("volt")
     return out
 
 

@@ -87,6 +87,8 @@ class WormPipeEnv(gym.Env):
     ((250, 1500)), `cycles_per_step` (4), `samples_per_cycle` (64, >= 2), `control_rate_hz` (20000),
     `max_episode_steps` (>= 1), `regress_weight` (1, >= 0), `energy_weight` (0, >= 0), `randomise`
     (None, or {scale: {name: [lo, hi]}, log_uniform: {name: [lo, hi]}}, see configs/env/randomised.yaml),
+    `position_history` (0; voltage mode: observe the H newest measured position increments, <= 64),
+    `sensor_noise_m` (0, >= 0: the position sensor's white reading noise, m; see configs/env/closed_loop.yaml),
     `max_dt` (integrator step ceiling > 0, default `worm_env.simulate.DEFAULT_MAX_DT` = 5e-7 s),
     `dtype` ("float32" | "float64"), `render_mode` (None | "rgb_array"). A value out of range is an
     `EnvOptionError` naming the option; any other keyword is a `TypeError` naming it.
