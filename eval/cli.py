@@ -49,6 +49,11 @@ def build_parser() -> Parser:
     ap.add_argument("--trajopt-budget", type=positive(int, allow_zero=True), default=51200,
                     help="max CMA-ES evaluations for the reference optimum (0: skip it)")
     ap.add_argument("--no-robustness", action="store_true", help="skip the perturbed-machine table")
+    ap.add_argument("--calibrated", default=None,
+                    help="a calibrated machine (calibrated.yaml of worm-sysid identify, or a preset): adds its row "
+                         "to the machine table (the policy's drive against the sine tuned on that machine)")
+    ap.add_argument("--true", default=None,
+                    help="the true machine, where known (true_machine.yaml of worm-sysid synth): adds its row")
     ap.add_argument("--model", default="model.zip", help="model file inside the run folder")
     add_common_flags(ap, progress=False, overwrite=True)
     return ap
@@ -190,7 +195,6 @@ def load_run(run_dir: Path, model_name: str):
         from worm_env.vec_env import JaxVecEnv
 
         env = dict(run_cfg["env"])
-        env["freq_bounds"] = tuple(env["freq_bounds"])
         vecnorm = load_vec_normalize(stats, JaxVecEnv(1, **env))
         vecnorm.training = False
         vecnorm.norm_reward = False
@@ -222,8 +226,17 @@ def _policy_result(args, run_cfg, model, vecnorm):
     return policy, eps, machine, tables, w
 
 
+def load_row_machines(args) -> dict:
+    """The machines named by --calibrated / --true, loaded (and so checked) before any evaluation."""
+    from worm_env.config import load_machine
+
+    return {name: load_machine(path) for name, path in (("calibrated", args.calibrated), ("true", args.true))
+            if path is not None}
+
+
 def run(args) -> int:
     _check_outputs(args)
+    others = load_row_machines(args)
     import torch
 
     torch.set_num_threads(1)
@@ -239,14 +252,14 @@ def run(args) -> int:
     env = run_cfg["env"]
     if args.trajopt_budget > 0 and env["action_mode"] == "waveform":
         baselines.update(reference_optimum(machine, env, eps[0][3], w, args.seed, args.trajopt_budget))
-    best_sine = baselines["sine_best_tuned"]["reward_speed_m_s"]
-    ratios = {"vs_sine_best_tuned": policy["reward_speed_m_s"] / best_sine,
-              "vs_sine_same_freq": policy["reward_speed_m_s"] / baselines["sine_same_freq"]["reward_speed_m_s"]}
-    if "trajopt_optimum" in baselines:
-        ratios["vs_trajopt_optimum"] = policy["reward_speed_m_s"] / baselines["trajopt_optimum"]["reward_speed_m_s"]
+    ratios = policy_ratios(policy, baselines)
     result = {"args": vars(args), "policy_run": str(args.policy), "algo": run_cfg["algo"], "episodes": args.episodes,
               "seed": args.seed, "machine": machine.name, "policy": policy, "baselines": baselines,
-              "ratios": ratios, "waveform": {"frequency_hz": freq, "table_v": [float(v) for v in tables[0]]}}
+              "ratios": {k: r.value for k, r in ratios.items()},
+              "ratio_notes": {k: r.why for k, r in ratios.items() if r.value is None},
+              "waveform": {"frequency_hz": freq, "table_v": [float(v) for v in tables[0]]},
+              "machines": machine_rows({"nominal": machine, **others}, tables[0], freq, w,
+                                       baselines["sine_best_tuned"])}
     if not args.no_robustness:
         result["robustness"] = robustness(machine, tables[0], freq, baselines, w)
     if args.json:
@@ -262,6 +275,39 @@ def run(args) -> int:
     return 0
 
 
+def policy_ratios(policy: dict, baselines: dict) -> dict:
+    """The policy's reward speed over each reference's (`worm_env.metrics.speed_ratio`: positive pairs only)."""
+    from worm_env.metrics import speed_ratio
+
+    refs = ("sine_best_tuned", "sine_same_freq", "trajopt_optimum")
+    return {f"vs_{k}": speed_ratio(policy["reward_speed_m_s"], baselines[k]["reward_speed_m_s"])
+            for k in refs if k in baselines}
+
+
+def machine_rows(machines: dict, table, freq: float, w: float, nominal_sine: dict | None = None) -> dict:
+    """Per machine (nominal, calibrated, true): the policy's drive against the sine tuned on THAT machine.
+
+    The policy's drive is its waveform as found on the nominal machine, played open loop on each
+    machine; the sine is re-tuned on each (`best_tuned`, in that machine's trusted band), so a row
+    says what the policy is worth where the sine had the same chance. `nominal_sine` reuses the
+    nominal machine's tuned sine already computed.
+    """
+    from worm_env.metrics import speed_ratio
+    from worm_pipe.agents.baselines import best_tuned, evaluate_table
+
+    rows = {}
+    for name, m in machines.items():
+        pol = evaluate_table(m, table, freq, regress_weight=w)
+        sine = nominal_sine if name == "nominal" and nominal_sine else best_tuned(m, "sine", regress_weight=w)
+        r = speed_ratio(pol["reward_speed_m_s"], sine["reward_speed_m_s"])
+        rows[name] = {"machine": m.name, "policy_reward_speed_m_s": pol["reward_speed_m_s"],
+                      "policy_speed_m_s": pol["speed_m_s"],
+                      "sine_tuned": {"frequency_hz": sine["frequency_hz"],
+                                     "reward_speed_m_s": sine["reward_speed_m_s"]},
+                      "ratio": r.value, "ratio_note": r.why}
+    return rows
+
+
 def robustness(machine, table, freq: float, baselines: dict, w: float) -> dict:
     """Reward speed (and speed) of the learned waveform, the sines and the optimum on perturbed machines.
 
@@ -269,6 +315,7 @@ def robustness(machine, table, freq: float, baselines: dict, w: float) -> dict:
     """
     import numpy as np
 
+    from worm_env.metrics import speed_ratio
     from worm_env.waveforms import shape_table
     from worm_pipe.agents.baselines import evaluate_table
 
@@ -288,7 +335,8 @@ def robustness(machine, table, freq: float, baselines: dict, w: float) -> dict:
         res = {d: evaluate_table(m, t, f, regress_weight=w) for d, (t, f) in drives.items()}
         row = {d: r["reward_speed_m_s"] for d, r in res.items()}
         row["speed_m_s"] = {d: r["speed_m_s"] for d, r in res.items()}
-        row["policy_vs_sine_best_tuned"] = row["policy"] / row["sine_best_tuned"]
+        r = speed_ratio(row["policy"], row["sine_best_tuned"])
+        row["policy_vs_sine_best_tuned"], row["ratio_note"] = r.value, r.why
         out[name] = row
     return out
 
@@ -302,7 +350,11 @@ def print_table(result: dict) -> None:
         ivs = f"[{iv[0] * 1e3:.2f}, {iv[1] * 1e3:.2f}]" if iv else "(deterministic)"
         print(f"{name:22s} {r['frequency_hz']:8.1f} {r['speed_m_s'] * 1e3:11.2f} "
               f"{r['regress_per_cycle_m'] * 1e6:15.3f} {r['reward_speed_m_s'] * 1e3:12.2f}  {ivs}")
-    print("ratios: " + ", ".join(f"{k} {v:.2f}x" for k, v in result["ratios"].items()))
+    from worm_env.metrics import Ratio
+
+    notes = result.get("ratio_notes", {})
+    print("ratios: " + ", ".join(f"{k} {Ratio(v, notes.get(k, ''))}" for k, v in result["ratios"].items()))
+    print_machine_rows(result["machines"])
     if "robustness" in result:
         print(f"{'machine':28s} {'policy':>8s} {'sine@f':>8s} {'best sine':>10s} {'optimum':>8s} {'ratio':>6s}"
               "  (reward mm/s; speed mm/s in brackets)")
@@ -310,8 +362,23 @@ def print_table(result: dict) -> None:
             sp = r["speed_m_s"]
             print(f"{name:28s} {r['policy'] * 1e3:8.2f} {r['sine_same_freq'] * 1e3:8.2f} "
                   f"{r['sine_best_tuned'] * 1e3:10.2f} {r.get('trajopt_optimum', float('nan')) * 1e3:8.2f} "
-                  f"{r['policy_vs_sine_best_tuned']:6.2f}  [{sp['policy'] * 1e3:.1f} / {sp['sine_same_freq'] * 1e3:.1f}"
-                  f" / {sp['sine_best_tuned'] * 1e3:.1f}]")
+                  f"{_ratio_cell(r['policy_vs_sine_best_tuned']):>6s}  [{sp['policy'] * 1e3:.1f} / "
+                  f"{sp['sine_same_freq'] * 1e3:.1f} / {sp['sine_best_tuned'] * 1e3:.1f}]")
+
+
+def _ratio_cell(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.2f}"
+
+
+def print_machine_rows(rows: dict) -> None:
+    """One line per machine: the policy's drive, the sine tuned there, and their ratio (or why none)."""
+    from worm_env.metrics import Ratio
+
+    print(f"{'machine row':12s} {'policy mm/s':>12s} {'tuned sine mm/s':>16s} {'at Hz':>7s}  ratio")
+    for name, r in rows.items():
+        s = r["sine_tuned"]
+        print(f"{name:12s} {r['policy_reward_speed_m_s'] * 1e3:12.2f} {s['reward_speed_m_s'] * 1e3:16.2f} "
+              f"{s['frequency_hz']:7.0f}  {Ratio(r['ratio'], r['ratio_note'])}")
 
 
 def plot(path: str, machine, table, freq: float, f_sine: float) -> None:

@@ -47,6 +47,7 @@ def nominal_of(dataset: Path) -> MachineConfig:
 
 
 def payoff(nominal: MachineConfig, calibrated: MachineConfig, true: MachineConfig, *, budget: int, seed: int) -> dict:
+    from worm_env.metrics import speed_ratio
     from worm_pipe.agents.baselines import best_tuned, evaluate_table
     from worm_pipe.agents.trajopt import optimise_knots
 
@@ -74,7 +75,10 @@ def payoff(nominal: MachineConfig, calibrated: MachineConfig, true: MachineConfi
     d = out["drives"]
     ceiling = d["optimised_on_true"]["reward_speed_on_true_m_s"]
     for key in ("optimised_on_nominal", "optimised_on_calibrated"):
-        d[key]["fraction_of_ceiling"] = d[key]["reward_speed_on_true_m_s"] / ceiling
+        r = speed_ratio(d[key]["reward_speed_on_true_m_s"], ceiling)  # None unless both are positive
+        d[key]["fraction_of_ceiling"] = r.value
+        if r.value is None:
+            d[key]["fraction_of_ceiling_note"] = r.why
     return out
 
 

@@ -7,6 +7,9 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
 MICRO = 1e6
@@ -43,3 +46,31 @@ def cycle_metrics(
         "reward_per_cycle_um": float(reward_um(advance, regress)),
         "cycles_measured": int(n),
     }
+
+
+@dataclass(frozen=True)
+class Ratio:
+    """`num / den` where it means "how many times as fast": `value` is None otherwise, `why` says why."""
+
+    value: float | None
+    why: str = ""
+
+    def __str__(self) -> str:
+        return f"{self.value:.2f}x" if self.value is not None else f"n/a ({self.why})"
+
+
+def speed_ratio(num: float, den: float) -> Ratio:
+    """The ratio of two speeds, defined only where both are positive and finite.
+
+    Why: a ratio of two negative speeds (-20.67 / -18.45 mm/s = 1.12) reads as a win for a drive
+    that goes backward faster, and a positive over a negative one has no meaning either. Every
+    ratio the project prints or writes goes through this function.
+    """
+    num, den = float(num), float(den)
+    if not (math.isfinite(num) and math.isfinite(den)):
+        return Ratio(None, "a speed is not finite")
+    bad = [name for name, v in (("drive", num), ("reference", den)) if v <= 0]
+    if bad:
+        both = "both speeds" if len(bad) == 2 else f"the {bad[0]}'s speed"
+        return Ratio(None, f"{both} <= 0: {num * 1e3:.2f} / {den * 1e3:.2f} mm/s")
+    return Ratio(num / den)

@@ -97,3 +97,57 @@ def test_t_quantile_interval():
     r = eval_cli.ci95([1.0, 2.0, 3.0])
     half = stats.t.ppf(0.975, 2) * 1.0 / 3 ** 0.5  # 4.30 for 2 dof, not the normal 1.96
     assert r["ci95"] == pytest.approx([2.0 - half, 2.0 + half])
+
+
+def _reversed(machine):
+    """The machine with its bristles the other way round: every drive crawls backward."""
+    f = machine.flat
+    swap = {f"bristles.{a}_{d}": f[f"bristles.{a}_{o}"] for a in ("static", "kinetic")
+            for d, o in (("fwd", "bwd"), ("bwd", "fwd"))}
+    return machine.with_values(swap)
+
+
+def test_machine_rows_for_calibrated_and_true_machines(run_dir, tmp_path, capsys):
+    from worm_env.config import load_machine, save_machine
+    from worm_pipe.agents.baselines import best_tuned, evaluate_table
+
+    nominal = load_machine("round")
+    cal = nominal.with_values({"terms.bristle_compliance.stiffness": 3e4, "m1": 0.0055})
+    true = _reversed(nominal)
+    save_machine(cal, tmp_path / "calibrated.yaml")
+    save_machine(true, tmp_path / "true.yaml")
+    js = tmp_path / "e.json"
+    assert eval_cli.main(["--policy", str(run_dir), "--episodes", "1", "--trajopt-budget", "0", "--no-robustness",
+                          "--calibrated", str(tmp_path / "calibrated.yaml"), "--true", str(tmp_path / "true.yaml"),
+                          "--results", str(js)]) == 0
+    printed = capsys.readouterr().out
+    res = json.loads(js.read_text())
+    rows = res["machines"]
+    assert list(rows) == ["nominal", "calibrated", "true"]
+    table, freq = res["waveform"]["table_v"], res["waveform"]["frequency_hz"]
+    # the calibrated row: the policy's drive and the sine tuned on THAT machine, by direct calls
+    direct_sine = best_tuned(load_machine(tmp_path / "calibrated.yaml"), "sine")
+    assert rows["calibrated"]["sine_tuned"]["reward_speed_m_s"] == pytest.approx(direct_sine["reward_speed_m_s"])
+    assert rows["calibrated"]["policy_reward_speed_m_s"] == pytest.approx(
+        evaluate_table(cal, table, freq)["reward_speed_m_s"])
+    assert rows["nominal"]["sine_tuned"]["reward_speed_m_s"] == res["baselines"]["sine_best_tuned"]["reward_speed_m_s"]
+    for row in rows.values():
+        pol, sine = row["policy_reward_speed_m_s"], row["sine_tuned"]["reward_speed_m_s"]
+        if pol > 0 and sine > 0:
+            assert row["ratio"] == pytest.approx(pol / sine) and row["ratio_note"] == ""
+        else:
+            assert row["ratio"] is None and "<= 0" in row["ratio_note"]
+    # bristles the other way round: both go backward, so the row gives no ratio and says why
+    assert rows["true"]["policy_reward_speed_m_s"] < 0 and rows["true"]["sine_tuned"]["reward_speed_m_s"] < 0
+    assert rows["true"]["ratio"] is None
+    true_line = next(line for line in printed.splitlines() if line.startswith("true "))
+    assert "n/a (both speeds <= 0" in true_line
+
+
+def test_bad_calibrated_file_is_refused_before_evaluating(run_dir, tmp_path, capsys):
+    (tmp_path / "cal.yaml").write_text("m1: [1, 2]\n")
+    assert eval_cli.main(["--policy", str(run_dir), "--calibrated", str(tmp_path / "cal.yaml")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cal.yaml" in err[0]
+    assert eval_cli.main(["--policy", str(run_dir), "--true", str(tmp_path / "missing.yaml")]) == 2
+    assert "missing.yaml" in capsys.readouterr().err

@@ -21,8 +21,11 @@ def test_payoff_scores_every_drive_on_the_true_machine():
     own = d["optimised_on_true"]
     assert own["reward_speed_on_true_m_s"] == pytest.approx(own["reward_speed_on_own_model_m_s"], rel=1e-9)
     for key in ("optimised_on_nominal", "optimised_on_calibrated"):
-        assert d[key]["fraction_of_ceiling"] == pytest.approx(
-            d[key]["reward_speed_on_true_m_s"] / own["reward_speed_on_true_m_s"])
+        num, den = d[key]["reward_speed_on_true_m_s"], own["reward_speed_on_true_m_s"]
+        if num > 0 and den > 0:
+            assert d[key]["fraction_of_ceiling"] == pytest.approx(num / den)
+        else:  # a fraction of two speeds exists only where both are positive (worm_env.metrics.speed_ratio)
+            assert d[key]["fraction_of_ceiling"] is None and "<= 0" in d[key]["fraction_of_ceiling_note"]
 
 
 def test_bad_input_exits_2(tmp_path, capsys):
