@@ -19,6 +19,7 @@ from worm_env.metrics import MICRO, reward_um
 from worm_env.physics import MachineParams, backward_travel, initial_state, position, rollout
 from worm_env.precision import with_dtype_scope
 from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
+from worm_env.trusted import check_band, machine_band_hz
 from worm_env.waveforms import sample_table, shape_table
 
 EVAL_DT = 5e-6  # s, command sample step of the evaluator (tables are read with interpolation)
@@ -113,19 +114,25 @@ def shape_baseline(machine: MachineConfig, shape: str, freq: float, **kw) -> dic
     return {"shape": shape, **res}
 
 
-def best_tuned(machine: MachineConfig, shape: str = "sine", grid=SINE_GRID_HZ, **kw) -> dict:
-    """The shape at the frequency (grid, then a finer grid around the best) of best reward speed."""
+def best_tuned(machine: MachineConfig, shape: str = "sine", grid=SINE_GRID_HZ, band=None, **kw) -> dict:
+    """The shape at the frequency (grid, then a finer grid around the best) of best reward speed.
+
+    The search stays in `band` (low, high) Hz, by default the machine's trusted band
+    (`worm_env.trusted`): grid points outside it are moved to its ends. `band_hz` says what was searched.
+    """
     v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
     table = shape_table(shape, v_min, v_max)
+    lo, hi = check_band(band, "best_tuned: band") if band is not None else machine_band_hz(machine)
+    freqs = np.unique(np.clip(np.asarray(grid, float), lo, hi))
 
     def search(freqs):
         res = evaluate_tables(machine, np.repeat(table[None], len(freqs), 0), freqs, **kw)
         return max(res, key=lambda r: r["reward_speed_m_s"])
 
-    best = search(np.asarray(grid))
+    best = search(freqs)
     f0 = best["frequency_hz"]
-    fine = search(np.clip(np.geomspace(f0 / 1.1, f0 * 1.1, 17), grid[0], grid[-1]))
-    return {"shape": shape, **max(best, fine, key=lambda r: r["reward_speed_m_s"])}
+    fine = search(np.clip(np.geomspace(f0 / 1.1, f0 * 1.1, 17), freqs[0], freqs[-1]))
+    return {"shape": shape, **max(best, fine, key=lambda r: r["reward_speed_m_s"]), "band_hz": [lo, hi]}
 
 
 def all_baselines(machine: MachineConfig, freq: float, **kw) -> dict[str, dict]:

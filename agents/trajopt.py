@@ -15,12 +15,26 @@ import jax.numpy as jnp
 import numpy as np
 
 from worm_env.config import MachineConfig
+from worm_env.errors import InputError
 from worm_env.metrics import MICRO, reward_um
+from worm_env.trusted import check_band, in_band, machine_band_hz
 from worm_env.waveforms import TABLE_SIZE, knots_table, log_frequency
 from worm_pipe.agents.baselines import evaluate_table, table_rates
 
 SEARCH_S = 0.02  # s settle and s window during the search (the evaluation uses 0.05 s each: 0.3 % apart)
 SEARCH_DT = 5e-6
+
+
+def _bounds_in_band(machine: MachineConfig, freq, freq_bounds, band) -> tuple[float, float]:
+    given = band is not None
+    band = check_band(band, "optimise_knots: band") if given else machine_band_hz(machine)
+    bounds = band if freq_bounds is None else check_band(freq_bounds, "optimise_knots: freq_bounds")
+    for f in (bounds if freq is None else (freq,)):
+        if not in_band(f, band):
+            raise InputError(f"optimise_knots: {f:g} Hz is outside the band [{band[0]:.4g}, {band[1]:.4g}] Hz "
+                             f"({'given' if given else 'trusted'} for machine {machine.name}); "
+                             "pass band= to opt out")
+    return bounds
 
 
 @dataclass
@@ -41,8 +55,9 @@ def optimise_knots(
     machine: MachineConfig,
     n_knots: int = 16,
     freq: float | None = 500.0,
-    freq_bounds: tuple[float, float] = (250.0, 1500.0),
+    freq_bounds: tuple[float, float] | None = None,
     *,
+    band: tuple[float, float] | None = None,
     regress_weight: float = 1.0,
     popsize: int = 32,
     first_budget: int = 3200,
@@ -52,8 +67,13 @@ def optimise_knots(
     sigma0: float = 0.5,
     x0=None,
 ) -> TrajoptResult:
-    """CMA-ES from a flat waveform (or `x0`); `freq=None` optimises the frequency too."""
+    """CMA-ES from a flat waveform (or `x0`); `freq=None` optimises the frequency too, in `freq_bounds`.
+
+    `band` (default: the machine's trusted band, `worm_env.trusted`) bounds every frequency it may
+    return: `freq_bounds` (default: the band) and a fixed `freq` outside it are an InputError.
+    """
     t0 = time.perf_counter()
+    freq_bounds = _bounds_in_band(machine, freq, freq_bounds, band)
     p = machine.to_params(jnp.float32)
     v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
     dim = n_knots + (freq is None)

@@ -123,13 +123,17 @@ def reference_optimum(machine, env: dict, last_action, w: float, seed: int, budg
     """
     import numpy as np
 
+    from worm_env.core import freq_range
     from worm_pipe.agents.trajopt import optimise_knots
 
     freq = None if env["freq_action"] else env["frequency_hz"]
-    common = dict(regress_weight=w, seed=seed, first_budget=min(3200, budget), max_budget=budget)
-    runs = {"flat": optimise_knots(machine, env["n_knots"], freq, tuple(env["freq_bounds"]), **common),
-            "policy": optimise_knots(machine, env["n_knots"], freq, tuple(env["freq_bounds"]), sigma0=0.2,
-                                     x0=np.clip(last_action, -1, 1), **common)}
+    # the policy's own frequency range (its env checked it against the trusted band, or it opted out);
+    # at a fixed frequency the optimum is sought at the policy's frequency, in the band or not (flagged)
+    band = freq_range(env, machine) if freq is None else (freq, freq)
+    common = dict(regress_weight=w, seed=seed, first_budget=min(3200, budget), max_budget=budget, band=band)
+    runs = {"flat": optimise_knots(machine, env["n_knots"], freq, **common),
+            "policy": optimise_knots(machine, env["n_knots"], freq, sigma0=0.2, x0=np.clip(last_action, -1, 1),
+                                     **common)}
     res = {}
     for start, opt in runs.items():
         res[start] = {**opt.metrics, "start": start, "evaluations": opt.evaluations,

@@ -32,7 +32,7 @@ DRIVE_OPTIONS: dict[str, dict[str, str]] = {
 }
 #: what a trial reports besides the swept values (the table's metric columns)
 METRICS = ("reward_speed_m_s", "speed_m_s", "frequency_hz", "advance_per_cycle_m", "regress_per_cycle_m",
-           "power_w", "speed_per_watt")
+           "power_w", "speed_per_watt", "trusted_band_lo_hz", "trusted_band_hi_hz", "in_trusted_band")
 OBJECTIVES = ("reward_speed_m_s", "speed_m_s", "speed_per_watt")
 Report = Callable[[dict], None]
 
@@ -108,12 +108,18 @@ def run_drive(cfg: MachineConfig, method: str, options: Mapping[str, Any], env: 
 
 
 def finish_metrics(cfg: MachineConfig, metrics: Mapping[str, float], table, freq: float) -> dict:
-    """The evaluator's metrics plus power and speed per watt; non-finite speed is a TrialError."""
+    """The evaluator's metrics plus power, speed per watt and the machine's trusted band (`worm_env.trusted`;
+    `in_trusted_band` 1.0 where the drive's frequency lies in it, 0.0 where not); non-finite speed is a TrialError."""
+    from worm_env.trusted import in_band, machine_band_hz
+
     out = {k: float(metrics[k]) for k in METRICS if k in metrics}
     if not all(math.isfinite(out[k]) for k in ("speed_m_s", "reward_speed_m_s")):
         raise TrialError(f"the rollout diverged (speed {out['speed_m_s']}, reward speed {out['reward_speed_m_s']})")
     out["power_w"] = drive_power_w(cfg, table, freq)
     out["speed_per_watt"] = out["speed_m_s"] / out["power_w"] if out["power_w"] > 0 else math.nan
+    band = machine_band_hz(cfg)
+    out["trusted_band_lo_hz"], out["trusted_band_hi_hz"] = band
+    out["in_trusted_band"] = float(in_band(freq, band))
     return out
 
 
@@ -123,17 +129,22 @@ def _best_sine(cfg: MachineConfig, options, env) -> tuple[dict, np.ndarray, floa
 
     shape = options.get("shape", "sine")
     grid = tuple(float(f) for f in options.get("freqs", SINE_GRID_HZ))
-    res = best_tuned(cfg, shape, grid=grid, regress_weight=float(env["regress_weight"]))
+    band = (min(grid), max(grid)) if env["allow_untrusted_freq"] else None  # None: the machine's trusted band
+    res = best_tuned(cfg, shape, grid=grid, band=band, regress_weight=float(env["regress_weight"]))
     table = shape_table(shape, cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"])
     return res, np.asarray(table, float), float(res["frequency_hz"])
 
 
 def _trajopt(cfg: MachineConfig, options, env, seed: int) -> tuple[dict, np.ndarray, float]:
+    from worm_env.core import freq_range
     from worm_pipe.agents.trajopt import optimise_knots
 
     freq = None if env["freq_action"] else float(env["frequency_hz"])
-    res = optimise_knots(cfg, int(env["n_knots"]), freq, tuple(float(f) for f in env["freq_bounds"]),
-                         regress_weight=float(env["regress_weight"]), seed=seed, **dict(options))
+    # the env's rule: its frequency range is the trial machine's trusted band unless the SPEC opts out
+    # (env.allow_untrusted_freq), which then also admits a fixed env.frequency_hz outside the band
+    band = freq_range(env, cfg) if freq is None else (freq, freq) if env["allow_untrusted_freq"] else None
+    res = optimise_knots(cfg, int(env["n_knots"]), freq, band=band, regress_weight=float(env["regress_weight"]),
+                         seed=seed, **dict(options))
     return res.metrics, np.asarray(res.table(cfg), float), float(res.frequency_hz)
 
 

@@ -75,7 +75,7 @@ def main(argv=None) -> int:
 
 def _fresh_plan(args) -> dict:
     """The resolved config of a new run, every part validated."""
-    from worm_env.env import load_env_config, machine_config, resolve_options
+    from worm_env.env import freq_bounds_option, freq_range, load_env_config, machine_config, resolve_options
     from worm_env.files import exists, read_text
     from worm_pipe.agents.sb3 import load_hyperparams
 
@@ -88,9 +88,10 @@ def _fresh_plan(args) -> dict:
         env = resolve_options(**env_opts)
     except TypeError as exc:  # an unknown option
         raise UsageError(str(exc)) from None
-    machine_config(env_opts.get("machine", "round"))
+    cfg = machine_config(env_opts.get("machine", "round"))
     hp = load_hyperparams(args.algo, args.train_config)
-    env["freq_bounds"] = list(env["freq_bounds"])
+    # the band resolved on this machine (a resumed run keeps the action's meaning); a fixed frequency keeps the option
+    env["freq_bounds"] = list(freq_range(env, cfg)) if env["freq_action"] else freq_bounds_option(env["freq_bounds"])
     return {"algo": args.algo, "seed": 0 if args.seed is None else args.seed,
             "timesteps": args.timesteps or int(hp.get("n_timesteps", 20000)),
             "n_envs": args.n_envs or int(hp.get("n_envs", 1)), "env": env, "hyperparams": hp,
@@ -98,6 +99,7 @@ def _fresh_plan(args) -> dict:
 
 
 def _resume_plan(args, out: Path) -> dict:
+    from worm_env.env import freq_bounds_option
     from worm_pipe.agents.sb3 import check_hyperparams, read_run_config
 
     cfg = read_run_config(out)
@@ -109,7 +111,7 @@ def _resume_plan(args, out: Path) -> dict:
             raise UsageError(f"--resume continues the run's own {out / 'config.yaml'}; {flag} cannot change it")
     check_hyperparams(cfg["algo"], cfg["hyperparams"], str(out / "config.yaml"))
     env_opts = dict(cfg["env"])
-    env_opts["freq_bounds"] = tuple(env_opts["freq_bounds"])
+    env_opts["freq_bounds"] = freq_bounds_option(env_opts["freq_bounds"])
     return {**cfg, "seed": cfg["seed"] if args.seed is None else args.seed,
             "timesteps": args.timesteps or cfg["timesteps"], "env_opts": env_opts}
 

@@ -44,6 +44,7 @@ from worm_env.physics import (
 )
 from worm_env.resources import config_dir
 from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
+from worm_env.trusted import trusted_band_hz
 from worm_env.waveforms import TABLE_SIZE, knots_table, log_frequency, sample_table
 
 ACTION_MODES = ("waveform", "voltage")
@@ -54,6 +55,7 @@ WAVEFORM_EPISODE_STEPS = 16  # default truncation, waveform mode
 VOLTAGE_EPISODE_STEPS = 400  # default truncation, voltage mode (20 ms at 20 kHz)
 INFO_KEYS = ("advance_m", "regress_m", "energy_j", "speed_m_s", "reward_speed_m_s", "frequency_hz", "duration_s")
 RESET_OPTIONS = ("values",)
+TRUSTED = "trusted"  # freq_bounds: the machine's trusted band (worm_env.trusted.trusted_band_hz)
 MIN_CYCLES = 1e-12  # floor of the cycles per step in the observation (voltage mode has none)
 
 DEFAULTS: dict[str, Any] = {
@@ -62,7 +64,8 @@ DEFAULTS: dict[str, Any] = {
     "n_knots": 16,
     "frequency_hz": 500.0,
     "freq_action": False,
-    "freq_bounds": (250.0, 1500.0),
+    "freq_bounds": "trusted",
+    "allow_untrusted_freq": False,
     "cycles_per_step": 4,
     "samples_per_cycle": 64,
     "control_rate_hz": 20000.0,
@@ -141,6 +144,7 @@ def resolve_options(**kwargs) -> dict[str, Any]:
     _choice(opts, "dtype", ("float32", "float64"))
     _choice(opts, "render_mode", (None, "rgb_array"))
     _choice(opts, "freq_action", (False, True))
+    _choice(opts, "allow_untrusted_freq", (False, True))
     _whole(opts, "n_knots", 2)
     _whole(opts, "cycles_per_step", 1)
     _whole(opts, "samples_per_cycle", 2)
@@ -150,15 +154,49 @@ def resolve_options(**kwargs) -> dict[str, Any]:
         _real(opts, key, positive=True)
     for key in ("regress_weight", "energy_weight"):
         _real(opts, key, positive=False)
-    bounds = opts["freq_bounds"]
+    _check_freq_bounds(opts["freq_bounds"])
+    return opts
+
+
+def _check_freq_bounds(bounds) -> None:
+    if bounds == TRUSTED:
+        return
     try:
+        if isinstance(bounds, str):
+            raise TypeError
         lo, hi = (float(v) for v in bounds)
     except (TypeError, ValueError):
-        raise EnvOptionError(f"freq_bounds must be two numbers (low, high), got {bounds!r}") from None
+        raise EnvOptionError(f"freq_bounds must be {TRUSTED!r} or two numbers (low, high), got {bounds!r}") from None
     if not (math.isfinite(hi) and LOW["frequency_hz"] <= lo < hi <= LIMITS["frequency_hz"]):
         raise EnvOptionError(f"freq_bounds must be {LOW['frequency_hz']:g} <= low < high <= "
                              f"{LIMITS['frequency_hz']:g} Hz, got {bounds!r}")
-    return opts
+
+
+def freq_bounds_option(bounds) -> str | list[float]:
+    """`freq_bounds` as a run config stores it: "trusted" or [low, high] as plain floats (YAML-safe)."""
+    return TRUSTED if bounds == TRUSTED else [float(v) for v in bounds]
+
+
+def freq_range(opts: Mapping[str, Any], cfg: MachineConfig) -> tuple[float, float]:
+    """The frequency action's (low, high) Hz on machine `cfg`: its trusted band by default.
+
+    Why: outside the band (`worm_env.trusted`) the model's idealisations (massless bristles, rigid
+    contact) stop being fair and the rigid model turns fast vibration into implausible crawling; a
+    frequency action that roams there learns an artefact. Explicit bounds outside the band are
+    refused when the frequency is an action, unless `allow_untrusted_freq` opts out.
+    """
+    band = trusted_band_hz(cfg.flat, cfg.bristle_type)
+    if opts["freq_bounds"] == TRUSTED:
+        return band
+    lo, hi = (float(v) for v in opts["freq_bounds"])
+    if not opts["freq_action"] or opts.get("allow_untrusted_freq", False):  # (run configs from before the option)
+        return lo, hi
+    slack = 1e-9 * band[1]  # bounds written from the band itself (a YAML round trip) are inside it
+    if lo < band[0] - slack or hi > band[1] + slack:
+        raise EnvOptionError(f"freq_bounds [{lo:g}, {hi:g}] Hz leave machine {cfg.name}'s trusted band "
+                             f"[{band[0]:.4g}, {band[1]:.4g}] Hz (worm_env.trusted); use freq_bounds: {TRUSTED}, "
+                             "bounds inside the band, or allow_untrusted_freq: true to opt out")
+    return lo, hi
 
 
 def machine_config(machine: str | Path | MachineConfig) -> MachineConfig:
@@ -259,7 +297,7 @@ jax.tree_util.register_dataclass(EnvState, data_fields=[f.name for f in fields(E
 def make_spec(opts: Mapping[str, Any], cfg: MachineConfig, ranges: Mapping | None = None) -> EnvSpec:
     """The static spec of a resolved option set on a machine."""
     wave = opts["action_mode"] == "waveform"
-    lo, hi = (float(v) for v in opts["freq_bounds"])
+    lo, hi = freq_range(opts, cfg)
     spc = int(opts["samples_per_cycle"])
     if wave:  # the slowest period sets the sub-step count, so dt <= max_dt at every frequency
         f_min = lo if opts["freq_action"] else float(opts["frequency_hz"])

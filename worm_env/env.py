@@ -20,6 +20,8 @@ from worm_env.core import (  # noqa: F401  (re-exported: the env's public option
     OBS_BOUND,
     EnvOptionError,
     action_to_drive,
+    freq_bounds_option,
+    freq_range,
     load_env_config,
     machine_config,
     resolve_options,
@@ -46,7 +48,9 @@ class WormPipeEnv(gym.Env):
     `action_mode="waveform"` (default): `Box(-1, 1, (K,))`, K = `n_knots`: one drive period as K knots
     equally spaced in phase, mapped linearly to [v_min, v_max] with periodic linear interpolation
     (`worm_env.waveforms.knots_table`). With `freq_action=True` one more entry sets the frequency,
-    log-scaled within `freq_bounds`. Each step drives `cycles_per_step` periods.
+    log-scaled within `freq_bounds`: by default ("trusted") the machine's trusted band
+    (`worm_env.trusted.trusted_band_hz`, 50-524 Hz for `round`); explicit bounds outside it are
+    refused unless `allow_untrusted_freq=True`. Each step drives `cycles_per_step` periods.
     `action_mode="voltage"`: `Box(-1, 1, (1,))`, the voltage command held for one control period
     (1 / `control_rate_hz`). In both modes the amplifier's slew limit applies (the model's), and
     out-of-range actions are clipped to [-1, 1]; NaN or inf raises `ValueError`.
@@ -79,7 +83,8 @@ class WormPipeEnv(gym.Env):
     ## Arguments
     `machine` ("round" | "rectangular" | "double_round" | "linear_motor" | YAML path | MachineConfig),
     `action_mode`, `n_knots` (16, >= 2), `frequency_hz` (500), `freq_action` (False), `freq_bounds`
-    ((250, 1500)), `cycles_per_step` (4), `samples_per_cycle` (64, >= 2), `control_rate_hz` (20000),
+    ("trusted", or (low, high) Hz inside the band), `allow_untrusted_freq` (False), `cycles_per_step` (4),
+    `samples_per_cycle` (64, >= 2), `control_rate_hz` (20000),
     `max_episode_steps` (>= 1), `regress_weight` (1, >= 0), `energy_weight` (0, >= 0), `randomise`
     (None, or {scale: {name: [lo, hi]}, log_uniform: {name: [lo, hi]}}, see configs/env/randomised.yaml),
     `max_dt` (integrator step ceiling > 0, default `worm_env.simulate.DEFAULT_MAX_DT` = 5e-7 s),

@@ -15,9 +15,11 @@ The lower end is where a period of simulation stops being cheap, not a physical 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 from worm_env.bristle import GEOMETRY_ESTIMATES, BristleGeometry, bending_mode_hz, contact_mode_hz
+from worm_env.errors import InputError
 
 MODE_FRACTION = 0.5  # the fundamental stays below this fraction of the lowest idealised mode
 LOW_HZ = 50.0  # below this a drive period costs > 20 ms of simulation per cycle; not a physics limit
@@ -39,3 +41,25 @@ def trusted_band_hz(flat: Mapping[str, float], bristle_type: str | None,
     """[lo, hi] of the drive frequencies at which the model of this machine is trusted."""
     hi = MODE_FRACTION * min(idealised_modes_hz(flat, bristle_type, geometry).values())
     return (min(LOW_HZ, hi), hi)
+
+
+def machine_band_hz(cfg) -> tuple[float, float]:
+    """The trusted band of a `MachineConfig` (its flat values and bristle type)."""
+    return trusted_band_hz(cfg.flat, cfg.bristle_type)
+
+
+def in_band(freq: float, band: tuple[float, float], rel: float = 1e-9) -> bool:
+    """Whether a drive frequency lies in the band (ends included, `rel` slack for values written to files)."""
+    lo, hi = band
+    return lo * (1.0 - rel) <= float(freq) <= hi * (1.0 + rel)
+
+
+def check_band(band, where: str = "band") -> tuple[float, float]:
+    """A (low, high) band in Hz, 0 < low <= high, finite; otherwise an InputError naming `where`."""
+    try:
+        lo, hi = (float(v) for v in band)
+    except (TypeError, ValueError):
+        raise InputError(f"{where} must be two numbers (low, high) in Hz, got {band!r}") from None
+    if not (math.isfinite(hi) and 0.0 < lo <= hi):
+        raise InputError(f"{where} must be 0 < low <= high (Hz, finite), got {band!r}")
+    return lo, hi

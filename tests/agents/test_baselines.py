@@ -5,6 +5,7 @@ import pytest
 
 from worm_env.config import load_machine
 from worm_env.simulate import simulate_waveform
+from worm_env.trusted import trusted_band_hz
 from worm_env.waveforms import shape_table
 from worm_pipe.agents.baselines import all_baselines, best_tuned, evaluate_table, evaluate_tables
 
@@ -37,7 +38,7 @@ def test_batch_equals_single(machine):
 
 
 def test_best_tuned_beats_its_grid(machine):
-    best = best_tuned(machine, "sine", grid=(500.0, 1000.0, 2000.0))
+    best = best_tuned(machine, "sine", grid=(500.0, 1000.0, 2000.0), band=(100.0, 4000.0))
     for f in (500.0, 1000.0, 2000.0):
         sine = shape_table("sine", 0.0, 150.0)
         assert best["reward_speed_m_s"] >= evaluate_table(machine, sine, f)["reward_speed_m_s"] - 1e-12
@@ -48,3 +49,21 @@ def test_all_baselines_keys(machine):
     assert set(res) == {"sine_same_freq", "sine_best_tuned", "sawtooth_same_freq", "trapezoid_same_freq"}
     for r in res.values():
         assert {"reward_speed_m_s", "speed_m_s", "regress_per_cycle_m", "frequency_hz"} <= set(r)
+
+
+@pytest.mark.parametrize("name", ["round", "rectangular"])
+def test_best_tuned_stays_in_the_trusted_band(name):
+    m = load_machine(name)
+    lo, hi = trusted_band_hz(m.flat, m.bristle_type)
+    best = best_tuned(m, "sine")  # the default grid runs to 4 kHz, where the rigid model's sine is fastest
+    assert lo <= best["frequency_hz"] <= hi and best["band_hz"] == [lo, hi]
+    # the whole grid, only on request: the rigid model's fast regime lies above the band
+    free = best_tuned(m, "sine", band=(100.0, 4000.0))
+    assert free["frequency_hz"] > hi and free["reward_speed_m_s"] > best["reward_speed_m_s"]
+
+
+def test_best_tuned_band_is_checked(machine):
+    from worm_env.errors import InputError
+
+    with pytest.raises(InputError, match="band"):
+        best_tuned(machine, "sine", band=(500.0, 100.0))

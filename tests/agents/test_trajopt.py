@@ -1,8 +1,11 @@
 """CMA-ES reference optimum over the knots."""
 
 import numpy as np
+import pytest
 
 from worm_env.config import load_machine
+from worm_env.errors import InputError
+from worm_env.trusted import trusted_band_hz
 from worm_env.waveforms import shape_table
 from worm_pipe.agents.baselines import evaluate_table
 from worm_pipe.agents.trajopt import optimise_knots
@@ -21,6 +24,28 @@ def test_small_budget_improves_and_stops_by_doubling_rule():
 
 def test_frequency_search_stays_in_bounds():
     m = load_machine("round")
-    res = optimise_knots(m, n_knots=4, freq=None, freq_bounds=(300.0, 600.0), popsize=6,
+    res = optimise_knots(m, n_knots=4, freq=None, freq_bounds=(300.0, 500.0), popsize=6,
                          first_budget=24, max_budget=24)
-    assert 300.0 <= res.frequency_hz <= 600.0
+    assert 300.0 <= res.frequency_hz <= 500.0
+
+
+@pytest.mark.parametrize("machine", ["round", "rectangular"])
+def test_frequency_search_never_leaves_the_trusted_band(machine):
+    m = load_machine(machine)
+    lo, hi = trusted_band_hz(m.flat, m.bristle_type)
+    # started at the top of the frequency coordinate, where the rigid model's fast regime pulls it
+    res = optimise_knots(m, n_knots=4, freq=None, popsize=6, first_budget=24, max_budget=24,
+                         x0=np.array([1.0, -1.0, 1.0, -1.0, 1.0]), sigma0=0.3)
+    assert lo <= res.frequency_hz <= hi * (1 + 1e-9)
+    assert res.metrics["frequency_hz"] == res.frequency_hz
+
+
+def test_bounds_or_a_fixed_frequency_outside_the_band_are_refused_unless_a_band_is_given():
+    m = load_machine("round")
+    with pytest.raises(InputError, match="outside the band"):
+        optimise_knots(m, n_knots=4, freq=None, freq_bounds=(250.0, 1500.0), first_budget=6, max_budget=6)
+    with pytest.raises(InputError, match="3200 Hz is outside"):
+        optimise_knots(m, n_knots=4, freq=3200.0, first_budget=6, max_budget=6)
+    res = optimise_knots(m, n_knots=4, freq=None, freq_bounds=(1000.0, 1500.0), band=(100.0, 4000.0), popsize=6,
+                         first_budget=6, max_budget=6)  # the explicit opt-out
+    assert 1000.0 <= res.frequency_hz <= 1500.0

@@ -36,8 +36,8 @@ def test_best_sine_equals_a_direct_best_tuned_call(round_cfg):
 
     cfg = methods.with_values(round_cfg, {"m1": 0.006})
     env = methods.check_env_options({"regress_weight": 0.5})
-    metrics, table, freq = methods.run_drive(cfg, "best_sine", {"freqs": [1000.0, 3000.0]}, env, seed=0)
-    direct = best_tuned(round_cfg.with_values({"m1": 0.006}), "sine", grid=(1000.0, 3000.0), regress_weight=0.5)
+    metrics, table, freq = methods.run_drive(cfg, "best_sine", {"freqs": [300.0, 400.0]}, env, seed=0)
+    direct = best_tuned(round_cfg.with_values({"m1": 0.006}), "sine", grid=(300.0, 400.0), regress_weight=0.5)
     for key in ("reward_speed_m_s", "speed_m_s", "frequency_hz", "regress_per_cycle_m"):
         assert metrics[key] == direct[key]
     assert freq == direct["frequency_hz"] and len(table) == 256
@@ -56,3 +56,27 @@ def test_machine_keys_cover_the_schema(round_cfg):
                  "terms.incline.angle_deg", "terms.bristle_compliance.stiffness"):
         assert name in keys
     assert "actuator.force_constant" not in keys  # a linear motor's key, not a piezo's
+
+
+def test_trials_carry_the_trusted_band_and_stay_in_it(round_cfg):
+    from worm_env.trusted import trusted_band_hz
+
+    cfg = methods.with_values(round_cfg, {"bristles.count": 2, "m1": 0.006})  # a lower band than the preset's
+    lo, hi = trusted_band_hz(cfg.flat, cfg.bristle_type)
+    env = methods.check_env_options({})
+    metrics, _, freq = methods.run_drive(cfg, "best_sine", {"freqs": [300.0, 1000.0, 3000.0]}, env, seed=0)
+    assert (metrics["trusted_band_lo_hz"], metrics["trusted_band_hi_hz"]) == (lo, hi)
+    assert lo <= freq <= hi and metrics["in_trusted_band"] == 1.0
+    opt_env = methods.check_env_options({"freq_action": True, "n_knots": 4})
+    metrics, _, freq = methods.run_drive(cfg, "trajopt", {"popsize": 6, "first_budget": 12, "max_budget": 12},
+                                         opt_env, seed=0)
+    assert lo <= freq <= hi * (1 + 1e-9) and metrics["in_trusted_band"] == 1.0
+
+
+def test_a_spec_that_opts_out_gets_its_grid_and_the_flag(round_cfg):
+    env = methods.check_env_options({"allow_untrusted_freq": True})
+    metrics, _, freq = methods.run_drive(round_cfg, "best_sine", {"freqs": [2000.0, 3000.0]}, env, seed=0)
+    assert freq >= 2000.0 / 1.1 and metrics["in_trusted_band"] == 0.0  # the rigid model's fast regime, flagged
+    fixed = methods.check_env_options({"frequency_hz": 1000.0, "n_knots": 4})
+    with pytest.raises(methods.InputError, match="outside the band"):  # a fixed frequency outside: refused
+        methods.run_drive(round_cfg, "trajopt", {"popsize": 6, "first_budget": 6, "max_budget": 6}, fixed, seed=0)

@@ -107,9 +107,10 @@ def test_frequency_action_and_energy():
     env.reset(seed=0)
     a = np.concatenate([np.random.default_rng(0).uniform(-1, 1, 16), [1.0]])
     _, r, _, _, info = env.step(a)
-    assert info["frequency_hz"] == pytest.approx(1500.0)
+    top = env.spec_.freq_hi  # the machine's trusted band by default (tests/worm_env/test_env_options.py)
+    assert info["frequency_hz"] == pytest.approx(top, rel=1e-5)
     assert info["energy_j"] > 0
-    expect = (reward_um(info["advance_m"], info["regress_m"]) - 0.01 * 1e3 * info["energy_j"]) * 1500 / 500
+    expect = (reward_um(info["advance_m"], info["regress_m"]) - 0.01 * 1e3 * info["energy_j"]) * top / 500
     assert r == pytest.approx(expect, rel=1e-5)
 
 

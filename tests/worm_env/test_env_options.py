@@ -62,3 +62,44 @@ def test_arbitrary_options_give_an_env_or_an_input_error(opts):
 def test_a_step_that_would_integrate_for_minutes_is_refused():
     with pytest.raises(InputError, match="sub-steps"):
         WormPipeEnv(frequency_hz=1.0, samples_per_cycle=4096, cycles_per_step=1000, max_dt=1e-9)
+
+
+def _band(machine: str = "round") -> tuple[float, float]:
+    from worm_env.config import load_machine
+    from worm_env.trusted import trusted_band_hz
+
+    cfg = load_machine(machine)
+    return trusted_band_hz(cfg.flat, cfg.bristle_type)
+
+
+@pytest.mark.parametrize("machine", ["round", "rectangular"])
+def test_frequency_action_maps_into_the_trusted_band_by_default(machine):
+    lo, hi = _band(machine)
+    env = WormPipeEnv(machine=machine, freq_action=True, max_episode_steps=2)
+    assert (env.spec_.freq_lo, env.spec_.freq_hi) == (lo, hi)
+    env.reset(seed=0)
+    for end, expect in ((-1.0, lo), (1.0, hi)):
+        info = env.step([0.0] * 16 + [end])[4]
+        assert info["frequency_hz"] == pytest.approx(expect, rel=1e-5)
+
+
+@pytest.mark.parametrize("bounds", [(250.0, 1500.0), (20.0, 400.0), (100.0, 4000.0)])
+def test_bounds_outside_the_band_are_refused_with_one_line(bounds):
+    with pytest.raises(InputError, match="trusted band") as exc:
+        WormPipeEnv(freq_action=True, freq_bounds=bounds)
+    msg = str(exc.value)
+    assert "\n" not in msg and "allow_untrusted_freq" in msg and "freq_bounds" in msg
+
+
+def test_opting_out_allows_untrusted_bounds_and_bounds_inside_need_no_opt_out():
+    env = WormPipeEnv(freq_action=True, freq_bounds=(250.0, 1500.0), allow_untrusted_freq=True)
+    assert (env.spec_.freq_lo, env.spec_.freq_hi) == (250.0, 1500.0)
+    lo, hi = _band()
+    inside = WormPipeEnv(freq_action=True, freq_bounds=[lo, hi])  # e.g. a run config's resolved band
+    assert (inside.spec_.freq_lo, inside.spec_.freq_hi) == (lo, hi)
+    # a fixed frequency uses no bounds: old run configs with (250, 1500) still load
+    assert WormPipeEnv(freq_bounds=(250.0, 1500.0)).spec_.frequency_hz == 500.0
+    with pytest.raises(InputError, match="allow_untrusted_freq"):
+        WormPipeEnv(allow_untrusted_freq="yes")
+    with pytest.raises(InputError, match="freq_bounds"):
+        WormPipeEnv(freq_bounds="band")
