@@ -263,7 +263,8 @@ def run(args) -> int:
               "ratio_notes": {k: r.why for k, r in ratios.items() if r.value is None},
               "waveform": {"frequency_hz": freq, "table_v": [float(v) for v in tables[0]]},
               "machines": machine_rows({"nominal": machine, **others}, tables[0], freq, w,
-                                       baselines["sine_best_tuned"])}
+                                       baselines["sine_best_tuned"]),
+              **band_flags(machine, {"policy": policy, **baselines})}
     if not args.no_robustness:
         result["robustness"] = robustness(machine, tables[0], freq, baselines, w)
     if args.json:
@@ -288,6 +289,15 @@ def policy_ratios(policy: dict, baselines: dict) -> dict:
             for k in refs if k in baselines}
 
 
+def band_flags(machine, drives: dict) -> dict:
+    """The machine's trusted band and the drives (by name) whose frequency lies outside it."""
+    from worm_env.trusted import in_band, machine_band_hz
+
+    band = machine_band_hz(machine)
+    return {"trusted_band_hz": [float(band[0]), float(band[1])],
+            "outside_trusted_band": [k for k, d in drives.items() if not in_band(d["frequency_hz"], band)]}
+
+
 def machine_rows(machines: dict, table, freq: float, w: float, nominal_sine: dict | None = None) -> dict:
     """Per machine (nominal, calibrated, true): the policy's drive against the sine tuned on THAT machine.
 
@@ -297,6 +307,7 @@ def machine_rows(machines: dict, table, freq: float, w: float, nominal_sine: dic
     nominal machine's tuned sine already computed.
     """
     from worm_env.metrics import speed_ratio
+    from worm_env.trusted import in_band, machine_band_hz
     from worm_pipe.agents.baselines import best_tuned, evaluate_table
 
     rows = {}
@@ -304,11 +315,13 @@ def machine_rows(machines: dict, table, freq: float, w: float, nominal_sine: dic
         pol = evaluate_table(m, table, freq, regress_weight=w)
         sine = nominal_sine if name == "nominal" and nominal_sine else best_tuned(m, "sine", regress_weight=w)
         r = speed_ratio(pol["reward_speed_m_s"], sine["reward_speed_m_s"])
+        band = machine_band_hz(m)
         rows[name] = {"machine": m.name, "policy_reward_speed_m_s": pol["reward_speed_m_s"],
                       "policy_speed_m_s": pol["speed_m_s"],
                       "sine_tuned": {"frequency_hz": sine["frequency_hz"],
                                      "reward_speed_m_s": sine["reward_speed_m_s"]},
-                      "ratio": r.value, "ratio_note": r.why}
+                      "ratio": r.value, "ratio_note": r.why,
+                      "trusted_band_hz": [float(band[0]), float(band[1])], "policy_in_band": in_band(freq, band)}
     return rows
 
 
@@ -358,6 +371,9 @@ def print_table(result: dict) -> None:
 
     notes = result.get("ratio_notes", {})
     print("ratios: " + ", ".join(f"{k} {Ratio(v, notes.get(k, ''))}" for k, v in result["ratios"].items()))
+    lo, hi = result["trusted_band_hz"]
+    outside = ", ".join(result["outside_trusted_band"]) or "none"
+    print(f"trusted band of {result['machine']}: {lo:.0f}-{hi:.0f} Hz (worm_env.trusted); drives outside it: {outside}")
     print_machine_rows(result["machines"])
     if "robustness" in result:
         print(f"{'machine':28s} {'policy':>8s} {'sine@f':>8s} {'best sine':>10s} {'optimum':>8s} {'ratio':>6s}"
@@ -378,11 +394,12 @@ def print_machine_rows(rows: dict) -> None:
     """One line per machine: the policy's drive, the sine tuned there, and their ratio (or why none)."""
     from worm_env.metrics import Ratio
 
-    print(f"{'machine row':12s} {'policy mm/s':>12s} {'tuned sine mm/s':>16s} {'at Hz':>7s}  ratio")
+    print(f"{'machine row':12s} {'policy mm/s':>12s} {'tuned sine mm/s':>16s} {'at Hz':>7s} {'band Hz':>9s}  ratio")
     for name, r in rows.items():
-        s = r["sine_tuned"]
+        s, (lo, hi) = r["sine_tuned"], r["trusted_band_hz"]
+        flag = "" if r["policy_in_band"] else "  (the policy's frequency is outside this band)"
         print(f"{name:12s} {r['policy_reward_speed_m_s'] * 1e3:12.2f} {s['reward_speed_m_s'] * 1e3:16.2f} "
-              f"{s['frequency_hz']:7.0f}  {Ratio(r['ratio'], r['ratio_note'])}")
+              f"{s['frequency_hz']:7.0f} {f'{lo:.0f}-{hi:.0f}':>9s}  {Ratio(r['ratio'], r['ratio_note'])}{flag}")
 
 
 def plot(path: str, machine, table, freq: float, f_sine: float) -> None:

@@ -200,6 +200,7 @@ def run_sim(args) -> int:
         "machine": cfg.name, "waveform": label, "frequency_hz": freq, "cycles": args.cycles,
         "integrator": args.integrator, "dtype": "float32" if args.float32 else "float64",
         **run.metrics, "substeps": cost["substeps"], "wall_s": round(time.perf_counter() - start, 3),
+        **band_fields(cfg, freq),
     }
     if args.trace:
         notes = f"simulated by worm-sim: {label} at {freq:g} Hz, {args.cycles} cycles"
@@ -214,7 +215,18 @@ def run_sim(args) -> int:
         print(f"{cfg.name}, {label} at {freq:g} Hz: speed {run.metrics['speed_m_s'] * 1e3:.3f} mm/s, "
               f"advance {run.metrics['advance_per_cycle_m'] * 1e6:.3f} um/cycle, "
               f"regress {run.metrics['regress_per_cycle_m'] * 1e6:.3f} um/cycle")
+        if not summary["in_trusted_band"]:
+            lo, hi = summary["trusted_band_hz"]
+            print(f"note: {freq:g} Hz is outside the machine's trusted band {lo:.0f}-{hi:.0f} Hz (worm_env.trusted)")
     return 0
+
+
+def band_fields(cfg, freq: float) -> dict:
+    """`trusted_band_hz` [lo, hi] of the machine and whether the drive's frequency lies in it."""
+    from worm_env.trusted import in_band, machine_band_hz
+
+    band = machine_band_hz(cfg)
+    return {"trusted_band_hz": [float(band[0]), float(band[1])], "in_trusted_band": in_band(freq, band)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

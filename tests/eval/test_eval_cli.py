@@ -142,6 +142,20 @@ def test_machine_rows_for_calibrated_and_true_machines(run_dir, tmp_path, capsys
     assert rows["true"]["ratio"] is None
     true_line = next(line for line in printed.splitlines() if line.startswith("true "))
     assert "n/a (both speeds <= 0" in true_line
+    # every result carries the band; the sines are tuned inside each machine's own band
+    from worm_env.trusted import trusted_band_hz
+
+    for name, m in (("nominal", nominal), ("calibrated", cal), ("true", true)):
+        lo, hi = trusted_band_hz(m.flat, m.bristle_type)
+        assert rows[name]["trusted_band_hz"] == [lo, hi]
+        assert lo <= rows[name]["sine_tuned"]["frequency_hz"] <= hi
+        assert rows[name]["policy_in_band"] == (lo <= freq <= hi)
+    assert res["trusted_band_hz"] == rows["nominal"]["trusted_band_hz"]
+    lo, hi = res["trusted_band_hz"]
+    drives = {"policy": res["policy"], **res["baselines"]}
+    assert res["outside_trusted_band"] == [k for k, d in drives.items() if not lo <= d["frequency_hz"] <= hi]
+    assert "sine_best_tuned" not in res["outside_trusted_band"]
+    assert "trusted band of round" in printed
 
 
 def test_bad_calibrated_file_is_refused_before_evaluating(run_dir, tmp_path, capsys):

@@ -25,6 +25,20 @@ def test_json_summary_contract(capsys):
     assert out["advance_per_cycle_m"] > 1e-5
 
 
+def test_json_reports_the_trusted_band_and_flags_a_drive_outside_it(capsys):
+    from worm_env.config import load_machine
+    from worm_env.trusted import trusted_band_hz
+
+    cfg = load_machine("round")
+    lo, hi = trusted_band_hz(cfg.flat, cfg.bristle_type)
+    inside = _json(capsys, "--freq", "400", "--cycles", "4", "--json")
+    assert inside["trusted_band_hz"] == [lo, hi] and inside["in_trusted_band"] is True
+    fast = _json(capsys, "--freq", "3200", "--cycles", "4", "--json")  # the rigid model's tuned sine
+    assert fast["trusted_band_hz"] == [lo, hi] and fast["in_trusted_band"] is False
+    assert main(["--freq", "3200", "--cycles", "4"]) == 0
+    assert "outside the machine's trusted band" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("shape", ["sawtooth", "trapezoid", "square"])
 def test_other_shapes_run(capsys, shape):
     out = _json(capsys, "--waveform", shape, "--freq", "300", "--cycles", "4", "--json", "--float32")
