@@ -265,6 +265,8 @@ def run(args) -> int:
               "machines": machine_rows({"nominal": machine, **others}, tables[0], freq, w,
                                        baselines["sine_best_tuned"]),
               **band_flags(machine, {"policy": policy, **baselines})}
+    for name in others:
+        result["machines"][name]["file"] = str(getattr(args, name))
     if not args.no_robustness:
         result["robustness"] = robustness(machine, tables[0], freq, baselines, w)
     if args.json:

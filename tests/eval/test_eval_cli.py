@@ -124,6 +124,7 @@ def test_machine_rows_for_calibrated_and_true_machines(run_dir, tmp_path, capsys
     res = json.loads(js.read_text())
     rows = res["machines"]
     assert list(rows) == ["nominal", "calibrated", "true"]
+    assert rows["calibrated"]["file"] == str(tmp_path / "calibrated.yaml") and "file" not in rows["nominal"]
     table, freq = res["waveform"]["table_v"], res["waveform"]["frequency_hz"]
     # the calibrated row: the policy's drive and the sine tuned on THAT machine, by direct calls
     direct_sine = best_tuned(load_machine(tmp_path / "calibrated.yaml"), "sine")

@@ -37,6 +37,24 @@ def test_bad_env_option_in_yaml(tmp_path, capsys):
     assert "n_knotz" in capsys.readouterr().err
 
 
+def test_frequency_action_out_of_band_refused_and_the_band_recorded(tmp_path, capsys):
+    from worm_env.config import load_machine
+    from worm_env.trusted import trusted_band_hz
+
+    env_yaml = tmp_path / "env.yaml"
+    env_yaml.write_text("freq_action: true\nfreq_bounds: [250.0, 1500.0]\n")
+    assert cli.main(["--algo", "sac", "--out", str(tmp_path / "r"), "--env-config", str(env_yaml)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "trusted band" in err[0] and "allow_untrusted_freq" in err[0]
+    assert not (tmp_path / "r").exists()
+    env_yaml.write_text("freq_action: true\n")  # the default: the machine's band, resolved into the run config
+    plan = cli._fresh_plan(cli.parse_args(["--algo", "sac", "--out", str(tmp_path / "r"), "--env-config",
+                                           str(env_yaml)]))
+    cfg = load_machine("round")
+    assert plan["env"]["freq_bounds"] == list(trusted_band_hz(cfg.flat, cfg.bristle_type))
+    yaml.safe_dump(plan["env"])  # what config.yaml gets: plain YAML
+
+
 def test_short_train_then_resume(tmp_path):
     out = tmp_path / "run"
     args = ["--algo", "td3", "--out", str(out), "--timesteps", "200", "--n-envs", "2", "--no-progress",
