@@ -7,7 +7,8 @@ grid:                                  # dotted names of the machine config (DES
   m1: [0.004, 0.006]
 drive:
   method: best_sine                    # best_sine | trajopt | ppo | sac | td3
-  freqs: [300.0, 1000.0, 3000.0]       # the sine's frequency grid (default: 100 Hz - 4 kHz, 41 points)
+  freqs: [200.0, 300.0, 400.0]         # the sine's frequency grid (default: 100 Hz - 4 kHz, 41 points),
+                                       # searched inside each point's trusted band (points above move to its end)
 env: {regress_weight: 1.0}             # WormPipe-v0 options
 seeds: [0]
 objective: {metric: reward_speed_m_s, mode: max}   # reward_speed_m_s | speed_m_s | speed_per_watt
