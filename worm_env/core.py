@@ -158,8 +158,12 @@ def resolve_options(**kwargs) -> dict[str, Any]:
     return opts
 
 
+def _is_trusted(bounds) -> bool:
+    return isinstance(bounds, str) and bounds == TRUSTED
+
+
 def _check_freq_bounds(bounds) -> None:
-    if bounds == TRUSTED:
+    if _is_trusted(bounds):
         return
     try:
         if isinstance(bounds, str):
@@ -174,7 +178,7 @@ def _check_freq_bounds(bounds) -> None:
 
 def freq_bounds_option(bounds) -> str | list[float]:
     """`freq_bounds` as a run config stores it: "trusted" or [low, high] as plain floats (YAML-safe)."""
-    return TRUSTED if bounds == TRUSTED else [float(v) for v in bounds]
+    return TRUSTED if _is_trusted(bounds) else [float(v) for v in bounds]
 
 
 def freq_range(opts: Mapping[str, Any], cfg: MachineConfig) -> tuple[float, float]:
@@ -186,7 +190,7 @@ def freq_range(opts: Mapping[str, Any], cfg: MachineConfig) -> tuple[float, floa
     refused when the frequency is an action, unless `allow_untrusted_freq` opts out.
     """
     band = trusted_band_hz(cfg.flat, cfg.bristle_type)
-    if opts["freq_bounds"] == TRUSTED:
+    if _is_trusted(opts["freq_bounds"]):
         return band
     lo, hi = (float(v) for v in opts["freq_bounds"])
     if not opts["freq_action"] or opts.get("allow_untrusted_freq", False):  # (run configs from before the option)

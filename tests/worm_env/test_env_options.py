@@ -97,6 +97,10 @@ def test_opting_out_allows_untrusted_bounds_and_bounds_inside_need_no_opt_out():
     lo, hi = _band()
     inside = WormPipeEnv(freq_action=True, freq_bounds=[lo, hi])  # e.g. a run config's resolved band
     assert (inside.spec_.freq_lo, inside.spec_.freq_hi) == (lo, hi)
+    import numpy as np
+
+    arr = WormPipeEnv(freq_action=True, freq_bounds=np.array([100.0, 400.0]))  # an array is not "trusted"
+    assert (arr.spec_.freq_lo, arr.spec_.freq_hi) == (100.0, 400.0)
     # a fixed frequency uses no bounds: old run configs with (250, 1500) still load
     assert WormPipeEnv(freq_bounds=(250.0, 1500.0)).spec_.frequency_hz == 500.0
     with pytest.raises(InputError, match="allow_untrusted_freq"):
