@@ -1,7 +1,12 @@
 """worm-eval: a trained policy against the sines, the shapes and the trajectory optimum.
 
     worm-eval --policy runs/NAME --episodes 5 --seed 0 --results out/eval.json --plot out/eval.png \
-        --export-waveform out/learned.csv
+        --export-waveform out/learned.csv [--calibrated calibrated.yaml] [--true true_machine.yaml]
+
+Machine rows: on the nominal machine, and on the --calibrated / --true machines where given, the
+policy's drive against the sine tuned on THAT machine. Every sine is tuned inside its machine's
+trusted band (`worm_env.trusted`); the results carry the band and name the drives outside it. A
+ratio of two speeds is given only where both are positive (`worm_env.metrics.speed_ratio`).
 
 Every output path is checked before the (minutes of) evaluation starts: an existing file is replaced
 only with --overwrite. `--json` prints the results object on stdout (as every command's --json does);
