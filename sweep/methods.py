@@ -72,14 +72,21 @@ def sb3_hyperparam_names(algo: str) -> tuple[str, ...]:
     return tuple(sorted({*params, *_META} - {"policy"}))
 
 
-def check_env_options(opts: Mapping[str, Any]) -> dict[str, Any]:
-    """The resolved env options (defaults filled in); a bad option is an InputError."""
-    from worm_env.env import resolve_options
+def check_env_options(opts: Mapping[str, Any], cfg: MachineConfig | None = None) -> dict[str, Any]:
+    """The resolved env options (defaults filled in); a bad option is an InputError.
+
+    With `cfg`, frequency-action bounds outside that machine's trusted band are refused too (the env's
+    rule, `worm_env.core.freq_range`), so a SPEC fails before Ray starts rather than in every trial.
+    """
+    from worm_env.env import freq_range, resolve_options
 
     try:
-        return resolve_options(**opts)
+        resolved = resolve_options(**opts)
     except TypeError as exc:
         raise InputError(one_line(exc)) from None
+    if cfg is not None:
+        freq_range(resolved, cfg)
+    return resolved
 
 
 def with_values(base: MachineConfig, values: Mapping[str, float]) -> MachineConfig:

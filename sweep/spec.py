@@ -293,14 +293,14 @@ def _resources(where: str, raw: Any) -> dict[str, float]:
     return {"cpu": cpu, "gpu": gpu}
 
 
-def _env(where: str, raw: Any) -> dict[str, Any]:
+def _env(where: str, raw: Any, machine) -> dict[str, Any]:
     raw = {} if raw is None else raw
     if not isinstance(raw, Mapping):
         raise SpecError(f"{where}: env: expected a mapping of WormPipe-v0 options")
     if "machine" in raw:
         raise SpecError(f"{where}: env.machine: the machine is the SPEC's top-level `machine`")
     try:
-        opts = methods.check_env_options(dict(raw))
+        opts = methods.check_env_options(dict(raw), machine)
     except InputError as exc:
         raise SpecError(f"{where}: env: {methods.one_line(exc)}") from None
     opts.pop("machine")
@@ -364,7 +364,8 @@ def from_mapping(raw: Any, source: str = "<spec>", spec_dir: Path | None = None)
     search, num_samples = _search(where, raw, grid, space)
     metric, mode = _objective(where, raw.get("objective"), machine)
     return SweepSpec(
-        source=source, machine=machine, machine_ref=ref, grid=grid, space=space, env=_env(where, raw.get("env")),
+        source=source, machine=machine, machine_ref=ref, grid=grid, space=space,
+        env=_env(where, raw.get("env"), machine),
         drive=drive, seeds=_seeds(where, raw.get("seeds")), metric=metric, mode=mode, num_samples=num_samples,
         search=search, early_stopping=_early_stopping(where, raw.get("early_stopping"), drive["method"]),
         resources=_resources(where, raw.get("resources")), name=str(raw.get("name", Path(source).stem)),

@@ -39,6 +39,8 @@ BAD = [
     ("bad mode", _with(objective={"metric": "speed_m_s", "mode": "up"}), "objective.mode: expected max or min"),
     ("bad env option", _with(env={"n_knot": 16}), "env: WormPipe-v0: unknown option(s) ['n_knot']"),
     ("unknown env name", _with(grid={"env.frequency": [400.0]}), "grid.env.frequency: unknown parameter"),
+    ("frequency action outside the band", _with(env={"freq_action": True, "freq_bounds": [250.0, 1500.0]}),
+     "env: freq_bounds [250, 1500] Hz leave machine round's trusted band"),
     ("repeated seed", _with(seeds=[1, 1]), "seeds: repeated seed"),
     ("negative seed", _with(seeds=[-1]), "seeds: expected a whole number >= 0"),
     ("optuna on a grid", _with(search="optuna"), "search: optuna searches a `space` only"),
