@@ -21,12 +21,26 @@ import numpy as np
 
 from worm_env import core
 from worm_env.config import MachineConfig
+from worm_env.errors import InputError
 from worm_env.metrics import MICRO, reward_um
 from worm_env.precision import with_dtype_scope
+from worm_env.trusted import check_band, in_band, machine_band_hz
 from worm_pipe.agents.baselines import evaluate_table, table_rates
 
 SEARCH_S = 0.02  # s settle and s window during the search (the evaluation uses 0.05 s each: 0.3 % apart)
 SEARCH_DT = 5e-6
+
+
+def _bounds_in_band(machine: MachineConfig, freq, freq_bounds, band) -> tuple[float, float]:
+    given = band is not None
+    band = check_band(band, "optimise_knots: band") if given else machine_band_hz(machine)
+    bounds = band if freq_bounds is None else check_band(freq_bounds, "optimise_knots: freq_bounds")
+    for f in (bounds if freq is None else (freq,)):
+        if not in_band(f, band):
+            raise InputError(f"optimise_knots: {f:g} Hz is outside the band [{band[0]:.4g}, {band[1]:.4g}] Hz "
+                             f"({'given' if given else 'trusted'} for machine {machine.name}); "
+                             "pass band= to opt out")
+    return bounds
 
 
 @dataclass
@@ -44,10 +58,16 @@ class TrajoptResult:
 
 
 def action_spec(machine: MachineConfig, n_knots: int, freq: float | None,
-                freq_bounds: tuple[float, float] = core.DEFAULTS["freq_bounds"]) -> core.EnvSpec:
-    """The `WormPipe-v0` spec whose waveform action the optimiser searches (frequency free if None)."""
-    opts = {"machine": machine, "n_knots": n_knots, "freq_action": freq is None, "freq_bounds": freq_bounds}
-    if freq is not None:
+                freq_bounds: tuple[float, float] | str = core.TRUSTED) -> core.EnvSpec:
+    """The `WormPipe-v0` spec whose waveform action the optimiser searches (frequency free if None).
+
+    The bounds are the optimiser's, already checked against its band (`_bounds_in_band`), so the
+    env's own trusted-band check is not repeated here.
+    """
+    opts = {"machine": machine, "n_knots": n_knots, "freq_action": freq is None, "allow_untrusted_freq": True}
+    if freq is None:
+        opts["freq_bounds"] = freq_bounds
+    else:  # a fixed frequency: the bounds play no part in the action mapping
         opts["frequency_hz"] = float(freq)
     return core.make_env_params(**opts).spec
 
@@ -65,8 +85,9 @@ def optimise_knots(
     machine: MachineConfig,
     n_knots: int = 16,
     freq: float | None = 500.0,
-    freq_bounds: tuple[float, float] = (250.0, 1500.0),
+    freq_bounds: tuple[float, float] | None = None,
     *,
+    band: tuple[float, float] | None = None,
     regress_weight: float = 1.0,
     popsize: int = 32,
     first_budget: int = 3200,
@@ -76,8 +97,13 @@ def optimise_knots(
     sigma0: float = 0.5,
     x0=None,
 ) -> TrajoptResult:
-    """CMA-ES from a flat waveform (or `x0`); `freq=None` optimises the frequency too."""
+    """CMA-ES from a flat waveform (or `x0`); `freq=None` optimises the frequency too, in `freq_bounds`.
+
+    `band` (default: the machine's trusted band, `worm_env.trusted`) bounds every frequency it may
+    return: `freq_bounds` (default: the band) and a fixed `freq` outside it are an InputError.
+    """
     t0 = time.perf_counter()
+    freq_bounds = _bounds_in_band(machine, freq, freq_bounds, band)
     p = machine.to_params(jnp.float32)
     spec = action_spec(machine, n_knots, freq, freq_bounds)
     dim = spec.act_dim
@@ -101,7 +127,8 @@ def optimise_knots(
             if f.max() > best_f:
                 best_f, best_x = float(f.max()), X[int(np.argmax(f))].copy()
         history.append((evals, best_f))
-        if len(history) >= 2 and history[-1][1] < (1 + tol) * history[-2][1] or budget >= max_budget:
+        gain = history[-1][1] - history[-2][1] if len(history) >= 2 else math.inf  # sign-safe: speeds may be < 0
+        if gain < tol * abs(history[-2][1] if len(history) >= 2 else 0.0) or budget >= max_budget:
             break
         budget *= 2
     tables, freqs = drives(spec, machine, best_x[None])

@@ -84,20 +84,16 @@ def open_loop(cfg, band: tuple[float, float], evals: int, seed: int) -> dict[str
     from worm_pipe.agents.baselines import best_tuned
     from worm_pipe.agents.trajopt import optimise_knots
 
-    sine = best_tuned(cfg, "sine", grid=tuple(np.geomspace(band[0], band[1], 25)))
+    sine = best_tuned(cfg, "sine", grid=tuple(np.geomspace(band[0], band[1], 25)), band=band)
     opt = optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed)
     return {"sine_tuned": sine, "optimum": opt.metrics}
 
 
-def speed_ratio(a: float, b: float) -> float | None:
-    """a / b where both are positive, else None (a ratio of two losses reads as a win)."""
-    return a / b if a > 0 and b > 0 else None
-
-
 def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int) -> dict:
-    from worm_env.trusted import trusted_band_hz
+    from worm_env.metrics import speed_ratio
+    from worm_env.trusted import machine_band_hz
 
-    band = trusted_band_hz(cfg.flat, cfg.bristle_type)
+    band = machine_band_hz(cfg)
     loop = closed_loop_drive(policy, env_opts, cfg, seed, 0.05, 0.05)
     base = open_loop(cfg, band, evals, seed)
     row = {"stiffness_n_m": cfg.flat[STIFFNESS], "trusted_band_hz": list(band),
@@ -106,7 +102,7 @@ def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int) -> dic
     for name, r in base.items():
         row[f"{name}_m_s"] = r["reward_speed_m_s"]
         row[f"{name}_hz"] = r["frequency_hz"]
-        row[f"closed_loop_over_{name}"] = speed_ratio(loop["reward_speed_m_s"], r["reward_speed_m_s"])
+        row[f"closed_loop_over_{name}"] = speed_ratio(loop["reward_speed_m_s"], r["reward_speed_m_s"]).value
     return row
 
 

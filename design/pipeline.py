@@ -23,7 +23,7 @@ from worm_env.errors import InputError
 from worm_env.files import load_yaml
 from worm_env.trusted import trusted_band_hz
 from worm_env.waveforms import shape_table
-from worm_pipe.agents.baselines import evaluate_tables
+from worm_pipe.agents.baselines import best_tuned, evaluate_tables
 from worm_pipe.agents.trajopt import optimise_knots
 
 Progress = Callable[[str], None]
@@ -127,16 +127,11 @@ def score(drive: Drive, cfg: MachineConfig, machines: list[MachineConfig]) -> Dr
 
 
 def tuned_sine(cfg: MachineConfig, band: tuple[float, float], n_grid: int) -> Drive:
-    """The full-swing sine at the frequency of best reward speed on the calibrated machine, in the band."""
-    table = shape_table("sine", cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"])
-    freqs = np.geomspace(band[0], band[1], n_grid)
-    res = evaluate_tables(cfg, np.repeat(table[None], n_grid, 0), freqs)
-    best = int(np.argmax([r["reward_speed_m_s"] for r in res]))
-    lo, hi = freqs[max(best - 1, 0)], freqs[min(best + 1, n_grid - 1)]
-    fine = np.geomspace(lo, hi, 9)
-    res_f = evaluate_tables(cfg, np.repeat(table[None], 9, 0), fine)
-    f = float(fine[int(np.argmax([r["reward_speed_m_s"] for r in res_f]))])
-    return Drive("sine_tuned", table, f)
+    """The full-swing sine at the frequency of best reward speed on the calibrated machine, in the band
+    (`worm_pipe.agents.baselines.best_tuned` over `n_grid` log-spaced frequencies, then a finer grid)."""
+    best = best_tuned(cfg, "sine", grid=tuple(np.geomspace(band[0], band[1], n_grid)), band=band)
+    return Drive("sine_tuned", shape_table("sine", cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"]),
+                 float(best["frequency_hz"]))
 
 
 def trajectory_optimum(cfg: MachineConfig, band: tuple[float, float], evals: int, seed: int,

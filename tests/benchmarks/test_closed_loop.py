@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from worm_pipe.benchmarks.closed_loop import closed_loop_drive, high_band_power, speed_ratio
+from worm_pipe.benchmarks.closed_loop import closed_loop_drive, dominant_hz, high_band_power
 
 
 @pytest.mark.parametrize("freq, share", [(300.0, 0.0), (1200.0, 1.0)])
@@ -13,9 +13,10 @@ def test_high_band_power_of_pure_tones(freq, share):
     assert high_band_power(75 + 75 * np.sin(2 * np.pi * freq * t), 5000.0, 524.0) == pytest.approx(share, abs=1e-6)
 
 
-def test_ratio_only_between_two_positive_speeds():
-    assert speed_ratio(2.0, 1.0) == 2.0
-    assert speed_ratio(-20.67, -18.45) is None and speed_ratio(1.0, 0.0) is None
+def test_dominant_frequency_of_a_tone_with_a_harmonic():
+    t = np.arange(1000) / 5000.0
+    v = np.sin(2 * np.pi * 185.0 * t) + 0.3 * np.sin(2 * np.pi * 370.0 * t)
+    assert dominant_hz(v, 5000.0) == pytest.approx(185.0, abs=5000.0 / 1000)
 
 
 def test_a_constant_command_does_not_crawl():
