@@ -11,6 +11,14 @@ SHARED = REPO.parent / "shared"
 
 
 @pytest.fixture(scope="session")
+def seed_cfg():
+    """The seed's own rigid machine (configs/machine/seed.yaml): what the seed-claim numbers are on."""
+    from worm_env.config import load_machine
+
+    return load_machine("seed")
+
+
+@pytest.fixture(scope="session")
 def round_cfg():
     from worm_env.config import load_machine
 

@@ -1,8 +1,10 @@
 """`worm-sim paper --out DIR`: reproduce the seed's Figures 6-9 and the numbers behind its claims.
 
-The seed gives no numbers, so the figures use one named operating point: the `round` preset (three
-bristles per block) driven by the sine 0-150 V at 500 Hz, just below the amplifier slew limit, where
-some regressive motion appears. Fig. 8 adds a viscous part of 0.05 N*s/m per bristle.
+The seed gives no numbers, so the figures use one named operating point: the `seed` machine (the
+seed's own rigid machine, round bristles, three per block) driven by the sine 0-150 V at 500 Hz, just
+below the amplifier slew limit, where some regressive motion appears. Fig. 8 adds a viscous part of
+0.05 N*s/m per bristle; Fig. 9 compares `seed_rectangular` (the same rigid model, rectangular
+bristles). The geometry-derived presets (`round`, `rectangular`) are not the seed's model.
 
     Fig. 6  paths of m1 and m2 (forward net motion with regressive motion)
     Fig. 7  velocities of m1 and m2 (reversed phases)
@@ -24,6 +26,8 @@ if TYPE_CHECKING:  # imported where used: `worm-sim paper --help` must not start
 OPERATING_FREQ_HZ = 500.0
 OPERATING_CYCLES = 20
 FIG8_VISCOUS = 0.05  # N*s/m per bristle
+#: the machine of each bristle case: the seed's rigid model (configs/machine/seed*.yaml)
+SEED_MACHINES = {"round": "seed", "rectangular": "seed_rectangular"}
 
 
 def _sine_run(machine, cycles: int = OPERATING_CYCLES) -> Run:
@@ -42,11 +46,11 @@ def reproduce(out: Path | None = None) -> dict:
 
     from worm_env.config import load_machine
 
-    round_cfg = load_machine("round")
+    round_cfg = load_machine(SEED_MACHINES["round"])
     runs = {
         "round": _sine_run(round_cfg),
         "round_viscous": _sine_run(round_cfg.with_values({"bristles.viscous": FIG8_VISCOUS})),
-        "rectangular": _sine_run(load_machine("rectangular")),
+        "rectangular": _sine_run(load_machine(SEED_MACHINES["rectangular"])),
     }
     base = runs["round"]
     spc = len(base.t[1:]) // OPERATING_CYCLES
@@ -54,8 +58,9 @@ def reproduce(out: Path | None = None) -> dict:
     first = slice(0, spc + 1)
     visc = runs["round_viscous"]
     summary = {
-        "operating_point": {"machine": "round", "waveform": "sine", "v_min": 0.0, "v_max": 150.0,
+        "operating_point": {"machine": SEED_MACHINES["round"], "waveform": "sine", "v_min": 0.0, "v_max": 150.0,
                             "frequency_hz": OPERATING_FREQ_HZ, "cycles": OPERATING_CYCLES},
+        "machines": dict(SEED_MACHINES),
         "cases": {name: r.metrics for name, r in runs.items()},
         "velocity_correlation": float(np.corrcoef(base.v[steady, 0], base.v[steady, 1])[0, 1]),
         "viscous_initial_shift_m": float(np.max(np.abs(visc.x[first] - base.x[first]))),
@@ -96,7 +101,7 @@ def _figures(out: Path, runs: dict[str, Run]) -> None:
         plt.close(fig)
 
     base = runs["round"]
-    op = f"round bristles, 3 per block, sine 0-150 V at {OPERATING_FREQ_HZ:g} Hz"
+    op = f"seed machine, round bristles, 3 per block, sine 0-150 V at {OPERATING_FREQ_HZ:g} Hz"
     fig, ax = plt.subplots(figsize=(7, 4))
     paths(ax, base, "")
     ax.set_ylabel("path [um]")
