@@ -15,7 +15,7 @@ $(STAMP): requirements.lock pyproject.toml
 # The main job on the default machine: simulate the seed's sine (paths/velocity plot), reproduce the
 # seed's figures, train SAC briefly and evaluate it against the sines and the trajectory optimum.
 demo: $(STAMP)
-	$(BIN)/worm-sim --machine round --waveform sine --freq 500 --cycles 20 --plot out/demo/sine_500hz.png \
+	$(BIN)/worm-sim --machine seed --waveform sine --freq 500 --cycles 20 --plot out/demo/sine_500hz.png \
 		--trace out/demo/sine_500hz.csv --overwrite
 	$(BIN)/worm-sim paper --out out/demo/paper --overwrite
 	$(BIN)/worm-train --algo sac --timesteps 8000 --seed 0 --out out/demo/sac --eval-freq 0 --overwrite

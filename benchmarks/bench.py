@@ -39,7 +39,7 @@ def _batched_runner(batch: int, dtype, cycles: int):
     from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
     from worm_env.waveforms import sample_table, shape_table
 
-    cfg = load_machine("round")
+    cfg = load_machine("seed")
     p = cfg.to_params(dtype)
     table = jnp.asarray(shape_table("sine", 0.0, 150.0), dtype)
     dt_sample = 1.0 / (FREQ_HZ * SAMPLES_PER_CYCLE)
@@ -119,7 +119,7 @@ def measure_scipy(cycles: int = CYCLES) -> dict:
     from worm_env.waveforms import sample_table, shape_table
     from worm_pipe.sysid.oracle import simulate_lsoda_regularised
 
-    cfg = load_machine("round")
+    cfg = load_machine("seed")
     table = shape_table("sine", 0.0, 150.0)
     dt_sample = 1.0 / (FREQ_HZ * SAMPLES_PER_CYCLE)
     cmd = np.asarray(sample_table(jnp.asarray(table), FREQ_HZ, dt_sample, cycles * SAMPLES_PER_CYCLE))
@@ -165,7 +165,7 @@ def run(quick: bool = False, vec_env: bool = True, scipy: bool = True) -> dict:
         "best_batch": best["batch"],
         "single_substeps_per_s": single["substeps_per_s"],
         "compile_s": big["compile_s"],
-        "workload": {"machine": "round", "waveform": "sine", "frequency_hz": FREQ_HZ, "cycles": cycles,
+        "workload": {"machine": "seed", "waveform": "sine", "frequency_hz": FREQ_HZ, "cycles": cycles,
                      "samples_per_cycle": SAMPLES_PER_CYCLE, "max_dt_s": DEFAULT_MAX_DT},
         "table": table,
     }

@@ -88,7 +88,7 @@ FRICTION_KEYS = tuple(f"bristles.{k}" for k in
 def nominal_machine(equal_masses: bool = False) -> MachineConfig:
     """The machine the runs' JSON declares (masses exact and ``known``)."""
     masses = {"m1": 0.005, "m2": 0.005} if equal_masses else {"m1": 0.006, "m2": 0.004}
-    return load_machine("round").with_values(masses)
+    return load_machine("seed").with_values(masses)
 
 
 def effects_of(effect: str) -> tuple[str, ...]:

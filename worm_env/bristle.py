@@ -42,7 +42,9 @@ Everything here is NumPy/SciPy at design time (not jitted): it produces config n
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -279,6 +281,46 @@ def bristles_block(g: BristleGeometry, count: int, stribeck_velocity: float = 5.
 
     return {"type": g.section, "count": count, **{k: lv[k] for k in FRICTION_KEYS}, "viscous": 0.0,
             "stribeck_velocity": stribeck_velocity}
+
+
+#: The machine config's `bristles.geometry` keys per section (BristleGeometry's fields; SI units).
+COMMON_GEOMETRY_KEYS = ("free_length", "mount_angle_deg", "preload", "youngs_modulus", "mu_static", "mu_kinetic")
+GEOMETRY_KEYS: dict[str, tuple[str, ...]] = {
+    "round": ("wire_diameter", *COMMON_GEOMETRY_KEYS),
+    "double_round": ("wire_diameter", *COMMON_GEOMETRY_KEYS),
+    "rectangular": ("width", "thickness", *COMMON_GEOMETRY_KEYS),
+}
+#: What a geometry gives the machine config (dotted names, per bristle): explicit values in a file win.
+DERIVED_KEYS = ("bristles.static_fwd", "bristles.kinetic_fwd", "bristles.static_bwd", "bristles.kinetic_bwd",
+                "terms.bristle_compliance.stiffness")
+
+
+def geometry_from_block(section: str, block: Mapping[str, float]) -> BristleGeometry:
+    """The geometry a config's `bristles.geometry` block (every key of its section) describes."""
+    return BristleGeometry(section=section, **{k: float(block[k]) for k in GEOMETRY_KEYS[section]})
+
+
+def geometry_block(g: BristleGeometry) -> dict[str, float]:
+    """The config block of geometry `g` (what `geometry_from_block` reads back)."""
+    return {k: float(getattr(g, k)) for k in GEOMETRY_KEYS[g.section]}
+
+
+@functools.lru_cache(maxsize=128)
+def _derived(g: BristleGeometry) -> tuple[tuple[str, float], ...]:
+    lv = friction_levels(g)
+    out = {f"bristles.{k}": lv[k] for k in ("static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd")}
+    out["terms.bristle_compliance.stiffness"] = presliding_stiffness(g)
+    out["normal_force_fwd"] = lv["normal_force_fwd"]
+    out["normal_force_bwd"] = lv["normal_force_bwd"]
+    return tuple(out.items())
+
+
+def derived_values(g: BristleGeometry) -> dict[str, float]:
+    """`DERIVED_KEYS` from geometry `g`, plus the kinetic normal forces `normal_force_fwd/bwd` (N per bristle).
+
+    Cached per geometry: a config is re-validated often (`MachineConfig.with_values`), the solve is 0.1 s.
+    """
+    return dict(_derived(g))
 
 
 BETA1_L = 1.8751040687  # first root of 1 + cos(b) cosh(b) = 0: the clamped-free beam's first mode

@@ -25,7 +25,8 @@ from worm_env.resources import config_dir
 
 MACHINE_DIR = config_dir("machine")
 BRISTLE_TYPES = ("round", "rectangular", "double_round")
-DEFAULT_MACHINE = "round"
+DEFAULT_MACHINE = "seed"  # the seed's rigid machine: the numbers of the README and docs/rl_results.md
+GEOMETRY_BLOCK = "geometry"  # bristles.geometry: the bristle's geometry (worm_env.bristle), levels derived
 
 
 class ConfigError(InputError):
@@ -65,6 +66,15 @@ _RANGES: dict[str, tuple[float, float, str]] = {
     "kinetic_bwd": (1e-7, 1e2, "N per bristle"),
     "viscous": (0.0, 1e3, "N*s/m per bristle"),
     "stribeck_velocity": (1e-8, 1.0, "m/s"),
+    "geometry.wire_diameter": (1e-6, 1e-2, "m"),
+    "geometry.width": (1e-6, 1e-1, "m"),
+    "geometry.thickness": (1e-6, 1e-2, "m"),
+    "geometry.free_length": (1e-4, 1.0, "m"),
+    "geometry.mount_angle_deg": (0.0, 90.0, "deg"),
+    "geometry.preload": (1e-8, 1e-1, "m"),
+    "geometry.youngs_modulus": (1e6, 1e13, "Pa"),
+    "geometry.mu_static": (0.0, 2.0, "(dimensionless)"),
+    "geometry.mu_kinetic": (0.0, 2.0, "(dimensionless)"),
     "terms.bristle_compliance.stiffness": (1e-2, 1e9, "N/m per bristle"),
     "terms.bristle_compliance.damping": (0.0, 1e4, "N*s/m per bristle"),
     "terms.piezo_hysteresis.alpha": (0.0, 0.99, "(dimensionless)"),
@@ -120,7 +130,12 @@ def _number(where: str, name: str, value: Any) -> float:
 
 @dataclass(frozen=True)
 class MachineConfig:
-    """A validated machine: actuator kind plus canonical dotted names -> values (SI)."""
+    """A validated machine: actuator kind plus canonical dotted names -> values (SI).
+
+    `geometry`: the bristle geometry of `bristles.geometry` (worm_env.bristle.BristleGeometry) or None;
+    `derived`: what that geometry gives (`worm_env.bristle.derived_values`), whether or not the file
+    wrote those values explicitly (explicit values win; `geometry_differences` lists where they differ).
+    """
 
     flat: Mapping[str, float]
     kind: str = "piezo"
@@ -128,6 +143,8 @@ class MachineConfig:
     bristle_type: str | None = None
     source: str = "<dict>"
     notes: str = field(default="", compare=False)
+    geometry: Any = field(default=None, compare=False)
+    derived: Mapping[str, float] = field(default_factory=dict, compare=False)
 
     def to_params(self, dtype=None) -> MachineParams:
         import jax.numpy as jnp
@@ -149,7 +166,13 @@ class MachineConfig:
         return from_dict(to_dict(self.replace_flat(merged)), source=self.source)
 
     def replace_flat(self, flat: Mapping[str, float]) -> MachineConfig:
-        return MachineConfig(dict(flat), self.kind, self.name, self.bristle_type, self.source, self.notes)
+        return MachineConfig(dict(flat), self.kind, self.name, self.bristle_type, self.source, self.notes,
+                             self.geometry, self.derived)
+
+    def geometry_differences(self, rtol: float = 1e-3) -> dict[str, tuple[float, float]]:
+        """{dotted name: (value used, value the geometry derives)} where they differ by more than `rtol`."""
+        return {k: (self.flat[k], d) for k, d in self.derived.items()
+                if k in self.flat and abs(self.flat[k] - d) > rtol * abs(d)}
 
     def without_terms(self) -> MachineConfig:
         """The base model: viscous part 0 and every optional term off."""
@@ -165,7 +188,7 @@ def _validate_bristles(where: str, block: str, raw: Any, need_all: bool) -> dict
         raise ConfigError(f"{where}: {block}: expected a mapping of bristle parameters")
     out: dict[str, float] = {}
     for key, value in raw.items():
-        if key == "type" and block == "bristles":
+        if key in ("type", GEOMETRY_BLOCK) and block == "bristles":
             continue
         if key not in BRISTLE_KEYS:
             raise ConfigError(f"{where}: {block}.{key}: unknown key; expected one of {BRISTLE_KEYS}")
@@ -179,9 +202,13 @@ def _validate_bristles(where: str, block: str, raw: Any, need_all: bool) -> dict
     return out
 
 
-def _preset_bristles(where: str, btype: str) -> dict[str, float]:
+def _check_type(where: str, btype: Any) -> None:
     if btype not in BRISTLE_TYPES:
         raise ConfigError(f"{where}: bristles.type: unknown type {btype!r}; expected one of {BRISTLE_TYPES}")
+
+
+def _preset_bristles(where: str, btype: str) -> dict[str, float]:
+    _check_type(where, btype)
     raw = load_yaml(MACHINE_DIR / f"{btype}.yaml", "machine YAML", ConfigError)["bristles"]
     return _validate_bristles(str(MACHINE_DIR / f"{btype}.yaml"), "bristles", raw, True)
 
@@ -229,14 +256,50 @@ def _actuator(where: str, act: Any) -> tuple[str, dict[str, float]]:
     return kind, flat
 
 
-def _all_bristles(where: str, raw: Mapping) -> tuple[str | None, dict[str, float]]:
-    """The bristle type and the `bristles.*`, `front.*`, `rear.*` values (kinetic <= static)."""
+def _geometry(where: str, btype: Any, raw: Any) -> tuple[Any, dict[str, float]]:
+    """The bristle geometry of `bristles.geometry` and what it derives (one ConfigError if unusable)."""
+    from worm_env.bristle import GEOMETRY_KEYS, BristleGeometryError, derived_values, geometry_from_block
+
+    if btype is None:
+        raise ConfigError(f"{where}: bristles.type: needed with bristles.geometry (the section: {BRISTLE_TYPES})")
+    _check_type(where, btype)
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{where}: bristles.geometry: expected a mapping of geometry values")
+    allowed = GEOMETRY_KEYS[btype]
+    values = {}
+    for key, value in raw.items():
+        if key not in allowed:
+            raise ConfigError(f"{where}: bristles.geometry.{key}: unknown key for type {btype}; expected one of "
+                              f"{allowed}")
+        values[key] = _number(where, f"bristles.geometry.{key}", value)
+    missing = [k for k in allowed if k not in values]
+    if missing:
+        raise ConfigError(f"{where}: bristles.geometry: missing {', '.join(missing)}")
+    try:
+        g = geometry_from_block(btype, values)
+        return g, derived_values(g)
+    except BristleGeometryError as e:
+        raise ConfigError(f"{where}: bristles.geometry: {e}") from None
+
+
+def _all_bristles(where: str, raw: Mapping) -> tuple[str | None, dict[str, float], Any, dict[str, float]]:
+    """The bristle type, the `bristles.*`, `front.*`, `rear.*` values (kinetic <= static), the geometry
+    and what it derives. Levels come from, in rising precedence: the preset of `type` (no geometry) or the
+    geometry, then the file's own values."""
     bristles = raw.get("bristles")
     if not isinstance(bristles, Mapping):
         raise ConfigError(f"{where}: bristles: missing or not a mapping")
     btype = bristles.get("type")
-    flat = _preset_bristles(where, btype) if btype is not None else {}
-    flat.update(_validate_bristles(where, "bristles", bristles, need_all=btype is None))
+    geometry, derived = None, {}
+    if GEOMETRY_BLOCK in bristles:
+        geometry, derived = _geometry(where, btype, bristles[GEOMETRY_BLOCK])
+        flat = {k: v for k, v in derived.items() if k.startswith("bristles.")}
+    else:
+        flat = _preset_bristles(where, btype) if btype is not None else {}
+    flat.update(_validate_bristles(where, "bristles", bristles, need_all=False))
+    missing = [k for k in BRISTLE_KEYS if f"bristles.{k}" not in flat]
+    if missing:
+        raise ConfigError(f"{where}: bristles: missing {', '.join(missing)}")
     for block in ("front", "rear"):
         if block in raw:
             flat.update(_validate_bristles(where, block, raw[block], need_all=False))
@@ -247,10 +310,10 @@ def _all_bristles(where: str, raw: Mapping) -> tuple[str | None, dict[str, float
             k = flat.get(k_key, flat[f"bristles.kinetic_{direction}"])
             if k > s:
                 raise ConfigError(f"{where}: {k_key} = {k:g} must not exceed {s_key} = {s:g}")
-    return btype, flat
+    return btype, flat, geometry, derived
 
 
-def _term(where: str, term: Any, tparams: Any) -> dict[str, float]:
+def _term(where: str, term: Any, tparams: Any, derived: Mapping[str, float]) -> dict[str, float]:
     if not isinstance(term, str) or term not in TERMS or term == "viscous_friction":
         names = [t for t in TERMS if t != "viscous_friction"]
         hint = " (set bristles.viscous instead)" if term == "viscous_friction" else ""
@@ -264,19 +327,22 @@ def _term(where: str, term: Any, tparams: Any) -> dict[str, float]:
         if name not in allowed:
             raise ConfigError(f"{where}: {name}: unknown key; expected one of {allowed}")
         flat[name] = _number(where, name, value)
+    for k in allowed:  # a bristle geometry gives the pre-sliding stiffness where the file does not
+        if k not in flat and k in derived:
+            flat[k] = derived[k]
     missing = [k for k in allowed if k not in flat and k not in OPTIONAL_TERM_KEYS]
     if missing:
         raise ConfigError(f"{where}: terms.{term}: missing {', '.join(missing)}")
     return flat
 
 
-def _terms(where: str, raw: Mapping) -> dict[str, float]:
+def _terms(where: str, raw: Mapping, derived: Mapping[str, float]) -> dict[str, float]:
     terms = raw.get("terms") or {}
     if not isinstance(terms, Mapping):
         raise ConfigError(f"{where}: terms: expected a mapping of term name to its parameters")
     flat: dict[str, float] = {}
     for term, tparams in terms.items():
-        flat.update(_term(where, term, tparams))
+        flat.update(_term(where, term, tparams, derived))
     return flat
 
 
@@ -293,16 +359,16 @@ def from_dict(raw: Any, source: str = "<dict>") -> MachineConfig:
     _check_top(where, raw)
     flat = _masses(where, raw)
     kind, actuator = _actuator(where, raw.get("actuator"))
-    btype, bristles = _all_bristles(where, raw)
+    btype, bristles, geometry, derived = _all_bristles(where, raw)
     flat.update(actuator)
     flat.update(bristles)
-    flat.update(_terms(where, raw))
+    flat.update(_terms(where, raw, derived))
     name = _text(where, raw, "name", Path(source).stem if source != "<dict>" else "machine")
-    return MachineConfig(flat, kind, name, btype, source, _text(where, raw, "notes", ""))
+    return MachineConfig(flat, kind, name, btype, source, _text(where, raw, "notes", ""), geometry, derived)
 
 
 def load_machine(spec: str | Path | None = None) -> MachineConfig:
-    """Load a preset name (`round`, `rectangular`, `double_round`) or a YAML file path."""
+    """Load a preset name (`seed`, `round`, `rectangular`, `double_round`, ...) or a YAML file path."""
     spec = DEFAULT_MACHINE if spec is None else spec
     presets = sorted(p.stem for p in MACHINE_DIR.glob("*.yaml"))
     if not isinstance(spec, str | Path):
@@ -330,6 +396,11 @@ def to_dict(cfg: MachineConfig) -> dict[str, Any]:
         leaf = parts[-1]
         node[leaf] = int(value) if leaf == "count" else float(value)
     out["actuator"] = {"kind": cfg.kind, **out["actuator"]}
+    if cfg.geometry is not None:  # every level is written too, so the file reloads to the same values
+        from worm_env.bristle import geometry_block
+
+        out["bristles"] = {"type": cfg.geometry.section, **out["bristles"],
+                           GEOMETRY_BLOCK: geometry_block(cfg.geometry)}
     return out
 
 

@@ -1,8 +1,10 @@
-# Default machine: round bristles, three per block (the seed's Figs. 6-8).
-# ESTIMATES, not measured values: the seed paper gives no numbers. Masses, piezo stack and
-# amplifier follow docs/formats.md (machine config) (piezo stacks of 0-150 V: 7-40 um stroke, 30-60 N/um).
-# Friction levels are chosen so that, as the seed reports, round bristles make the machine
-# faster than rectangular ones (stronger forward/backward friction difference).
+# Round bristles, three per block (the seed's Figs. 6-8), their levels and stiffness DERIVED from
+# the bristle geometry below (docs/bristle_model.md): an inclined spring-steel wire preloaded against
+# the pipe wall, solved as an elastica with wall friction. ESTIMATES, not measured values: the seed
+# gives no geometry and no numbers. Compliant contact: the geometry's pre-sliding stiffness is on
+# (terms.bristle_compliance). The seed's own rigid machine is `seed`.
+# Written by tools/machine_presets.py from worm_env.bristle.GEOMETRY_ESTIMATES; do not edit the
+# numbers by hand. Normal force per bristle, kinetic: 21.76 mN sliding forward, 93.07 mN backward.
 name: round
 m1: 0.005              # kg, front block (bristle block + half the actuator)
 m2: 0.005              # kg, rear block
@@ -17,10 +19,21 @@ actuator:
   max_current: 0.375   # A: |dV/dt| <= max_current / capacitance = 2.5e+5 V/s
 bristles:
   type: round
-  count: 3             # bristles per block
-  static_fwd: 0.004    # N per bristle, adhesive part, sliding forward
-  kinetic_fwd: 0.0033  # N per bristle, Coulomb level, sliding forward
-  static_bwd: 0.040    # N per bristle, sliding backward
-  kinetic_bwd: 0.033   # N per bristle
-  viscous: 0.0         # N*s/m per bristle (the seed's Fig. 5 switches it on)
+  count: 3
+  static_fwd: 0.00606462  # N per bristle, from the geometry
+  kinetic_fwd: 0.00544111  # N per bristle, from the geometry
+  static_bwd: 0.041507  # N per bristle, from the geometry
+  kinetic_bwd: 0.0232678  # N per bristle, from the geometry
+  viscous: 0.0
   stribeck_velocity: 5.0e-4  # m/s
+  geometry:
+    wire_diameter: 0.0002  # m, each wire
+    free_length: 0.01  # m
+    mount_angle_deg: 70.0  # deg to the pipe axis, leaning backward
+    preload: 0.0001  # m, radial interference: free tip height minus the wall's
+    youngs_modulus: 2.0e+11  # Pa, spring steel (handbook)
+    mu_static: 0.3  # tip on the wall, steel on steel (handbook 0.15-0.6)
+    mu_kinetic: 0.25
+terms:
+  bristle_compliance:
+    stiffness: 72293.5  # N/m per bristle, pre-sliding stiffness from the geometry

@@ -33,23 +33,23 @@ def test_foreign_out_folder_is_refused_before_any_work(tmp_path, capsys):
     assert (out / "notes.txt").read_text() == "mine"
 
 
-def test_draws_stay_inside_the_intervals(round_cfg):
+def test_draws_stay_inside_the_intervals(seed_cfg):
     iv = {"bristles.static_fwd": (0.0035, 0.0045), "actuator.gain": (1.0e-7, 1.1e-7)}
-    ms = pipeline.draw_machines(round_cfg, iv, 8, seed=0)
+    ms = pipeline.draw_machines(seed_cfg, iv, 8, seed=0)
     assert len(ms) == 8
     for k, (lo, hi) in iv.items():
         vals = [m.flat[k] for m in ms]
         assert lo <= min(vals) and max(vals) <= hi and max(vals) - min(vals) > 0.5 * (hi - lo)
 
 
-def test_tuned_sine_stays_in_the_band(round_cfg):
-    d = pipeline.tuned_sine(round_cfg, (100.0, 400.0), 7)
+def test_tuned_sine_stays_in_the_band(seed_cfg):
+    d = pipeline.tuned_sine(seed_cfg, (100.0, 400.0), 7)
     assert 100.0 <= d.frequency_hz <= 400.0
 
 
 @pytest.mark.slow
-def test_learner_gives_a_drive_in_the_band(round_cfg):
-    drive, action = pipeline.learned(round_cfg, {}, (100.0, 500.0), timesteps=1024, seed=0)
+def test_learner_gives_a_drive_in_the_band(seed_cfg):
+    drive, action = pipeline.learned(seed_cfg, {}, (100.0, 500.0), timesteps=1024, seed=0)
     assert 100.0 <= drive.frequency_hz <= 500.0
     assert drive.table.shape == (256,) and np.all(np.abs(action) <= 1.0)
 
@@ -81,14 +81,14 @@ def test_designed_drive_holds_on_the_true_machine(tmp_path):
     assert designed >= 0.95 * sine_true
 
 
-def test_drive_json_carries_the_contract_keys(round_cfg, tmp_path):
+def test_drive_json_carries_the_contract_keys(seed_cfg, tmp_path):
     from design.report import drive_json
 
     table = np.linspace(0.0, 150.0, 256)
     sine = pipeline.Drive("sine_tuned", table, 300.0, {"reward_speed_m_s": 0.01, "speed_m_s": 0.011}, [0.009, 0.01])
     opt = pipeline.Drive("trajopt", table, 400.0, {"reward_speed_m_s": 0.02, "speed_m_s": 0.021}, [0.018, 0.02])
-    result = {"best": opt, "candidates": [sine, opt], "band": (50.0, 500.0), "machines": [round_cfg]}
-    js = drive_json(round_cfg, result, {"effect": "none"}, tmp_path, 1.0)
+    result = {"best": opt, "candidates": [sine, opt], "band": (50.0, 500.0), "machines": [seed_cfg]}
+    js = drive_json(seed_cfg, result, {"effect": "none"}, tmp_path, 1.0)
     assert js["predicted_reward_speed_m_s"] == 0.02 and js["predicted_speed_m_s"] == 0.021
     lo, hi = js["predicted_interval_m_s"]
     assert lo <= js["predicted_mean_over_uncertainty_m_s"] <= hi

@@ -50,7 +50,7 @@ def _unequal_mirrored(d: dict) -> None:
 
 
 _EDITS = {
-    "round": None,
+    "seed": None,
     "mirrored": _swap_levels,
     "symmetric": _symmetric,
     "unequal": _unequal,
@@ -60,7 +60,7 @@ _EDITS = {
 
 @functools.cache
 def machine(name: str) -> MachineConfig:
-    cfg = load_machine("round")
+    cfg = load_machine("seed")
     edit = _EDITS[name]
     if edit is None:
         return cfg
@@ -69,14 +69,14 @@ def machine(name: str) -> MachineConfig:
     return from_dict(d)
 
 
-STROKE = machine("round").flat["actuator.gain"] * (
-    machine("round").flat["actuator.v_max"] - machine("round").flat["actuator.v_min"]
+STROKE = machine("seed").flat["actuator.gain"] * (
+    machine("seed").flat["actuator.v_max"] - machine("seed").flat["actuator.v_min"]
 )
 
 
 @functools.cache
 def jax_run(
-    name: str = "round",
+    name: str = "seed",
     freq: float = 400.0,
     cycles: int = CYCLES,
     shape: str = "sine",
@@ -109,7 +109,7 @@ TRACE_TOL = {100.0: 0.005, 400.0: 0.02, 1000.0: 0.06}
 @pytest.mark.parametrize("freq", FREQS)
 def test_stick_matches_event_driven_reference(freq):
     run = jax_run(freq=freq)
-    ref = simulate_event_driven(machine("round").flat, run.command, 1.0 / (freq * SAMPLES_PER_CYCLE))
+    ref = simulate_event_driven(machine("seed").flat, run.command, 1.0 / (freq * SAMPLES_PER_CYCLE))
     p_jax, p_ref = path(run), path(ref)
     rel = abs(p_jax - p_ref) / abs(p_ref)
     trace = np.abs(run.x - ref.x).max(axis=0) / STROKE
@@ -139,11 +139,11 @@ def test_reference_is_symmetric_and_matches_jax():
 
 
 def test_reference_rejects_unknown_terms():
-    flat = dict(machine("round").flat)
+    flat = dict(machine("seed").flat)
     flat["terms.magnetism.strength"] = 5.0
     with pytest.raises(ValueError, match="does not model"):
         simulate_event_driven(flat, np.zeros(3), 1e-5)
-    flat = dict(machine("round").flat)
+    flat = dict(machine("seed").flat)
     flat["terms.incline.angle_deg"] = 5.0
     with pytest.raises(ValueError, match="optional terms"):
         simulate_lsoda_regularised(flat, np.zeros(3), 1e-5)
@@ -168,13 +168,13 @@ def test_every_term_matches_jax(term):
     from worm_env.simulate import simulate_samples
     from worm_pipe.sysid.synth import DRIVES, drive
 
-    cfg = machine("round").with_values({"m1": 0.006, "m2": 0.004, **TERM_CASES[term]})
+    cfg = machine("seed").with_values({"m1": 0.006, "m2": 0.004, **TERM_CASES[term]})
     assert term in cfg.terms
     cmd = drive(DRIVES[1], 2000, 0.0, 150.0)
     ref = simulate_event_driven(cfg.flat, cmd, 1e-5, max_dt=5e-7)
     run = simulate_samples(cfg, cmd, 1e-5, max_dt=5e-7)
     diff = np.abs(np.asarray(run.x) - ref.x).max()
-    base = simulate_event_driven(machine("round").with_values({"m1": 0.006, "m2": 0.004}).flat, cmd, 1e-5,
+    base = simulate_event_driven(machine("seed").with_values({"m1": 0.006, "m2": 0.004}).flat, cmd, 1e-5,
                                  max_dt=5e-7)
     effect = np.abs(base.x - ref.x).max()
     msg = f"{term}: max |x_jax - x_oracle| = {diff * 1e9:.1f} nm, effect of the term {effect * 1e9:.0f} nm"
@@ -187,7 +187,7 @@ def test_prandtl_ishlinskii_loop_width_is_exact():
     from worm_pipe.sysid.oracle import _machine, stroke_knots
     from worm_pipe.sysid.synth import PI_PLAYS
 
-    mc = _machine(machine("round").flat)
+    mc = _machine(machine("seed").flat)
     v = np.concatenate([np.linspace(0, 150, 1501), np.linspace(150, 0, 1501)[1:]])
     u = stroke_knots(mc, v, PI_PLAYS)
     up, down = u[750], u[1500 + 750]
@@ -246,7 +246,7 @@ def test_jax_regularised_matches_lsoda():
     freq = 400.0
     run = jax_run(freq=freq, integrator="regularised", eps=(1e-5, 1e-5))
     ref = simulate_lsoda_regularised(
-        machine("round").flat, run.command, 1.0 / (freq * SAMPLES_PER_CYCLE), eps=(1e-5, 1e-5),
+        machine("seed").flat, run.command, 1.0 / (freq * SAMPLES_PER_CYCLE), eps=(1e-5, 1e-5),
         rtol=1e-8, atol=1e-14,
     )
     trace = np.abs(run.x - ref.x).max() / STROKE
@@ -274,7 +274,7 @@ def test_symmetric_friction_no_net_motion(shape, freq):
 
 
 @pytest.mark.parametrize(
-    ("name", "mirror"), [("round", "mirrored"), ("unequal", "unequal_mirrored")]
+    ("name", "mirror"), [("seed", "mirrored"), ("unequal", "unequal_mirrored")]
 )
 @pytest.mark.parametrize("shape", ["sine", "sawtooth"])
 def test_mirrored_friction_mirrors_motion(name, mirror, shape):
@@ -316,7 +316,7 @@ def test_mirror_without_swapping_unequal_masses_is_not_exact():
 def test_momentum_balance(freq):
     """Internal forces cancel: m1 dv1 + m2 dv2 = -sum(Ft) dt_sample (Ft > 0 points backward)."""
     run = jax_run(freq=freq)
-    flat = machine("round").flat
+    flat = machine("seed").flat
     m = np.array([flat["m1"], flat["m2"]])
     dt = 1.0 / (freq * SAMPLES_PER_CYCLE)
     dp = float((m * (run.v[-1] - run.v[0])).sum())

@@ -6,18 +6,25 @@ import yaml
 from worm_env.config import ConfigError, from_dict, load_machine, save_machine, to_dict
 
 
-def _raw(name="round"):
+def _raw(name="seed"):
     from worm_env.config import MACHINE_DIR
 
     return yaml.safe_load((MACHINE_DIR / f"{name}.yaml").read_text())
 
 
+GEOMETRY_PRESETS = ("round", "rectangular", "double_round")
+
+
 def test_presets_load_with_canonical_names():
-    for name in ("round", "rectangular", "double_round", "linear_motor"):
+    for name in ("seed", "seed_rectangular", "linear_motor"):  # rigid: no term on
         cfg = load_machine(name)
         assert cfg.flat["bristles.count"] == 3
-        assert cfg.terms == frozenset()
-    cfg = load_machine("round")
+        assert cfg.terms == frozenset() and cfg.geometry is None
+    for name in GEOMETRY_PRESETS:  # derived from a geometry: the pre-sliding stiffness is on
+        cfg = load_machine(name)
+        assert cfg.flat["bristles.count"] == 3
+        assert cfg.terms == frozenset({"bristle_compliance"})
+    cfg = load_machine("seed")
     assert cfg.flat["actuator.stiffness"] == 5.0e7
     assert cfg.kind == "piezo"
 
@@ -25,12 +32,109 @@ def test_presets_load_with_canonical_names():
 def test_presets_say_they_are_estimates():
     from worm_env.config import MACHINE_DIR
 
-    for name in ("round", "rectangular", "double_round"):
+    for name in (*GEOMETRY_PRESETS, "seed", "seed_rectangular", "linear_motor"):
         assert "ESTIMATES" in (MACHINE_DIR / f"{name}.yaml").read_text()
 
 
-def test_round_trip_through_yaml(tmp_path, round_cfg):
-    cfg = round_cfg.with_values({"terms.incline.angle_deg": 3.0, "bristles.viscous": 0.01})
+@pytest.mark.parametrize("name", GEOMETRY_PRESETS)
+def test_geometry_presets_hold_what_their_geometry_derives(name):
+    """Every level and the pre-sliding stiffness of the preset is its geometry's (to the 6 digits written)."""
+    from worm_env.bristle import DERIVED_KEYS, GEOMETRY_ESTIMATES, derived_values
+
+    cfg = load_machine(name)
+    assert cfg.geometry == GEOMETRY_ESTIMATES[name] and cfg.bristle_type == name
+    expected = derived_values(GEOMETRY_ESTIMATES[name])  # solved afresh here, not read from the file
+    for key in DERIVED_KEYS:
+        assert cfg.flat[key] == pytest.approx(expected[key], rel=1e-5), key
+    assert cfg.geometry_differences(rtol=1e-5) == {}
+
+
+def test_the_preset_generator_has_nothing_to_change():
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    run = subprocess.run([sys.executable, str(REPO / "tools" / "machine_presets.py"), "--check"],
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr
+
+
+def _geometry_raw(levels: bool = False, compliance: bool | None = None) -> dict:
+    """The seed machine's masses and stack with the round geometry estimate and no levels."""
+    raw = _raw("round")
+    if not levels:
+        for key in ("static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd"):
+            del raw["bristles"][key]
+    raw.pop("terms")
+    if compliance is not None:
+        raw["terms"] = {"bristle_compliance": {} if compliance else {"stiffness": 1.0e+4}}
+    return raw
+
+
+def test_a_geometry_without_levels_derives_them():
+    from worm_env.bristle import GEOMETRY_ESTIMATES, derived_values
+
+    d = derived_values(GEOMETRY_ESTIMATES["round"])
+    rigid = from_dict(_geometry_raw())
+    assert rigid.terms == frozenset()  # a term is on only where the file names it
+    assert rigid.flat["bristles.static_bwd"] == d["bristles.static_bwd"]
+    compliant = from_dict(_geometry_raw(compliance=True))  # the term without its stiffness: the geometry's
+    assert compliant.flat["terms.bristle_compliance.stiffness"] == d["terms.bristle_compliance.stiffness"]
+    assert d["normal_force_bwd"] > d["normal_force_fwd"] > 0  # the bristle wedges when pushed backward
+
+
+def test_explicit_values_win_over_the_geometry_and_the_difference_is_reported():
+    raw = _geometry_raw(compliance=False)
+    raw["bristles"]["static_fwd"] = 0.009
+    cfg = from_dict(raw)
+    assert cfg.flat["bristles.static_fwd"] == 0.009
+    assert cfg.flat["terms.bristle_compliance.stiffness"] == 1.0e4
+    diff = cfg.geometry_differences()
+    assert set(diff) == {"bristles.static_fwd", "terms.bristle_compliance.stiffness"}
+    assert diff["bristles.static_fwd"] == (0.009, pytest.approx(cfg.derived["bristles.static_fwd"]))
+    assert cfg.flat["bristles.kinetic_fwd"] == cfg.derived["bristles.kinetic_fwd"]  # the rest from the geometry
+
+
+def test_a_geometry_config_round_trips_and_keeps_its_geometry(tmp_path):
+    cfg = load_machine("rectangular").with_values({"bristles.static_bwd": 0.05})
+    save_machine(cfg, tmp_path / "g.yaml")
+    back = load_machine(tmp_path / "g.yaml")
+    assert back.flat == cfg.flat and back.geometry == cfg.geometry
+    assert from_dict(to_dict(cfg.without_terms())).terms == frozenset()  # the base model stays rigid
+
+
+def _edit_geometry(raw, key, value):
+    if value is None:
+        del raw["bristles"]["geometry"][key]
+    else:
+        raw["bristles"]["geometry"][key] = value
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda r: r["bristles"].pop("type"), "bristles.type: needed with bristles.geometry"),
+        (lambda r: _edit_geometry(r, "width", 1e-3), "bristles.geometry.width: unknown key for type round"),
+        (lambda r: _edit_geometry(r, "preload", None), "bristles.geometry: missing preload"),
+        (lambda r: _edit_geometry(r, "mount_angle_deg", 95.0), "bristles.geometry.mount_angle_deg = 95"),
+        (lambda r: _edit_geometry(r, "mount_angle_deg", 90.0), "mount_angle_deg must be in"),
+        (lambda r: _edit_geometry(r, "wire_diameter", 0.2), "wire_diameter = 0.2 is outside"),
+        (lambda r: _edit_geometry(r, "preload", 0.05), "bristles.geometry: preload 0.05 m is not below"),
+        (lambda r: _edit_geometry(r, "mu_kinetic", 0.5), "mu_kinetic <= mu_static"),
+        (lambda r: _edit_geometry(r, "mu_static", "steel"), "mu_static: expected a number"),
+        (lambda r: r["bristles"].update(geometry=[1, 2]), "bristles.geometry: expected a mapping"),
+    ],
+)
+def test_bad_geometry_is_one_config_error_naming_the_key(edit, message):
+    raw = _geometry_raw()
+    edit(raw)
+    with pytest.raises(ConfigError, match=message.replace(".", r"\.")):
+        from_dict(raw, source="g.yaml")
+
+
+def test_round_trip_through_yaml(tmp_path, seed_cfg):
+    cfg = seed_cfg.with_values({"terms.incline.angle_deg": 3.0, "bristles.viscous": 0.01})
     save_machine(cfg, tmp_path / "m.yaml", header="written by a test")
     back = load_machine(tmp_path / "m.yaml")
     assert back.flat == cfg.flat
@@ -91,8 +195,8 @@ def test_missing_file_lists_presets(tmp_path):
         load_machine(tmp_path / "missing.yaml")
 
 
-def test_to_dict_is_canonical_layout(round_cfg):
-    d = to_dict(round_cfg)
+def test_to_dict_is_canonical_layout(seed_cfg):
+    d = to_dict(seed_cfg)
     assert d["actuator"]["kind"] == "piezo"
     assert set(d["bristles"]) >= {"count", "static_fwd", "kinetic_fwd", "static_bwd", "kinetic_bwd"}
 

@@ -18,15 +18,15 @@ def _speed(cfg, freq=500.0, cycles=8, table=SINE):
     return simulate_waveform(cfg, table, freq, cycles, samples_per_cycle=100).metrics["speed_m_s"]
 
 
-def test_stuck_blocks_stay_exactly_still(round_cfg):
+def test_stuck_blocks_stay_exactly_still(seed_cfg):
     # peak actuator force k*g*V = 5.4 N/V * 2 mV = 0.0108 N < forward static level 0.012 N
-    run = simulate_waveform(round_cfg, shape_table("sine", 0.0, 0.002), 100.0, 4)
+    run = simulate_waveform(seed_cfg, shape_table("sine", 0.0, 0.002), 100.0, 4)
     assert np.all(run.x == 0.0) and np.all(run.v == 0.0)
     assert np.ptp(run.force) > 0.01  # the stack is loaded all the while
 
 
-def test_batch_matches_single_runs_and_compiles_once(round_cfg):
-    cfgs = [round_cfg, load_machine("rectangular"), round_cfg.with_values({"m1": 0.006})]
+def test_batch_matches_single_runs_and_compiles_once(seed_cfg):
+    cfgs = [seed_cfg, load_machine("rectangular"), seed_cfg.with_values({"m1": 0.006})]
     p = stack_params([c.to_params(jnp.float32) for c in cfgs])
     freqs = jnp.array([300.0, 500.0, 800.0], jnp.float32)
     spc, cycles = 50, 4
@@ -47,17 +47,17 @@ def test_batch_matches_single_runs_and_compiles_once(round_cfg):
     assert batched._cache_size() == size
 
 
-def test_rollout_does_not_recompile_for_new_values(round_cfg):
+def test_rollout_does_not_recompile_for_new_values(seed_cfg):
     with float64():
-        _rollout_twice(round_cfg)
+        _rollout_twice(seed_cfg)
 
 
-def _rollout_twice(round_cfg):
-    p = round_cfg.to_params(jnp.float64)
+def _rollout_twice(seed_cfg):
+    p = seed_cfg.to_params(jnp.float64)
     v = jnp.asarray(sample_table(SINE, 500.0, 1e-5, 100))
     rollout(p, initial_state(p, v[0]), v, 1e-5, n_sub=10)
     size = rollout._cache_size()
-    p2 = round_cfg.with_values({"bristles.static_bwd": 0.05}).to_params(jnp.float64)
+    p2 = seed_cfg.with_values({"bristles.static_bwd": 0.05}).to_params(jnp.float64)
     rollout(p2, initial_state(p2, v[0]), v * 0.9, 2e-5, n_sub=10)
     assert rollout._cache_size() == size
 
@@ -71,47 +71,47 @@ def test_linear_motor_actuator_crawls_forward():
     assert run.metrics["advance_per_cycle_m"] < 1.5 * stroke
 
 
-def test_regularised_integrator_runs_and_moves_forward(round_cfg):
-    run = simulate_waveform(round_cfg, SINE, 500.0, 5, integrator="regularised", eps=(1e-5, 1e-5))
+def test_regularised_integrator_runs_and_moves_forward(seed_cfg):
+    run = simulate_waveform(seed_cfg, SINE, 500.0, 5, integrator="regularised", eps=(1e-5, 1e-5))
     assert run.metrics["advance_per_cycle_m"] > 1e-5
 
 
-def test_uphill_incline_slows_and_steep_incline_reverses(round_cfg):
-    base = _speed(round_cfg)
-    assert _speed(round_cfg.with_values({"terms.incline.angle_deg": 5.0})) < 0.99 * base
-    assert _speed(round_cfg.with_values({"terms.incline.angle_deg": -5.0})) > base
+def test_uphill_incline_slows_and_steep_incline_reverses(seed_cfg):
+    base = _speed(seed_cfg)
+    assert _speed(seed_cfg.with_values({"terms.incline.angle_deg": 5.0})) < 0.99 * base
+    assert _speed(seed_cfg.with_values({"terms.incline.angle_deg": -5.0})) > base
     # m g sin(a) on each block beyond the backward static level: the machine slides back down
-    assert _speed(round_cfg.with_values({"terms.incline.angle_deg": 80.0}), freq=100.0) < 0
+    assert _speed(seed_cfg.with_values({"terms.incline.angle_deg": 80.0}), freq=100.0) < 0
 
 
-def test_tether_drag_slows(round_cfg):
-    base = _speed(round_cfg)
-    slowed = _speed(round_cfg.with_values({"terms.tether_drag.force": 0.02, "terms.tether_drag.per_metre": 0.0}))
+def test_tether_drag_slows(seed_cfg):
+    base = _speed(seed_cfg)
+    slowed = _speed(seed_cfg.with_values({"terms.tether_drag.force": 0.02, "terms.tether_drag.per_metre": 0.0}))
     assert slowed < 0.95 * base
 
 
-def test_piezo_hysteresis_changes_the_stroke(round_cfg):
+def test_piezo_hysteresis_changes_the_stroke(seed_cfg):
     hyst = {"terms.piezo_hysteresis.alpha": 0.15, "terms.piezo_hysteresis.beta": 0.01,
             "terms.piezo_hysteresis.gamma": 0.0}
-    slow = simulate_waveform(round_cfg.with_values(hyst), SINE, 50.0, 4).metrics["advance_per_cycle_m"]
-    rigid = simulate_waveform(round_cfg, SINE, 50.0, 4).metrics["advance_per_cycle_m"]
+    slow = simulate_waveform(seed_cfg.with_values(hyst), SINE, 50.0, 4).metrics["advance_per_cycle_m"]
+    rigid = simulate_waveform(seed_cfg, SINE, 50.0, 4).metrics["advance_per_cycle_m"]
     assert slow < 0.95 * rigid  # part of the free stroke is lost in the loop
 
 
-def test_compliant_bristles_lose_part_of_the_stroke(round_cfg):
+def test_compliant_bristles_lose_part_of_the_stroke(seed_cfg):
     # very stiff bristles recover the rigid model; soft ones take up most of the stroke
-    stiff = round_cfg.with_values({"terms.bristle_compliance.stiffness": 1e6})
-    soft = round_cfg.with_values({"terms.bristle_compliance.stiffness": 1e3})
-    rigid = _speed(round_cfg, freq=200.0)
+    stiff = seed_cfg.with_values({"terms.bristle_compliance.stiffness": 1e6})
+    soft = seed_cfg.with_values({"terms.bristle_compliance.stiffness": 1e3})
+    rigid = _speed(seed_cfg, freq=200.0)
     assert _speed(stiff, freq=200.0) == pytest.approx(rigid, rel=0.05)
     assert _speed(soft, freq=200.0) < 0.2 * rigid
     # so soft that the static band holds more than the whole stroke: it vibrates in place
-    never = round_cfg.with_values({"terms.bristle_compliance.stiffness": 100.0})
+    never = seed_cfg.with_values({"terms.bristle_compliance.stiffness": 100.0})
     assert _speed(never, freq=200.0) == 0.0
 
 
-def test_float32_state_keeps_micrometre_steps_at_millimetres(round_cfg):
-    p = round_cfg.to_params(jnp.float32)
+def test_float32_state_keeps_micrometre_steps_at_millimetres(seed_cfg):
+    p = seed_cfg.to_params(jnp.float32)
     spc = 50
     v = sample_table(jnp.asarray(SINE, jnp.float32), 500.0, 1.0 / (500.0 * spc), spc * 100)
     s, tr = rollout(p, initial_state(p, v[0]), v, 1.0 / (500.0 * spc), n_sub=40)

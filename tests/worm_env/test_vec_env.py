@@ -11,11 +11,11 @@ from worm_pipe.benchmarks.vec_env import measure_vec_env
 
 def test_batch_matches_single_env():
     acts = np.random.default_rng(0).uniform(-1, 1, (3, 16))
-    venv = JaxVecEnv(3)
+    venv = JaxVecEnv(3, machine="seed")
     venv.reset()
     obs, rew, done, infos = venv.step(acts)
     for i in range(3):
-        env = WormPipeEnv()
+        env = WormPipeEnv(machine="seed")
         env.reset(seed=0)
         o, r, *_ = env.step(acts[i])
         np.testing.assert_allclose(obs[i], o, atol=1e-5)
