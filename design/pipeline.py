@@ -186,7 +186,7 @@ def _line(label: str, d: Drive) -> str:
 def design(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], budget: Budget, seed: int,
            progress: Progress) -> dict:
     """Every candidate on the calibrated machine, scored over the uncertainty; the best one first."""
-    band = trusted_band_hz(cfg.flat, cfg.bristle_type)
+    band = trusted_band_hz(cfg)  # the machine's bristles.geometry when it has one
     machines = draw_machines(cfg, intervals, budget.draws, seed)
     progress(f"trusted band {band[0]:.0f}-{band[1]:.0f} Hz; {len(machines)} machines over the uncertainty")
     cands = [score(tuned_sine(cfg, band, budget.sine_grid), cfg, machines)]

@@ -16,17 +16,37 @@ The lower end is where a period of simulation stops being cheap, not a physical 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING, Union
 
 from worm_env.bristle import GEOMETRY_ESTIMATES, BristleGeometry, bending_mode_hz, contact_mode_hz
 
+if TYPE_CHECKING:
+    from worm_env.config import MachineConfig
+
+Machine = Union["MachineConfig", Mapping[str, float]]
 MODE_FRACTION = 0.5  # the fundamental stays below this fraction of the lowest idealised mode
 LOW_HZ = 50.0  # below this a drive period costs > 20 ms of simulation per cycle; not a physics limit
 
 
-def idealised_modes_hz(flat: Mapping[str, float], bristle_type: str | None,
-                       geometry: BristleGeometry | None = None) -> dict[str, float]:
-    """The modes the model of machine `flat` leaves out, by name (Hz)."""
+def _machine(machine: Machine, bristle_type: str | None, geometry: BristleGeometry | None):
+    """(flat, geometry) of a MachineConfig (its `bristles.geometry` when present) or of a flat mapping.
+
+    Without a geometry block, the estimate of the bristle type stands in (GEOMETRY_ESTIMATES; round
+    when the type is unknown): the seed's rigid machines carry no geometry.
+    """
+    if hasattr(machine, "flat"):  # a MachineConfig
+        flat, bristle_type = machine.flat, bristle_type or machine.bristle_type
+        geometry = geometry or machine.geometry
+    else:
+        flat = machine
     g = geometry or GEOMETRY_ESTIMATES.get(bristle_type or "round", GEOMETRY_ESTIMATES["round"])
+    return flat, g
+
+
+def idealised_modes_hz(machine: Machine, bristle_type: str | None = None,
+                       geometry: BristleGeometry | None = None) -> dict[str, float]:
+    """The modes the model of `machine` (a MachineConfig or its flat mapping) leaves out, by name (Hz)."""
+    flat, g = _machine(machine, bristle_type, geometry)
     modes = {"bristle_bending": bending_mode_hz(g)}
     if "terms.bristle_compliance.stiffness" not in flat:  # rigid contact: the block-on-bristles mode is missing
         count = int(flat["bristles.count"])
@@ -34,8 +54,12 @@ def idealised_modes_hz(flat: Mapping[str, float], bristle_type: str | None,
     return modes
 
 
-def trusted_band_hz(flat: Mapping[str, float], bristle_type: str | None,
+def trusted_band_hz(machine: Machine, bristle_type: str | None = None,
                     geometry: BristleGeometry | None = None) -> tuple[float, float]:
-    """[lo, hi] of the drive frequencies at which the model of this machine is trusted."""
-    hi = MODE_FRACTION * min(idealised_modes_hz(flat, bristle_type, geometry).values())
+    """[lo, hi] of the drive frequencies at which the model of `machine` is trusted.
+
+    `machine`: a MachineConfig (its geometry block is used when present) or a flat mapping with
+    `bristle_type` / `geometry`.
+    """
+    hi = MODE_FRACTION * min(idealised_modes_hz(machine, bristle_type, geometry).values())
     return (min(LOW_HZ, hi), hi)

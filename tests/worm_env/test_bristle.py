@@ -101,21 +101,21 @@ def test_direction_must_be_a_sign():
         B.solve_contact(ROUND, 2)
 
 
-def test_geometry_estimates_keep_round_faster_than_rectangular():
-    """The seed's Fig. 9 finding, now from geometry: the machine with round bristles crawls faster."""
-    from worm_env.config import from_dict, load_machine, to_dict
+@pytest.mark.parametrize("freq", [300.0, 500.0, 700.0])
+def test_geometry_presets_keep_round_faster_than_rectangular(freq):
+    """The seed's Fig. 9 finding, now from geometry: the preset with round bristles crawls faster,
+    compliant contact included (each preset's own pre-sliding stiffness), inside both trusted bands."""
+    from worm_env.config import load_machine
     from worm_env.simulate import simulate_waveform
     from worm_env.waveforms import shape_table
 
     speeds = {}
     for name in ("round", "rectangular"):
-        raw = to_dict(load_machine("round"))
-        raw["bristles"] = B.bristles_block(B.GEOMETRY_ESTIMATES[name], count=3)
-        cfg = from_dict(raw, source=f"geometry:{name}")
+        cfg = load_machine(name)
+        assert "bristle_compliance" in cfg.terms
         table = shape_table("sine", cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"])
-        run = simulate_waveform(cfg, table, freq=500.0, cycles=12)
-        speeds[name] = run.metrics["speed_m_s"]
-    assert speeds["round"] > speeds["rectangular"] > 0
+        speeds[name] = simulate_waveform(cfg, table, freq=freq, cycles=12).metrics["speed_m_s"]
+    assert speeds["round"] > 1.1 * speeds["rectangular"] > 0
 
 
 def test_bending_mode_matches_a_beam_finite_element_model():
