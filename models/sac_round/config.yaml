@@ -3,7 +3,7 @@ seed: 0
 timesteps: 40000
 n_envs: 4
 env:
-  machine: round
+  machine: seed
   action_mode: waveform
   n_knots: 16
   frequency_hz: 500.0
