@@ -26,7 +26,7 @@ def test_stuck_blocks_stay_exactly_still(seed_cfg):
 
 
 def test_batch_matches_single_runs_and_compiles_once(seed_cfg):
-    cfgs = [seed_cfg, load_machine("rectangular"), seed_cfg.with_values({"m1": 0.006})]
+    cfgs = [seed_cfg, load_machine("seed_rectangular"), seed_cfg.with_values({"m1": 0.006})]
     p = stack_params([c.to_params(jnp.float32) for c in cfgs])
     freqs = jnp.array([300.0, 500.0, 800.0], jnp.float32)
     spc, cycles = 50, 4
