@@ -124,6 +124,7 @@ def _edit_geometry(raw, key, value):
         (lambda r: _edit_geometry(r, "mu_kinetic", 0.5), "mu_kinetic <= mu_static"),
         (lambda r: _edit_geometry(r, "mu_static", "steel"), "mu_static: expected a number"),
         (lambda r: r["bristles"].update(geometry=[1, 2]), "bristles.geometry: expected a mapping"),
+        (lambda r: _edit_geometry(r, "mount_angle_deg", 80.0), "no contact solution for sliding backward"),  # locks
     ],
 )
 def test_bad_geometry_is_one_config_error_naming_the_key(edit, message):
