@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(BIN)/worm-sim --machine seed --waveform sine --freq 500 --cycles 20 --plot out/demo/sine_500hz.png \
 		--trace out/demo/sine_500hz.csv --overwrite
 	$(BIN)/worm-sim paper --out out/demo/paper --overwrite
-	$(BIN)/worm-train --algo sac --timesteps 8000 --seed 0 --out out/demo/sac --eval-freq 0 --overwrite
+	$(BIN)/worm-train --algo sac --machine seed --timesteps 8000 --seed 0 --out out/demo/sac --eval-freq 0 --overwrite
 	$(BIN)/worm-eval --policy out/demo/sac --episodes 2 --seed 0 --trajopt-budget 3200 --no-robustness \
 		--results out/demo/sac/eval.json --plot out/demo/sac/eval.png --export-waveform out/demo/sac/waveform.csv --overwrite
 

@@ -258,7 +258,7 @@ def _actuator(where: str, act: Any) -> tuple[str, dict[str, float]]:
 
 def _geometry(where: str, btype: Any, raw: Any) -> tuple[Any, dict[str, float]]:
     """The bristle geometry of `bristles.geometry` and what it derives (one ConfigError if unusable)."""
-    from worm_env.bristle import GEOMETRY_KEYS, BristleGeometryError, derived_values, geometry_from_block
+    from worm_env.bristle import DERIVED_KEYS, GEOMETRY_KEYS, BristleGeometryError, derived_values, geometry_from_block
 
     if btype is None:
         raise ConfigError(f"{where}: bristles.type: needed with bristles.geometry (the section: {BRISTLE_TYPES})")
@@ -277,9 +277,15 @@ def _geometry(where: str, btype: Any, raw: Any) -> tuple[Any, dict[str, float]]:
         raise ConfigError(f"{where}: bristles.geometry: missing {', '.join(missing)}")
     try:
         g = geometry_from_block(btype, values)
-        return g, derived_values(g)
+        derived = derived_values(g)
     except BristleGeometryError as e:
         raise ConfigError(f"{where}: bristles.geometry: {e}") from None
+    for key in DERIVED_KEYS:  # what the geometry gives must pass the checks a written value passes
+        lo, hi, unit = _RANGES[_range_key(key)]
+        if not (math.isfinite(derived[key]) and lo <= derived[key] <= hi):
+            raise ConfigError(f"{where}: bristles.geometry gives {key} = {derived[key]:g}, outside the "
+                              f"plausible range [{lo:g}, {hi:g}] {unit}")
+    return g, derived
 
 
 def _all_bristles(where: str, raw: Mapping) -> tuple[str | None, dict[str, float], Any, dict[str, float]]:

@@ -125,6 +125,8 @@ def _edit_geometry(raw, key, value):
         (lambda r: _edit_geometry(r, "mu_static", "steel"), "mu_static: expected a number"),
         (lambda r: r["bristles"].update(geometry=[1, 2]), "bristles.geometry: expected a mapping"),
         (lambda r: _edit_geometry(r, "mount_angle_deg", 80.0), "no contact solution for sliding backward"),  # locks
+        (lambda r: _edit_geometry(r, "mu_static", 0.0) or _edit_geometry(r, "mu_kinetic", 0.0),
+         "bristles.geometry gives bristles.static_fwd = 0, outside the plausible range"),
     ],
 )
 def test_bad_geometry_is_one_config_error_naming_the_key(edit, message):
@@ -266,3 +268,22 @@ def test_arbitrary_yaml_text_gives_a_config_or_an_input_error(tmp_path_factory, 
         load_machine(path)
     except InputError:
         pass
+
+
+_GEOMETRY_VALUES = st.fixed_dictionaries({
+    "wire_diameter": st.floats(1e-7, 1e-1), "free_length": st.floats(1e-5, 2.0),
+    "mount_angle_deg": st.floats(-10.0, 100.0), "preload": st.floats(1e-9, 1e-1),
+    "youngs_modulus": st.floats(1e5, 1e14), "mu_static": st.floats(0.0, 1.5), "mu_kinetic": st.floats(0.0, 1.5),
+})
+
+
+@given(_GEOMETRY_VALUES)
+def test_arbitrary_geometry_gives_a_config_or_a_config_error(values):
+    """The contact solve is inside the loader: whatever the numbers, a config or one ConfigError."""
+    raw = _geometry_raw()
+    raw["bristles"]["geometry"] = values
+    try:
+        cfg = from_dict(raw, source="g.yaml")
+    except ConfigError:
+        return
+    assert cfg.flat["bristles.kinetic_bwd"] <= cfg.flat["bristles.static_bwd"]
