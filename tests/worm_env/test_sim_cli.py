@@ -218,3 +218,12 @@ def test_slow_drive_is_oversampled_then_decimated_exactly():
     np.testing.assert_array_equal(coarse.x, fine.x[::3])
     assert coarse.metrics["advance_per_cycle_m"] == pytest.approx(fine.metrics["advance_per_cycle_m"], rel=1e-12)
     assert run_cost(0.5, 3, 16)["substeps"] == 3 * 48 * 83334
+
+
+def test_a_bad_bristle_geometry_is_one_line(capsys, tmp_path):
+    from worm_env.config import MACHINE_DIR
+
+    text = (MACHINE_DIR / "round.yaml").read_text().replace("mount_angle_deg: 70.0", "mount_angle_deg: 80.0")
+    (tmp_path / "locked.yaml").write_text(text)
+    err = _one_line_error(capsys, ["--machine", str(tmp_path / "locked.yaml"), "--json"], "bristles.geometry")
+    assert "lock" in err
