@@ -20,7 +20,7 @@ from worm_env.metrics import MICRO, reward_um
 from worm_env.physics import MachineParams
 from worm_env.precision import with_dtype_scope
 from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
-from worm_env.trusted import check_band, machine_band_hz
+from worm_env.trusted import check_band, trusted_band_hz
 from worm_env.waveforms import shape_table
 
 EVAL_DT = 5e-6  # s, command sample step of the evaluator (tables are read with interpolation)
@@ -110,7 +110,7 @@ def best_tuned(machine: MachineConfig, shape: str = "sine", grid=SINE_GRID_HZ, b
     """
     v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
     table = shape_table(shape, v_min, v_max)
-    lo, hi = check_band(band, "best_tuned: band") if band is not None else machine_band_hz(machine)
+    lo, hi = check_band(band, "best_tuned: band") if band is not None else trusted_band_hz(machine)
     freqs = np.unique(np.clip(np.asarray(grid, float), lo, hi))
 
     def search(freqs):

@@ -24,7 +24,7 @@ from worm_env.config import MachineConfig
 from worm_env.errors import InputError
 from worm_env.metrics import MICRO, reward_um
 from worm_env.precision import with_dtype_scope
-from worm_env.trusted import check_band, in_band, machine_band_hz
+from worm_env.trusted import check_band, in_band, trusted_band_hz
 from worm_pipe.agents.baselines import evaluate_table, table_rates
 
 SEARCH_S = 0.02  # s settle and s window during the search (the evaluation uses 0.05 s each: 0.3 % apart)
@@ -33,7 +33,7 @@ SEARCH_DT = 5e-6
 
 def _bounds_in_band(machine: MachineConfig, freq, freq_bounds, band) -> tuple[float, float]:
     given = band is not None
-    band = check_band(band, "optimise_knots: band") if given else machine_band_hz(machine)
+    band = check_band(band, "optimise_knots: band") if given else trusted_band_hz(machine)
     bounds = band if freq_bounds is None else check_band(freq_bounds, "optimise_knots: freq_bounds")
     for f in (bounds if freq is None else (freq,)):
         if not in_band(f, band):

@@ -91,9 +91,9 @@ def open_loop(cfg, band: tuple[float, float], evals: int, seed: int) -> dict[str
 
 def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int) -> dict:
     from worm_env.metrics import speed_ratio
-    from worm_env.trusted import machine_band_hz
+    from worm_env.trusted import trusted_band_hz
 
-    band = machine_band_hz(cfg)
+    band = trusted_band_hz(cfg)
     loop = closed_loop_drive(policy, env_opts, cfg, seed, 0.05, 0.05)
     base = open_loop(cfg, band, evals, seed)
     row = {"stiffness_n_m": cfg.flat[STIFFNESS], "trusted_band_hz": list(band),

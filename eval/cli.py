@@ -298,9 +298,9 @@ def policy_ratios(policy: dict, baselines: dict) -> dict:
 
 def band_flags(machine, drives: dict) -> dict:
     """The machine's trusted band and the drives (by name) whose frequency lies outside it."""
-    from worm_env.trusted import in_band, machine_band_hz
+    from worm_env.trusted import in_band, trusted_band_hz
 
-    band = machine_band_hz(machine)
+    band = trusted_band_hz(machine)
     return {"trusted_band_hz": [float(band[0]), float(band[1])],
             "outside_trusted_band": [k for k, d in drives.items() if not in_band(d["frequency_hz"], band)]}
 
@@ -314,7 +314,7 @@ def machine_rows(machines: dict, table, freq: float, w: float, nominal_sine: dic
     nominal machine's tuned sine already computed.
     """
     from worm_env.metrics import speed_ratio
-    from worm_env.trusted import in_band, machine_band_hz
+    from worm_env.trusted import in_band, trusted_band_hz
     from worm_pipe.agents.baselines import best_tuned, evaluate_table
 
     rows = {}
@@ -322,7 +322,7 @@ def machine_rows(machines: dict, table, freq: float, w: float, nominal_sine: dic
         pol = evaluate_table(m, table, freq, regress_weight=w)
         sine = nominal_sine if name == "nominal" and nominal_sine else best_tuned(m, "sine", regress_weight=w)
         r = speed_ratio(pol["reward_speed_m_s"], sine["reward_speed_m_s"])
-        band = machine_band_hz(m)
+        band = trusted_band_hz(m)
         rows[name] = {"machine": m.name, "policy_reward_speed_m_s": pol["reward_speed_m_s"],
                       "policy_speed_m_s": pol["speed_m_s"],
                       "sine_tuned": {"frequency_hz": sine["frequency_hz"],

@@ -117,14 +117,14 @@ def run_drive(cfg: MachineConfig, method: str, options: Mapping[str, Any], env: 
 def finish_metrics(cfg: MachineConfig, metrics: Mapping[str, float], table, freq: float) -> dict:
     """The evaluator's metrics plus power, speed per watt and the machine's trusted band (`worm_env.trusted`;
     `in_trusted_band` 1.0 where the drive's frequency lies in it, 0.0 where not); non-finite speed is a TrialError."""
-    from worm_env.trusted import in_band, machine_band_hz
+    from worm_env.trusted import in_band, trusted_band_hz
 
     out = {k: float(metrics[k]) for k in METRICS if k in metrics}
     if not all(math.isfinite(out[k]) for k in ("speed_m_s", "reward_speed_m_s")):
         raise TrialError(f"the rollout diverged (speed {out['speed_m_s']}, reward speed {out['reward_speed_m_s']})")
     out["power_w"] = drive_power_w(cfg, table, freq)
     out["speed_per_watt"] = out["speed_m_s"] / out["power_w"] if out["power_w"] > 0 else math.nan
-    band = machine_band_hz(cfg)
+    band = trusted_band_hz(cfg)
     out["trusted_band_lo_hz"], out["trusted_band_hi_hz"] = band
     out["in_trusted_band"] = float(in_band(freq, band))
     return out

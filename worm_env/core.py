@@ -200,7 +200,7 @@ def freq_range(opts: Mapping[str, Any], cfg: MachineConfig) -> tuple[float, floa
     frequency action that roams there learns an artefact. Explicit bounds outside the band are
     refused when the frequency is an action, unless `allow_untrusted_freq` opts out.
     """
-    band = trusted_band_hz(cfg.flat, cfg.bristle_type)
+    band = trusted_band_hz(cfg)
     if _is_trusted(opts["freq_bounds"]):
         return band
     lo, hi = (float(v) for v in opts["freq_bounds"])
