@@ -51,13 +51,20 @@ def test_all_baselines_keys(machine):
         assert {"reward_speed_m_s", "speed_m_s", "regress_per_cycle_m", "frequency_hz"} <= set(r)
 
 
-@pytest.mark.parametrize("name", ["round", "rectangular"])
+@pytest.mark.parametrize("name", ["round", "rectangular", "seed"])
 def test_best_tuned_stays_in_the_trusted_band(name):
     m = load_machine(name)
-    lo, hi = trusted_band_hz(m.flat, m.bristle_type)
-    best = best_tuned(m, "sine")  # the default grid runs to 4 kHz, where the rigid model's sine is fastest
+    lo, hi = trusted_band_hz(m)
+    best = best_tuned(m, "sine")  # the default grid runs to 4 kHz
     assert lo <= best["frequency_hz"] <= hi and best["band_hz"] == [lo, hi]
-    # the whole grid, only on request: the rigid model's fast regime lies above the band
+
+
+@pytest.mark.parametrize("name", ["seed", "seed_rectangular"])
+def test_the_rigid_models_fast_regime_lies_above_the_band(name):
+    """Only on request (an explicit band) does the search reach the rigid model's fast sines."""
+    m = load_machine(name)
+    lo, hi = trusted_band_hz(m)
+    best = best_tuned(m, "sine")
     free = best_tuned(m, "sine", band=(100.0, 4000.0))
     assert free["frequency_hz"] > hi and free["reward_speed_m_s"] > best["reward_speed_m_s"]
 

@@ -29,8 +29,8 @@ def test_json_reports_the_trusted_band_and_flags_a_drive_outside_it(capsys):
     from worm_env.config import load_machine
     from worm_env.trusted import trusted_band_hz
 
-    cfg = load_machine("round")
-    lo, hi = trusted_band_hz(cfg.flat, cfg.bristle_type)
+    cfg = load_machine("seed")  # worm-sim's default machine
+    lo, hi = trusted_band_hz(cfg)
     inside = _json(capsys, "--freq", "400", "--cycles", "4", "--json")
     assert inside["trusted_band_hz"] == [lo, hi] and inside["in_trusted_band"] is True
     fast = _json(capsys, "--freq", "3200", "--cycles", "4", "--json")  # the rigid model's tuned sine
