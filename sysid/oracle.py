@@ -141,22 +141,13 @@ def _machine(flat: Mapping[str, float]) -> _Machine:
         return (v[0] * count[0], v[1] * count[1])
 
     m = (float(flat["m1"]), float(flat["m2"]))
-    return _Machine(
-        m=m,
-        k=float(flat["actuator.stiffness"]),
-        c=float(flat["actuator.damping"]),
-        g=float(flat["actuator.gain"]),
-        v_min=float(flat["actuator.v_min"]),
-        v_max=float(flat["actuator.v_max"]),
-        slew=float(flat["actuator.max_current"]) / float(flat["actuator.capacitance"]),
-        fs_f=total("static_fwd"),
-        fk_f=total("kinetic_fwd"),
-        fs_b=total("static_bwd"),
-        fk_b=total("kinetic_bwd"),
-        visc=total("viscous"),
-        vs=per_block("stribeck_velocity"),
-        **_terms(flat, m, count),
-    )
+    actuator = {field: float(flat[f"actuator.{key}"]) for field, key in (
+        ("k", "stiffness"), ("c", "damping"), ("g", "gain"), ("v_min", "v_min"), ("v_max", "v_max"))}
+    levels = {field: total(key) for field, key in (
+        ("fs_f", "static_fwd"), ("fk_f", "kinetic_fwd"), ("fs_b", "static_bwd"), ("fk_b", "kinetic_bwd"),
+        ("visc", "viscous"))}
+    slew = float(flat["actuator.max_current"]) / float(flat["actuator.capacitance"])
+    return _Machine(m=m, slew=slew, vs=per_block("stribeck_velocity"), **actuator, **levels, **_terms(flat, m, count))
 
 
 def stack_voltage(

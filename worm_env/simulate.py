@@ -133,24 +133,20 @@ def simulate_waveform(
     cycles: int,
     *,
     samples_per_cycle: int = DEFAULT_SAMPLES_PER_CYCLE,
-    max_dt: float = DEFAULT_MAX_DT,
-    integrator: str = "stick",
-    eps: tuple[float, float] = (1e-5, 1e-5),
     dtype=jnp.float64,
-    progress: bool = False,
+    **options,
 ) -> Run:
     """Drive `cycles` periods of a waveform table at `freq`; metrics after the first two cycles.
 
+    `options` are `simulate_samples`' (max_dt, integrator, eps, progress), defined there once.
     A slow drive (more than MAX_SUBSTEPS_PER_SAMPLE sub-steps per output sample) is integrated on
     `k` times finer samples of the same table and decimated, so no single jitted sample runs for
     seconds (Ctrl-C is seen between chunks) and the command follows the table more closely."""
-    k = oversampling(freq, samples_per_cycle, max_dt)
+    k = oversampling(freq, samples_per_cycle, options.get("max_dt", DEFAULT_MAX_DT))
     dt_sample = 1.0 / (freq * samples_per_cycle * k)
     n = samples_per_cycle * cycles * k
     cmd = np.asarray(sample_table(jnp.asarray(np.asarray(table, float)), freq, dt_sample, n))
-    run = simulate_samples(
-        machine, cmd, dt_sample, max_dt=max_dt, integrator=integrator, eps=eps, dtype=dtype, progress=progress
-    )
+    run = simulate_samples(machine, cmd, dt_sample, dtype=dtype, **options)
     if k > 1:
         run = _decimate(run, k)
     if cycles > 2:
