@@ -33,6 +33,7 @@ from worm_env.physics import initial_state, make_params, rollout
 from worm_env.simulate import substeps_for
 from worm_pipe.sysid.dataset import Run
 from worm_pipe.sysid.effects import ParamSpec
+from worm_pipe.sysid.voltage import substeps
 
 # s, integrator step of the fit: twice worm_env.simulate.DEFAULT_MAX_DT, for speed. At 100 kHz samples that
 # is 10 sub-steps; the lab twin (worm_pipe.sysid.synth) is simulated with the same step.
@@ -61,6 +62,11 @@ class RunData:
     @property
     def n_valid(self) -> int:
         return int(self.mask.sum())
+
+    def drive(self) -> np.ndarray:
+        """The model's input, the voltage over every sub-step (n - 1, n_sub): the samples joined
+        linearly, with the corners between samples put back (:func:`worm_pipe.sysid.voltage.substeps`)."""
+        return substeps(self.volt, substeps_for(self.dt, MAX_DT), corner_v=np.inf)
 
 
 def demean(x, mask):
@@ -92,8 +98,11 @@ class Model:
         pri = [(i, s.prior) for i, s in enumerate(self.specs) if s.prior]
         self.prior_idx = np.array([i for i, _ in pri], dtype=int)
         self.prior_std = np.array([p for _, p in pri], dtype=float)
-        self._resjac = jax.jit(jax.jacfwd(self._res, has_aux=True))
-        self._sim = jax.jit(self._simulate)
+        # one jitted residual + Jacobian for a batch of runs (vmap over runs: the rollout's sequential
+        # loop is paid once for all of them); JAX compiles it once per batch shape
+        batched = jax.vmap(self._res, in_axes=(None, 0, 0, 0, 0, None, 0))
+        self._resjac = jax.jit(jax.jacfwd(batched, has_aux=True))
+        self._sim = jax.jit(jax.vmap(self._simulate, in_axes=(None, 0, 0)))
 
     # ---- theta <-> values
     def flat(self, theta) -> dict:
@@ -132,17 +141,19 @@ class Model:
         return self.cfg.with_values(self.values(theta))
 
     # ---- simulation
-    def _simulate(self, theta, volt):
+    def _simulate(self, theta, volt, drive):
         # the voltage of a measured run is the voltage AT the stack: the amplifier's slew limit and
-        # range are already in it and are never applied to it again
+        # range are already in it and are never applied to it again. `drive` (n - 1, n_sub): the
+        # voltage over each sub-step (RunData.drive), `volt` (n,) the samples (the initial state)
         p = dataclasses.replace(make_params(self.flat(theta), self.cfg.kind, jnp.float64),
                                 slew=jnp.asarray(jnp.inf), v_min=jnp.asarray(-jnp.inf), v_max=jnp.asarray(jnp.inf))
         s0 = initial_state(p, volt[0])
-        _, tr = rollout(p, s0, volt, self.dt, n_sub=self.n_sub, integrator="stick")
+        _, tr = rollout(p, s0, drive, self.dt, n_sub=self.n_sub, integrator="stick")
         return jnp.concatenate([jnp.zeros((1, 2)), tr.x], axis=0)
 
-    def simulate(self, theta, volt) -> np.ndarray:
-        return np.asarray(self._sim(jnp.asarray(theta, jnp.float64), jnp.asarray(volt, jnp.float64)))
+    def simulate(self, theta, rd: RunData) -> np.ndarray:
+        """Positions (n, 2) of one run, from 0."""
+        return predictions(self, theta, [rd])[0]
 
     def correction(self, theta, lib):
         """The output correction (n, 2); zero without one."""
@@ -152,19 +163,50 @@ class Model:
         c = c.at[np.nonzero(self.corr_active)].set(theta[self.n_phys :] * CORR_UNIT)
         return jnp.asarray(lib) @ c
 
-    def _res(self, theta, volt, meas, mask, sigma, lib):
-        x = self._simulate(theta, volt) + self.correction(theta, lib)
+    def _res(self, theta, volt, drive, meas, mask, sigma, lib):
+        x = self._simulate(theta, volt, drive) + self.correction(theta, lib)
         r = (demean(meas, mask) - demean(x, mask)) * mask / sigma
         r = r.ravel()
         return r, r
 
-    def res_jac(self, theta, rd: RunData, sigma: float):
+    def res_jac(self, theta, batch: Batch, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled residuals (R, 2n) and their Jacobian (R, 2n, k) of a padded batch of runs."""
         j, r = self._resjac(
-            jnp.asarray(theta, jnp.float64), jnp.asarray(rd.volt), jnp.asarray(rd.meas),
-            jnp.asarray(rd.mask), jnp.asarray(sigma, jnp.float64),
-            jnp.zeros((rd.volt.size, 0)) if rd.lib is None else jnp.asarray(rd.lib),
+            jnp.asarray(theta, jnp.float64), batch.volt, batch.drive, batch.meas, batch.mask,
+            jnp.asarray(sigma, jnp.float64), batch.lib,
         )
         return np.asarray(r), np.asarray(j)
+
+
+@dataclass
+class Batch:
+    """Runs stacked for one vmapped evaluation: padded to the longest (padding masked), as JAX arrays."""
+
+    volt: jax.Array  # (R, n)
+    drive: jax.Array  # (R, n - 1, n_sub)
+    meas: jax.Array  # (R, n, 2)
+    mask: jax.Array  # (R, n, 2)
+    lib: jax.Array  # (R, n, K)
+    rows: tuple[int, ...]  # residual rows of each run before padding (2 x its samples)
+
+    @classmethod
+    def of(cls, runs: Sequence[RunData]) -> Batch:
+        n = max(rd.volt.size for rd in runs)
+        k = 0 if runs[0].lib is None else runs[0].lib.shape[1]
+
+        def pad(a, fill_edge, rd):  # the padding repeats the last voltage (a machine at rest) and is masked
+            w = [(0, n - rd.volt.size)] + [(0, 0)] * (a.ndim - 1)
+            return np.pad(a, w, mode="edge" if fill_edge else "constant")
+
+        return cls(
+            volt=jnp.asarray(np.stack([pad(rd.volt, True, rd) for rd in runs])),
+            drive=jnp.asarray(np.stack([pad(rd.drive(), True, rd) for rd in runs])),
+            meas=jnp.asarray(np.stack([pad(rd.meas, False, rd) for rd in runs])),
+            mask=jnp.asarray(np.stack([pad(rd.mask, False, rd) for rd in runs])),
+            lib=jnp.asarray(np.stack([pad(np.zeros((rd.volt.size, 0)) if rd.lib is None else rd.lib, False, rd)
+                                      for rd in runs]).reshape(len(runs), n, k)),
+            rows=tuple(rd.meas.size for rd in runs),
+        )
 
 
 @dataclass
@@ -195,17 +237,16 @@ class Objective:
 
     def __init__(self, model: Model, runs: Sequence[RunData], sigma: float):
         self.model, self.runs, self.sigma = model, list(runs), sigma
+        self.batch = Batch.of(self.runs)
         self._key: bytes | None = None
         self._rj: tuple[np.ndarray, np.ndarray] | None = None
 
     def _eval(self, theta):
         key = np.asarray(theta).tobytes()
         if key != self._key:
-            rs, js = [], []
-            for rd in self.runs:
-                r, j = self.model.res_jac(theta, rd, self.sigma)
-                rs.append(r)
-                js.append(j)
+            rb, jb = self.model.res_jac(theta, self.batch, self.sigma)
+            rs = [rb[i, :rows] for i, rows in enumerate(self.batch.rows)]
+            js = [jb[i, :rows] for i, rows in enumerate(self.batch.rows)]
             m = self.model
             if m.prior_idx.size:
                 rs.append(theta[m.prior_idx] / m.prior_std)
@@ -233,12 +274,9 @@ class Objective:
 
 
 def truncate(rd: RunData, n: int) -> RunData:
-    """The run with only its first n samples counted: the rest is masked, not cut, so the arrays
-    keep their shape and the jitted loss is not compiled again (compiling costs ~3 s a shape,
-    an evaluation 0.02-0.08 s)."""
-    mask = rd.mask.copy()
-    mask[n:] = 0.0
-    return RunData(rd.name, rd.volt, rd.meas, mask, rd.dt, rd.lib)
+    """The run's first n samples: a short horizon is cut, not masked, so its evaluations cost what
+    its samples cost (each horizon length compiles once per model, ~3 s)."""
+    return RunData(rd.name, rd.volt[:n], rd.meas[:n], rd.mask[:n], rd.dt, None if rd.lib is None else rd.lib[:n])
 
 
 @dataclass(frozen=True)
@@ -310,9 +348,13 @@ def _solve(obj: Objective, th0: np.ndarray, model: Model, max_nfev: int):
 
 def predictions(model: Model, theta, runs: Sequence[RunData]) -> list[np.ndarray]:
     """Model positions (n, 2) per run, from 0, with the model's output correction if it has one."""
+    if not runs:
+        return []
+    batch = Batch.of(runs)
+    xs = np.asarray(model._sim(jnp.asarray(theta, jnp.float64), batch.volt, batch.drive))
     out = []
-    for rd in runs:
-        x = model.simulate(theta, rd.volt)
+    for i, rd in enumerate(runs):
+        x = xs[i, : rd.volt.size]
         if model.corr_active is not None:
             x = x + np.asarray(model.correction(jnp.asarray(theta, jnp.float64), rd.lib))
         out.append(x)

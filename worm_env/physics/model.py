@@ -206,8 +206,10 @@ def rollout(
     """Drive the machine with the command samples `v_cmd` (n + 1,), linearly interpolated.
 
     Sample j covers [j, j+1] * dt_sample and is integrated with `n_sub` sub-steps; the command at a
-    sub-step is the interpolated value at its midpoint. Returns the final state and, if `record`, a
-    `Trace` of n samples. `eps` is the seed's (eps1, eps2) interval, used by `integrator="regularised"`.
+    sub-step is the interpolated value at its midpoint. A 2-D `v_cmd` (n, n_sub) gives the command of
+    every sub-step instead (a finer input than the samples, e.g. a voltage with corners between
+    samples). Returns the final state and, if `record`, a `Trace` of n samples. `eps` is the seed's
+    (eps1, eps2) interval, used by `integrator="regularised"`.
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
@@ -221,7 +223,6 @@ def rollout(
     b1, b2 = _blocks(p)
 
     def sample(s: MachineState, cmd):
-        c0, c1 = cmd
         zero = jnp.zeros_like(s.d)
         carry = _Carry(
             s.d, s.v[..., 0], s.v[..., 1], s.volt, s.h, s.z[..., 0], s.z[..., 1],
@@ -230,7 +231,8 @@ def rollout(
         origin2 = s.pos[..., 1] - s.pos_c[..., 1]
 
         def body(i, c: _Carry) -> _Carry:
-            return _substep(p, b1, b2, c, c0 + (c1 - c0) * fracs[i], dt, integrator, eps, origin2, record)
+            vi = cmd[i] if per_substep else cmd[0] + (cmd[1] - cmd[0]) * fracs[i]
+            return _substep(p, b1, b2, c, vi, dt, integrator, eps, origin2, record)
 
         # unroll=1 on purpose: unrolled sub-steps make XLA duplicate work inside one fusion (measured
         # 3x-1000x slower on CPU)
@@ -255,4 +257,7 @@ def rollout(
         )
         return out, rec
 
-    return lax.scan(sample, s, (v_cmd[:-1], v_cmd[1:]))
+    per_substep = v_cmd.ndim == 2
+    if per_substep and v_cmd.shape[1] != n_sub:
+        raise ValueError(f"v_cmd of shape {v_cmd.shape}: one column per sub-step needs {n_sub}")
+    return lax.scan(sample, s, v_cmd if per_substep else jnp.stack([v_cmd[:-1], v_cmd[1:]], axis=1))
