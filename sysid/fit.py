@@ -30,6 +30,7 @@ from scipy import optimize
 
 from worm_env.config import MachineConfig
 from worm_env.physics import initial_state, make_params, rollout
+from worm_env.physics.actuator import effective_actuator
 from worm_env.simulate import substeps_for
 from worm_pipe.sysid.dataset import Run
 from worm_pipe.sysid.effects import ParamSpec
@@ -51,13 +52,16 @@ class RunData:
     mask: np.ndarray  # (n, 2) float 0/1
     dt: float
     lib: np.ndarray | None = None  # (n, K) signals of an output correction (see Model)
+    slew: float = np.inf  # V/s, the amplifier's slew limit the sidecar declares (to recognise its corners)
+    horizon: int | None = None  # samples counted (and integrated) from the start; None: all
 
     @classmethod
     def from_run(cls, run: Run, volt: np.ndarray | None = None) -> RunData:
         """``volt``: the stack-voltage estimate to drive the model with (default: the record as it is)."""
         m = run.mask & np.array(run.has_block)[None, :]
         v = run.voltage.astype(float) if volt is None else np.asarray(volt, float)
-        return cls(run.name, v, np.where(m, run.x, 0.0), m.astype(float), run.dt)
+        slew = float(effective_actuator(run.machine.flat, run.machine.kind)["slew"])
+        return cls(run.name, v, np.where(m, run.x, 0.0), m.astype(float), run.dt, slew=slew)
 
     @property
     def n_valid(self) -> int:
@@ -66,7 +70,7 @@ class RunData:
     def drive(self) -> np.ndarray:
         """The model's input, the voltage over every sub-step (n - 1, n_sub): the samples joined
         linearly, with the corners between samples put back (:func:`worm_pipe.sysid.voltage.substeps`)."""
-        return substeps(self.volt, substeps_for(self.dt, MAX_DT), corner_v=np.inf)
+        return substeps(self.volt, substeps_for(self.dt, MAX_DT), self.slew * self.dt)
 
 
 def demean(x, mask):
@@ -100,9 +104,9 @@ class Model:
         self.prior_std = np.array([p for _, p in pri], dtype=float)
         # one jitted residual + Jacobian for a batch of runs (vmap over runs: the rollout's sequential
         # loop is paid once for all of them); JAX compiles it once per batch shape
-        batched = jax.vmap(self._res, in_axes=(None, 0, 0, 0, 0, None, 0))
+        batched = jax.vmap(self._res, in_axes=(None, 0, 0, 0, 0, None, 0, None))
         self._resjac = jax.jit(jax.jacfwd(batched, has_aux=True))
-        self._sim = jax.jit(jax.vmap(self._simulate, in_axes=(None, 0, 0)))
+        self._sim = jax.jit(jax.vmap(self._simulate, in_axes=(None, 0, 0, None)))
 
     # ---- theta <-> values
     def flat(self, theta) -> dict:
@@ -141,14 +145,14 @@ class Model:
         return self.cfg.with_values(self.values(theta))
 
     # ---- simulation
-    def _simulate(self, theta, volt, drive):
+    def _simulate(self, theta, volt, drive, n_active):
         # the voltage of a measured run is the voltage AT the stack: the amplifier's slew limit and
         # range are already in it and are never applied to it again. `drive` (n - 1, n_sub): the
         # voltage over each sub-step (RunData.drive), `volt` (n,) the samples (the initial state)
         p = dataclasses.replace(make_params(self.flat(theta), self.cfg.kind, jnp.float64),
                                 slew=jnp.asarray(jnp.inf), v_min=jnp.asarray(-jnp.inf), v_max=jnp.asarray(jnp.inf))
         s0 = initial_state(p, volt[0])
-        _, tr = rollout(p, s0, drive, self.dt, n_sub=self.n_sub, integrator="stick")
+        _, tr = rollout(p, s0, drive, self.dt, n_sub=self.n_sub, integrator="stick", n_active=n_active)
         return jnp.concatenate([jnp.zeros((1, 2)), tr.x], axis=0)
 
     def simulate(self, theta, rd: RunData) -> np.ndarray:
@@ -163,8 +167,8 @@ class Model:
         c = c.at[np.nonzero(self.corr_active)].set(theta[self.n_phys :] * CORR_UNIT)
         return jnp.asarray(lib) @ c
 
-    def _res(self, theta, volt, drive, meas, mask, sigma, lib):
-        x = self._simulate(theta, volt, drive) + self.correction(theta, lib)
+    def _res(self, theta, volt, drive, meas, mask, sigma, lib, n_active):
+        x = self._simulate(theta, volt, drive, n_active) + self.correction(theta, lib)
         r = (demean(meas, mask) - demean(x, mask)) * mask / sigma
         r = r.ravel()
         return r, r
@@ -173,7 +177,7 @@ class Model:
         """Scaled residuals (R, 2n) and their Jacobian (R, 2n, k) of a padded batch of runs."""
         j, r = self._resjac(
             jnp.asarray(theta, jnp.float64), batch.volt, batch.drive, batch.meas, batch.mask,
-            jnp.asarray(sigma, jnp.float64), batch.lib,
+            jnp.asarray(sigma, jnp.float64), batch.lib, batch.n_active,
         )
         return np.asarray(r), np.asarray(j)
 
@@ -188,6 +192,7 @@ class Batch:
     mask: jax.Array  # (R, n, 2)
     lib: jax.Array  # (R, n, K)
     rows: tuple[int, ...]  # residual rows of each run before padding (2 x its samples)
+    n_active: jax.Array  # samples integrated: the longest horizon (traced: a horizon compiles nothing)
 
     @classmethod
     def of(cls, runs: Sequence[RunData]) -> Batch:
@@ -206,6 +211,7 @@ class Batch:
             lib=jnp.asarray(np.stack([pad(np.zeros((rd.volt.size, 0)) if rd.lib is None else rd.lib, False, rd)
                                       for rd in runs]).reshape(len(runs), n, k)),
             rows=tuple(rd.meas.size for rd in runs),
+            n_active=jnp.asarray(max(n if rd.horizon is None else rd.horizon for rd in runs), jnp.int32),
         )
 
 
@@ -274,9 +280,12 @@ class Objective:
 
 
 def truncate(rd: RunData, n: int) -> RunData:
-    """The run's first n samples: a short horizon is cut, not masked, so its evaluations cost what
-    its samples cost (each horizon length compiles once per model, ~3 s)."""
-    return RunData(rd.name, rd.volt[:n], rd.meas[:n], rd.mask[:n], rd.dt, None if rd.lib is None else rd.lib[:n])
+    """The run with only its first n samples counted and integrated: the rest is masked, not cut, so
+    the arrays keep their shape and nothing compiles again (compiling costs ~3 s a shape); the
+    rollout skips the samples past the horizon (``n_active``), so they cost nothing either."""
+    mask = rd.mask.copy()
+    mask[n:] = 0.0
+    return dataclasses.replace(rd, mask=mask, horizon=min(n, rd.volt.size))
 
 
 @dataclass(frozen=True)
@@ -351,7 +360,7 @@ def predictions(model: Model, theta, runs: Sequence[RunData]) -> list[np.ndarray
     if not runs:
         return []
     batch = Batch.of(runs)
-    xs = np.asarray(model._sim(jnp.asarray(theta, jnp.float64), batch.volt, batch.drive))
+    xs = np.asarray(model._sim(jnp.asarray(theta, jnp.float64), batch.volt, batch.drive, batch.n_active))
     out = []
     for i, rd in enumerate(runs):
         x = xs[i, : rd.volt.size]

@@ -248,9 +248,9 @@ def fit_correction(base: FitResult, fit_rd, val_rd, sigma):
     """Sparse output correction, its terms chosen by STLSQ on the base residual, then refitted
     jointly with the base parameters (the base fit was distorted by what it could not model)."""
     libs, scale = library(fit_rd)
-    fit_c = [RunData(r.name, r.volt, r.meas, r.mask, r.dt, lb) for r, lb in zip(fit_rd, libs, strict=True)]
+    fit_c = [dataclasses.replace(r, lib=lb) for r, lb in zip(fit_rd, libs, strict=True)]
     vlibs, _ = library(val_rd, scale)
-    val_c = [RunData(r.name, r.volt, r.meas, r.mask, r.dt, lb) for r, lb in zip(val_rd, vlibs, strict=True)]
+    val_c = [dataclasses.replace(r, lib=lb) for r, lb in zip(val_rd, vlibs, strict=True)]
     coef0 = stlsq(fit_c, predictions(base.model, base.theta, fit_rd))
     active = coef0 != 0.0
     model = Model(base.model.cfg, base.model.specs, base.model.dt, corr_active=active)

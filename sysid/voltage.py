@@ -99,47 +99,56 @@ def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> tup
 
 
 STRAIGHT = 0.25  # a corner's neighbouring segments bend by less than this share of its slope change
+SLEW_TOL = 0.03  # a ramp within 3 % of the amplifier's slew limit is the limiter at work
 
 
-def corners(v: np.ndarray, corner_v: float = CORNER_V) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Corners of a piecewise-linear voltage that fall BETWEEN samples: (interval j, fraction tau, value).
+def corners(v: np.ndarray, slew: float, corner_v: float = CORNER_V) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Slew-limit corners that fall BETWEEN samples: (interval j, fraction tau in (0, 1), voltage there).
 
-    The amplifier's slew limit starts and stops between samples: the stack voltage ramps at the
-    limit, then meets the command and follows it, with a kink inside one sample interval that
-    linear interpolation of the samples cuts off (up to 0.7 V at a 100 kHz sawtooth tip). The kink is
-    where the two neighbouring straight segments meet: with slope a on interval j-1, b on j+1 and the
-    mean slope m on interval j, a tau + b (1 - tau) = m gives tau in (0, 1) exactly (a slew ramp is
-    straight; the command on the other side bends little within one sample). A corner is accepted
-    when the slope changes by more than ``corner_v`` per sample across interval j, m lies strictly
-    between a and b, and the neighbouring segments are straight (their own bends below ``STRAIGHT``
-    of it): smooth curvature, where every interval bends alike, is left to linear interpolation.
+    ``slew``: the amplifier's limit in volts per sample (max_current / capacitance x dt). The stack
+    voltage ramps at that limit, then meets the command and follows it: a kink inside one sample
+    interval, which linear interpolation of the samples cuts off (up to 0.9 V on this project's
+    chirp and sawtooth at 100 kHz). The kink is where the two neighbouring straight segments meet:
+    with slope a on interval j-1, b on j+1 and the mean slope m on interval j, a tau + b (1 - tau) = m.
+    Accepted only when one neighbour ramps at the slew limit (within ``SLEW_TOL``; its slope is then
+    taken as exactly +-slew), the slope changes by more than ``corner_v`` per sample, m lies strictly
+    between a and b, and the segments beyond are straight (bends below ``STRAIGHT`` of the corner's):
+    a corner of the command itself lies at a sample (the amplifier interpolates its samples) and
+    shows the same pattern of slopes, so without the limit's signature it is left alone, and so is
+    smooth curvature. Nothing is limited: the knot only puts back the corner the samples imply.
     """
     v = np.asarray(v, float)
     m = np.diff(v)  # slope per sample of each interval
     j = np.arange(2, m.size - 2)
     a, mid, b = m[j - 1], m[j], m[j + 1]
+    slew_a = np.abs(np.abs(a) - slew) < SLEW_TOL * slew
+    slew_b = np.abs(np.abs(b) - slew) < SLEW_TOL * slew
+    a = np.where(slew_a, np.sign(a) * slew, a)
+    b = np.where(slew_b, np.sign(b) * slew, b)
     jump = np.abs(b - a)
     bend_out = np.abs(m[j - 1] - m[j - 2]) + np.abs(m[j + 2] - m[j + 1])
-    ok = (jump > corner_v) & ((mid - a) * (mid - b) < 0.0) & (bend_out < STRAIGHT * jump)
+    ok = (slew_a ^ slew_b) & (jump > corner_v) & ((mid - a) * (mid - b) < 0.0) & (bend_out < STRAIGHT * jump)
     j, a, mid, b = j[ok], a[ok], mid[ok], b[ok]
     tau = np.clip((mid - b) / (a - b), 1e-6, 1.0 - 1e-6)
     return j, tau, v[j] + a * tau
 
 
-def substeps(v: np.ndarray, n_sub: int, corner_v: float = CORNER_V) -> np.ndarray:
+def substeps(v: np.ndarray, n_sub: int, slew: float = np.inf, corner_v: float = CORNER_V) -> np.ndarray:
     """The voltage over each of ``n_sub`` equal sub-steps of every sample interval, (n - 1, n_sub).
 
     The mean of the reconstructed piecewise-linear voltage over each sub-step: the samples joined
-    linearly, plus a knot inside each interval where :func:`corners` finds one. The sub-step mean
-    (not the value at its midpoint) gives the stack the exact voltage impulse of each sub-step; with
-    no corner it equals the linear interpolation at the midpoints, the model's default input.
+    linearly, plus a knot inside each interval where :func:`corners` finds a slew-limit corner
+    (``slew`` in volts per sample; inf: none). The sub-step mean (not the value at its midpoint) gives
+    the stack the exact voltage impulse of each sub-step; with no corner it equals the linear
+    interpolation at the midpoints, the model's default input.
     """
     v = np.asarray(v, float)
     n = v.size - 1
     tau = np.full(n, 0.5)
     knot = 0.5 * (v[:-1] + v[1:])
-    j, t, vk = corners(v, corner_v)
-    tau[j], knot[j] = t, vk
+    if np.isfinite(slew) and n > 5:
+        j, t, vk = corners(v, slew, corner_v)
+        tau[j], knot[j] = t, vk
     edges = np.linspace(0.0, 1.0, n_sub + 1)
     v0, v1 = v[:-1, None], v[1:, None]
     tau, knot = tau[:, None], knot[:, None]

@@ -3,21 +3,29 @@
 
 For each run of a ``worm-sysid synth`` folder (its ``true_machine.yaml`` and drives known), the TRUE
 machine is simulated by the fit's JAX model, driven by five voltages, and compared with the clean
-positions of the independent oracle (no sensor noise): the true stack voltage at the samples (the
-floor that sampling alone leaves), the record as it is, a zero-phase 5 kHz low-pass of it, the l1
-trend filter alone, and the estimate `identify` uses; and, to show what holding the stack's stiffness
-and damping at nominal leaves (`identify` does), the true machine with those two at their nominal
-values driven by the true stack voltage. Prints one markdown table of RMS errors (nm).
+positions of the independent oracle (no sensor noise): the true stack voltage at the samples joined
+linearly (the floor that sampling alone leaves) and with the slew-limit corners between samples put
+back (`worm_pipe.sysid.voltage.substeps`, what `identify` drives with), the record as it is, a
+zero-phase 5 kHz low-pass of it, the l1 trend filter alone, and the estimate, linear and with its
+corners put back (used); and, to show what holding the stack's stiffness and damping at nominal
+leaves, the true machine with those two at their nominal values driven by the true stack voltage.
+Prints one markdown table of RMS errors (nm).
 Bouc-Wen / no-term machines only (the JAX model has no Prandtl-Ishlinskii term).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
 import numpy as np
+
+
+def _rms(ref_x: np.ndarray, x: np.ndarray) -> float:
+    e = (ref_x - ref_x.mean(0)) - (x - x.mean(0))
+    return float(np.sqrt(np.mean(e**2)))
 
 
 def study(dataset: Path) -> list[tuple[str, dict[str, float]]]:
@@ -44,16 +52,16 @@ def study(dataset: Path) -> list[tuple[str, dict[str, float]]]:
             "record": r.voltage,
             "low-pass 5 kHz": sosfiltfilt(butter(4, 5000.0, fs=1.0 / DT, output="sos"), r.voltage),
             "trend filter": voltage.trend_filter(r.voltage, 10.0 * s)[0] if s > voltage.CLEAN_V else r.voltage,
-            "estimate (used)": voltage.estimate(r.voltage)[0],
+            "estimate": voltage.estimate(r.voltage)[0],
         }
         errs = {}
         for label, v in inputs.items():
-            x = predictions(model, np.zeros(0), [RunData.from_run(r, v)])[0]
-            e = (ref.x - ref.x.mean(0)) - (x - x.mean(0))
-            errs[label] = float(np.sqrt(np.mean(e**2)))
+            rd = RunData.from_run(r, v)
+            errs[label] = _rms(ref.x, predictions(model, np.zeros(0), [dataclasses.replace(rd, slew=np.inf)])[0])
+            if label in ("true stack voltage", "estimate"):  # with the slew-limit corners put back (used)
+                errs[label + " + corners"] = _rms(ref.x, predictions(model, np.zeros(0), [rd])[0])
         x = predictions(model_held, np.zeros(0), [RunData.from_run(r, ref.volt)])[0]
-        e = (ref.x - ref.x.mean(0)) - (x - x.mean(0))
-        errs["true V, k and c nominal"] = float(np.sqrt(np.mean(e**2)))
+        errs["true V + corners, k and c nominal"] = _rms(ref.x, x)
         rows.append((r.name, errs))
     return rows
 

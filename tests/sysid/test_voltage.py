@@ -47,3 +47,53 @@ def test_clean_record_is_used_as_is_and_declared_noise_wins():
     assert lam == 0.0 and np.array_equal(est, np.round(sine, 6))
     rec = sine + np.random.default_rng(2).normal(0.0, 0.045, sine.size)
     assert voltage.estimate(rec, sigma=0.02)[1] == 0.02
+
+
+SLEW = 2.5  # V per 10 us sample: the default amplifier (0.375 A / 1.5 uF)
+
+
+def _true_substeps(tau, v, n, n_sub=10, fine=10):
+    """The mean over each sub-step of the knots (tau, v) read linearly (exact up to 1/fine of a sub-step)."""
+    tf = np.linspace(0.0, (n - 1) * 1e-5, (n - 1) * n_sub * fine + 1)
+    vf = np.interp(tf, tau, v)
+    return (0.5 * (vf[:-1] + vf[1:])).reshape(n - 1, n_sub, fine).mean(axis=2)
+
+
+def test_a_slew_corner_between_samples_is_put_back_exactly():
+    """A ramp at the slew limit meeting a slower line inside a sample interval: the two neighbouring
+    slopes locate the kink, and the sub-step means are those of the true piecewise-linear voltage."""
+    n, t0 = 40, 20.37  # the kink at 37 % of interval 20
+    s = np.arange(n, dtype=float)
+    v = np.where(s < t0, 100.0 - SLEW * (s - t0), 100.0 + 0.4 * (s - t0))  # falling at the limit, then rising
+    j, tau, vk = voltage.corners(v, SLEW)
+    assert list(j) == [20] and tau[0] == pytest.approx(0.37, abs=1e-9) and vk[0] == pytest.approx(100.0)
+    tf = np.linspace(0.0, n - 1, (n - 1) * 1000 + 1)
+    truth = np.where(tf < t0, 100.0 - SLEW * (tf - t0), 100.0 + 0.4 * (tf - t0))
+    true_sub = (0.5 * (truth[:-1] + truth[1:])).reshape(n - 1, 10, 100).mean(axis=2)
+    np.testing.assert_allclose(voltage.substeps(v, 10, SLEW), true_sub, atol=1e-9)
+    assert np.abs(voltage.substeps(v, 10) - true_sub).max() > 0.3  # linear interpolation cuts it
+
+
+def test_oracle_slew_corners_are_recovered_and_command_corners_left_alone():
+    """The stack voltage of the independent oracle (its discrete slew limiter on a 1 us grid), sampled
+    at 100 kHz: on the chirp and the sawtooth the reconstruction is within 0.2 V of the true sub-step
+    voltage where linear interpolation misses by 0.5-0.9 V (0.2 V: the kink is located on the 1 us
+    grid of the limiter and the command's side of a corner bends within a sample); drives that never
+    reach the limit (sines, trapezoid: their corners are the command's, at samples) get no knot."""
+    from worm_env.config import load_machine
+    from worm_pipe.sysid.oracle import stack_voltage
+    from worm_pipe.sysid.synth import DRIVES, DT, drive
+
+    flat = load_machine("round").flat
+    n = 6000
+    for spec in DRIVES:
+        tau, v = stack_voltage(flat, drive(spec, n, 0.0, 150.0), DT, 10)
+        samples = np.interp(np.arange(n) * DT, tau, v)
+        true_sub = _true_substeps(tau, v, n)
+        lin = np.abs(voltage.substeps(samples, 10) - true_sub).max()
+        rec = np.abs(voltage.substeps(samples, 10, SLEW) - true_sub).max()
+        if spec[1] in ("chirp", "sawtooth"):
+            assert lin > 0.5 and rec < 0.2, (spec[0], lin, rec)
+        else:
+            assert voltage.corners(samples, SLEW)[0].size == 0, spec[0]
+            assert rec == lin

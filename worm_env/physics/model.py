@@ -202,6 +202,7 @@ def rollout(
     integrator: str = "stick",
     eps: tuple[float, float] = (1e-5, 1e-5),
     record: bool = True,
+    n_active: jax.Array | int | None = None,
 ) -> tuple[MachineState, Trace | None]:
     """Drive the machine with the command samples `v_cmd` (n + 1,), linearly interpolated.
 
@@ -209,7 +210,9 @@ def rollout(
     sub-step is the interpolated value at its midpoint. A 2-D `v_cmd` (n, n_sub) gives the command of
     every sub-step instead (a finer input than the samples, e.g. a voltage with corners between
     samples). Returns the final state and, if `record`, a `Trace` of n samples. `eps` is the seed's
-    (eps1, eps2) interval, used by `integrator="regularised"`.
+    (eps1, eps2) interval, used by `integrator="regularised"`. `n_active` (traced): samples from
+    there on are not integrated (the state holds; the trace repeats it), so a short horizon of a
+    long run costs what its samples cost with the compiled shape of the whole run.
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
@@ -257,7 +260,22 @@ def rollout(
         )
         return out, rec
 
+    def hold(s: MachineState, cmd):
+        if not record:
+            return s, None
+        zero = jnp.zeros_like(s.d)
+        return s, Trace(x=position(s), v=s.v, volt=s.volt, force=zero, friction=jnp.zeros_like(s.v),
+                        back=backward_travel(s))
+
     per_substep = v_cmd.ndim == 2
     if per_substep and v_cmd.shape[1] != n_sub:
         raise ValueError(f"v_cmd of shape {v_cmd.shape}: one column per sub-step needs {n_sub}")
-    return lax.scan(sample, s, v_cmd if per_substep else jnp.stack([v_cmd[:-1], v_cmd[1:]], axis=1))
+    xs = v_cmd if per_substep else jnp.stack([v_cmd[:-1], v_cmd[1:]], axis=1)
+    if n_active is None:
+        return lax.scan(sample, s, xs)
+
+    def gated(s: MachineState, jx):
+        j, cmd = jx
+        return lax.cond(j < n_active, sample, hold, s, cmd)
+
+    return lax.scan(gated, s, (jnp.arange(xs.shape[0]), xs))

@@ -1,0 +1,76 @@
+"""The fit engine's batching: one vmapped residual for all runs, padded runs unchanged, no recompiles."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from worm_pipe.sysid.effects import base_specs
+from worm_pipe.sysid.fit import Model, Objective, RunData, truncate
+from worm_pipe.sysid.synth import DT, nominal_machine
+
+
+def _runs(lengths=(900, 700)) -> list[RunData]:
+    """Runs of different lengths: a 300 Hz sine drive, positions of some other machine plus a few holes."""
+    rng = np.random.default_rng(0)
+    out = []
+    for i, n in enumerate(lengths):
+        t = np.arange(n) * DT
+        volt = 75.0 - 75.0 * np.cos(2 * np.pi * (300.0 + 50 * i) * t)
+        meas = np.stack([1e-6 * t / t[-1], -1e-6 * t / t[-1]], axis=1) + rng.normal(0, 1e-8, (n, 2))
+        mask = (rng.random((n, 2)) > 0.01).astype(float)
+        out.append(RunData(f"r{i}", volt, meas * mask, mask, DT, slew=2.5e5))
+    return out
+
+
+@pytest.fixture(scope="module")
+def model() -> Model:
+    cfg = nominal_machine().without_terms()
+    return Model(cfg, base_specs(cfg, ("m1", "m2")), DT)
+
+
+def test_batched_residual_equals_each_run_alone(model):
+    """Padding the shorter run (masked) changes nothing: the rows of each run equal its own evaluation."""
+    runs = _runs()
+    th = model.theta_of({}) + 0.05
+    r_all, j_all = Objective(model, runs, 1e-8)._eval(th)
+    start = 0
+    for rd in runs:
+        r1, j1 = Objective(model, [rd], 1e-8)._eval(th)
+        rows = rd.meas.size
+        np.testing.assert_allclose(r_all[start : start + rows], r1[:rows], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(j_all[start : start + rows], j1[:rows], rtol=1e-7, atol=1e-7)
+        start += rows
+    assert r_all.size == sum(rd.meas.size for rd in runs) + model.prior_idx.size
+
+
+def test_parameters_are_traced_not_compiled_in(model):
+    """A new parameter set (another start, another candidate's step) reuses the compiled residual;
+    only a new batch shape compiles (a short horizon: once)."""
+    runs = _runs()
+    model._resjac.clear_cache()
+    obj = Objective(model, runs, 1e-8)
+    for k in range(3):
+        obj._eval(model.theta_of({}) + 0.01 * k)
+    assert model._resjac._cache_size() == 1
+    Objective(model, runs, 2e-8)._eval(model.theta_of({}) - 0.02)  # another noise level: traced too
+    assert model._resjac._cache_size() == 1
+    short = [truncate(rd, 300) for rd in runs]
+    for k in range(2):
+        Objective(model, short, 1e-8)._eval(model.theta_of({}) + 0.01 * k)
+    assert model._resjac._cache_size() == 1  # a short horizon: the same shape, the rollout stops early
+
+
+def test_short_horizon_equals_the_cut_run(model):
+    """The horizon's samples are integrated as in a run cut there; nothing past it counts."""
+    rd = _runs()[0]
+    th = model.theta_of({}) + 0.03
+    r_short, j_short = Objective(model, [truncate(rd, 300)], 1e-8)._eval(th)
+    cut = dataclasses.replace(rd, volt=rd.volt[:300], meas=rd.meas[:300], mask=rd.mask[:300])
+    r_cut, j_cut = Objective(model, [cut], 1e-8)._eval(th)
+    nd = rd.meas.size
+    np.testing.assert_allclose(r_short[:600], r_cut[:600], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(j_short[:600], j_cut[:600], rtol=1e-7, atol=1e-7)
+    assert not r_short[600:nd].any() and not j_short[600:nd].any()
