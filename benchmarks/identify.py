@@ -1,0 +1,77 @@
+"""Wall time of ``worm-sysid identify`` on a lab twin, as a user runs it (issue 7's speed target).
+
+    python -m worm_pipe.benchmarks.identify --json                  # 6 runs x 6000 samples, effect none, seed 0
+    python -m worm_pipe.benchmarks.identify --runs 3 --samples 2000 --effect viscous_friction
+
+The twin is made once by ``worm-sysid synth`` into ``--data`` (kept: a second call times identify
+alone on the same data), then ``worm-sysid identify`` runs as a fresh process (start-up and JAX
+compiles included). Reports wall and CPU seconds of identify, the machine's load average before
+and after (on a shared machine the wall time moves with the other jobs), the report's stage times
+and what it named.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "worm_pipe.sysid.cli", *args]
+
+
+def run(data: Path, runs: int, samples: int, effect: str, seed: int) -> dict:
+    """Synthesize (unless ``data`` holds a twin already) and time one identify."""
+    if not (data / "true_machine.yaml").exists():
+        subprocess.run(_cli("synth", "--effect", effect, "--out", str(data), "--runs", str(runs), "--samples",
+                            str(samples), "--seed", str(seed), "--no-progress"), check=True, capture_output=True)
+    out = Path(tempfile.mkdtemp(prefix="identify_bench_")) / "id"
+    load0 = os.getloadavg()
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(_cli("identify", str(data), "--out", str(out), "--no-progress"), capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise SystemExit(f"identify bench: identify failed: {proc.stderr.strip().splitlines()[-1:]}")
+    rep = json.loads((out / "report.json").read_text())
+    return {
+        "data": str(data), "identify_wall_s": round(wall, 1),
+        "identify_cpu_s": round((cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime), 1),
+        "load_before": [round(x, 2) for x in load0], "load_after": [round(x, 2) for x in os.getloadavg()],
+        "cpus": os.cpu_count(), "timing_s": rep["timing_s"], "evaluations": rep["evaluations"],
+        "effect": rep["effect"], "error_before_m": rep["error_before"]["rmse_m"],
+        "error_after_m": rep["error_after"]["rmse_m"], "noise_floor_m": rep["noise_floor_m"],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m worm_pipe.benchmarks.identify", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", type=Path, default=None, help="twin folder (made if missing; default: a temporary one)")
+    ap.add_argument("--runs", type=int, default=6, help="runs (default 6)")
+    ap.add_argument("--samples", type=int, default=6000, help="samples per run (default 6000)")
+    ap.add_argument("--effect", default="none", help="the twin's effect (default none)")
+    ap.add_argument("--seed", type=int, default=0, help="twin seed (default 0)")
+    ap.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    args = ap.parse_args(argv)
+    if args.runs < 2 or args.samples < 200:
+        ap.error("need --runs >= 2 and --samples >= 200 (identify's minimum)")
+    data = args.data or Path(tempfile.mkdtemp(prefix="identify_twin_")) / "twin"
+    res = run(data, args.runs, args.samples, args.effect, args.seed)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"identify {args.runs} x {args.samples}: {res['identify_wall_s']} s wall, {res['identify_cpu_s']} s CPU "
+              f"(load {res['load_before'][0]} -> {res['load_after'][0]} on {res['cpus']} CPUs); named {res['effect']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

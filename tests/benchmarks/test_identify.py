@@ -1,0 +1,16 @@
+"""`python -m worm_pipe.benchmarks.identify`: refuses sizes identify would refuse, before any work.
+
+Its timings are measured by running it and written in the README; they are never asserted here.
+"""
+
+import pytest
+
+from worm_pipe.benchmarks.identify import main
+
+
+@pytest.mark.parametrize("argv", [["--runs", "1"], ["--samples", "100"]])
+def test_too_small_is_refused_before_any_work(argv, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--data", str(tmp_path / "twin")])
+    assert e.value.code == 2 and "need --runs >= 2" in capsys.readouterr().err
+    assert not (tmp_path / "twin").exists()
