@@ -191,7 +191,7 @@ class Batch:
     meas: jax.Array  # (R, n, 2)
     mask: jax.Array  # (R, n, 2)
     lib: jax.Array  # (R, n, K)
-    rows: tuple[int, ...]  # residual rows of each run before padding (2 x its samples)
+    rows: tuple[int, ...]  # residual rows of each run that can be nonzero: 2 x its samples within its horizon
     n_active: jax.Array  # samples integrated: the longest horizon (traced: a horizon compiles nothing)
 
     @classmethod
@@ -210,7 +210,7 @@ class Batch:
             mask=jnp.asarray(np.stack([pad(rd.mask, False, rd) for rd in runs])),
             lib=jnp.asarray(np.stack([pad(np.zeros((rd.volt.size, 0)) if rd.lib is None else rd.lib, False, rd)
                                       for rd in runs]).reshape(len(runs), n, k)),
-            rows=tuple(rd.meas.size for rd in runs),
+            rows=tuple(2 * (rd.volt.size if rd.horizon is None else rd.horizon) for rd in runs),
             n_active=jnp.asarray(max(n if rd.horizon is None else rd.horizon for rd in runs), jnp.int32),
         )
 
@@ -276,7 +276,9 @@ class Objective:
         return self._eval(theta)[1]
 
     def data_rows(self) -> int:
-        return sum(rd.meas.size for rd in self.runs)
+        """Data rows of the residual: past a run's horizon they are masked (exactly zero) and left out,
+        which changes no cost or step and keeps the solver's SVD to the rows that count."""
+        return sum(self.batch.rows)
 
 
 def truncate(rd: RunData, n: int) -> RunData:

@@ -70,7 +70,5 @@ def test_short_horizon_equals_the_cut_run(model):
     r_short, j_short = Objective(model, [truncate(rd, 300)], 1e-8)._eval(th)
     cut = dataclasses.replace(rd, volt=rd.volt[:300], meas=rd.meas[:300], mask=rd.mask[:300])
     r_cut, j_cut = Objective(model, [cut], 1e-8)._eval(th)
-    nd = rd.meas.size
-    np.testing.assert_allclose(r_short[:600], r_cut[:600], rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(j_short[:600], j_cut[:600], rtol=1e-7, atol=1e-7)
-    assert not r_short[600:nd].any() and not j_short[600:nd].any()
+    np.testing.assert_allclose(r_short, r_cut, rtol=1e-9, atol=1e-9)  # the masked rows past it are left out
+    np.testing.assert_allclose(j_short, j_cut, rtol=1e-7, atol=1e-7)
