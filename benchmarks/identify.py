@@ -36,7 +36,8 @@ def run(data: Path, runs: int, samples: int, effect: str, seed: int) -> dict:
     load0 = os.getloadavg()
     cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    proc = subprocess.run(_cli("identify", str(data), "--out", str(out), "--no-progress"), capture_output=True, text=True)
+    cmd = _cli("identify", str(data), "--out", str(out), "--no-progress")
+    proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:

@@ -90,21 +90,36 @@ class Selection:
 
 
 def fit_candidates(
-    candidates: Sequence[Candidate], *args, progress: bool = True, desc: str = "candidates", **kwargs
+    candidates: Sequence[Candidate], *args, progress: bool = True, desc: str = "candidates", workers: int = 1,
+    **kwargs,
 ) -> list[tuple[Candidate, CandidateFit]]:
-    """Run every candidate's fit (``fit(*args, **kwargs)``), with a tqdm bar on stderr."""
+    """Run every candidate's fit (``fit(*args, **kwargs)``), with a tqdm bar on stderr.
+
+    ``workers`` > 1 runs that many fits at once in threads (each fit is independent; JAX and the
+    linear algebra release the GIL, so two cores fit two candidates); the results keep the order of
+    ``candidates`` and do not depend on ``workers``.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     from tqdm.auto import tqdm
 
-    out = []
-    bar = tqdm(candidates, desc=desc, unit="fit", disable=not progress, leave=False)
-    for cand in bar:
-        bar.set_postfix_str(cand.effect)
+    bar = tqdm(total=len(candidates), desc=desc, unit="fit", disable=not progress, leave=False)
+
+    def one(cand: Candidate) -> tuple[Candidate, CandidateFit]:
         res = cand.fit(*args, **kwargs)
         if not isinstance(res, CandidateFit):
             raise TypeError(
                 f"candidate {cand.effect!r}: fit must return CandidateFit, got {type(res).__name__}"
             )
-        out.append((cand, res))
+        bar.set_postfix_str(cand.effect)
+        bar.update(1)
+        return cand, res
+
+    if workers <= 1:
+        out = [one(c) for c in candidates]
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            out = list(pool.map(one, candidates))
     bar.close()
     return out
 

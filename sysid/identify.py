@@ -72,6 +72,7 @@ INDISTINGUISHABLE_TOL = 1e-4  # fraction of an effect's sensitivity outside the 
 UNMODELLED_FACTOR = 2.0  # best named model rmse above this x noise floor = structure left
 STRUCTURE_R2 = 0.1  # binned-dependence R^2 above which a residual counts as structured
 LIBRARY = ("voltage", "voltage^2", "voltage_rate", "time")
+CANDIDATE_WORKERS = 2  # candidates fitted at once (threads): the 2-core machine of the speed target
 
 
 def split_runs(names: list[str]) -> tuple[list[str], list[str]]:
@@ -385,7 +386,7 @@ def _candidates_stage(st: _State, progress: bool) -> None:
         Candidate(e, TERMS[e], lambda e=e, **kw: candidate_fit(e, base, st.fit_rd, st.val_rd, st.floor))
         for e in VOCABULARY
     ]
-    st.fitted = fit_candidates(cands, progress=progress)
+    st.fitted = fit_candidates(cands, progress=progress, workers=CANDIDATE_WORKERS)
     meas_val, _ = pooled(st.val_rd, st.base_preds)
     st.floor_nrmse = st.eff_floor / float(np.std(meas_val))
     st.sel = sel = select(st.err_base["nrmse"], st.base_bic, st.fitted, floor_nrmse=st.floor_nrmse)

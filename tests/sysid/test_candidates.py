@@ -81,3 +81,18 @@ def test_fit_must_return_candidatefit():
         fit_candidates([Candidate("bad", (), lambda: 1.0)], progress=False)
     with pytest.raises(ValueError):
         select(float("nan"), 1.0, [])
+
+
+def test_workers_keep_the_order_and_the_results():
+    """Fits in two threads (the slow one first, so they finish out of order): same list as one by one."""
+    import time
+
+    def fit(delay, value):
+        time.sleep(delay)
+        return CandidateFit(nrmse=value, bic=-value)
+
+    cands = [Candidate(f"c{i}", (), lambda d=d, i=i: fit(d, float(i))) for i, d in enumerate((0.2, 0.0, 0.1))]
+    one = fit_candidates(cands, progress=False)
+    two = fit_candidates(cands, progress=False, workers=2)
+    assert [(c.effect, f.nrmse) for c, f in two] == [(c.effect, f.nrmse) for c, f in one] == [
+        ("c0", 0.0), ("c1", 1.0), ("c2", 2.0)]
