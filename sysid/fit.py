@@ -5,7 +5,11 @@ that exist (missing ones masked, so the per-run constant offset is removed by th
 divided by the noise std, plus the Gaussian priors of :mod:`worm_pipe.sysid.effects` that regularise weakly
 visible parameters toward nominal. Minimised by ``scipy.optimize.least_squares`` (trust region,
 bounds) with the Jacobian from ``jax.jacfwd`` through the JAX rollout, one jit per model
-structure (which terms are on and ``n_sub`` are static, so a fit compiles once).
+structure (which terms are on and ``n_sub`` are static, so a fit compiles once). All runs of a fit
+go through one ``vmap``ped evaluation (:class:`Batch`, padded and masked): the rollout's sequential
+loop is paid once for all runs (one evaluation of 4 x 6000 samples: 1.98 s one run at a time, 0.28 s
+batched, on the loaded 2-core machine). The model is driven by :meth:`RunData.drive`, the voltage
+over every sub-step with the amplifier's slew-limit corners between samples put back.
 
 Integrator: the default set-valued ``stick`` integrator, the same model that produced / will
 replay the data. Its Jacobian misses the sensitivity of stick-slip switching instants (the
