@@ -119,3 +119,27 @@ def test_float32_state_keeps_micrometre_steps_at_millimetres(round_cfg):
     assert x[-1] > 2e-3  # millimetres travelled
     per_cycle = np.diff(x[spc - 1 :: spc])
     assert np.ptp(per_cycle[5:]) < 0.01 * per_cycle[5:].mean()  # steady, not quantised by rounding
+
+
+def test_per_substep_input_and_early_stop(round_cfg):
+    """A (n, n_sub) input equal to the interpolated command gives the same run; one with a corner
+    inside a sample gives another; ``n_active`` integrates only the first samples and holds the rest."""
+    with float64():
+        p = round_cfg.to_params(jnp.float64)
+        n, n_sub, dt = 400, 10, 1e-5
+        v = 75.0 - 75.0 * np.cos(2 * np.pi * 500.0 * np.arange(n + 1) * dt)
+        fr = (np.arange(n_sub) + 0.5) / n_sub
+        sub = v[:-1, None] + (v[1:] - v[:-1])[:, None] * fr[None, :]
+        s0 = initial_state(p, v[0])
+        _, a = rollout(p, s0, jnp.asarray(v), dt, n_sub=n_sub)
+        _, b = rollout(p, s0, jnp.asarray(sub), dt, n_sub=n_sub)
+        np.testing.assert_allclose(np.asarray(b.x), np.asarray(a.x), rtol=0, atol=1e-15)
+        bent = sub.copy()
+        bent[100, :5] += 0.5
+        _, c = rollout(p, s0, jnp.asarray(bent), dt, n_sub=n_sub)
+        assert np.abs(np.asarray(c.x) - np.asarray(a.x)).max() > 1e-10
+        _, d = rollout(p, s0, jnp.asarray(v), dt, n_sub=n_sub, n_active=jnp.asarray(150))
+        np.testing.assert_array_equal(np.asarray(d.x)[:150], np.asarray(a.x)[:150])
+        assert (np.asarray(d.x)[150:] == np.asarray(d.x)[149]).all()
+        with pytest.raises(ValueError, match="one column per sub-step"):
+            rollout(p, s0, jnp.asarray(sub[:, :5]), dt, n_sub=n_sub)
