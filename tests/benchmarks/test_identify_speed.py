@@ -1,11 +1,11 @@
-"""`python -m worm_pipe.benchmarks.identify`: refuses sizes identify would refuse, before any work.
+"""`python -m worm_pipe.benchmarks.identify_speed`: refuses sizes identify would refuse, before any work.
 
 Its timings are measured by running it and written in the README; they are never asserted here.
 """
 
 import pytest
 
-from worm_pipe.benchmarks.identify import main
+from worm_pipe.benchmarks.identify_speed import main
 
 
 @pytest.mark.parametrize("argv", [["--runs", "1"], ["--samples", "100"]])

@@ -1,7 +1,7 @@
 """Wall time of ``worm-sysid identify`` on a lab twin, as a user runs it (issue 7's speed target).
 
-    python -m worm_pipe.benchmarks.identify --json                  # 6 runs x 6000 samples, effect none, seed 0
-    python -m worm_pipe.benchmarks.identify --runs 3 --samples 2000 --effect viscous_friction
+    python -m worm_pipe.benchmarks.identify_speed --json          # 6 runs x 6000 samples, effect none, seed 0
+    python -m worm_pipe.benchmarks.identify_speed --runs 3 --samples 2000 --effect viscous_friction
 
 The twin is made once by ``worm-sysid synth`` into ``--data`` (kept: a second call times identify
 alone on the same data), then ``worm-sysid identify`` runs as a fresh process (start-up and JAX
@@ -54,7 +54,8 @@ def run(data: Path, runs: int, samples: int, effect: str, seed: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m worm_pipe.benchmarks.identify", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m worm_pipe.benchmarks.identify_speed",
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=None, help="twin folder (made if missing; default: a temporary one)")
     ap.add_argument("--runs", type=int, default=6, help="runs (default 6)")
     ap.add_argument("--samples", type=int, default=6000, help="samples per run (default 6000)")
