@@ -11,10 +11,11 @@ Steps (each documented where it is done):
    (parameters of :func:`worm_pipe.sysid.effects.base_specs`; starts: nominal, staged, then friction levels
    x0.6 / x1.6 unless the first start already reaches the noise).
 5. Residual analysis of the base model on the validation runs (:mod:`worm_pipe.sysid.residuals`).
-6. Candidates: every vocabulary effect added to the base model, all parameters refitted from two
-   starts: the base fit with the effect at its null value (so a nested candidate is never worse
-   than the base), and a staged fit from the nominal values with the effect's grid point of lowest
-   short-horizon cost (:func:`worm_pipe.sysid.effects.effect_specs`); accepted by
+6. Candidates: every vocabulary effect added to the base model (``CANDIDATE_WORKERS`` fitted at once,
+   in threads), all parameters refitted from two starts: the base fit with the effect at its null
+   value (so a nested candidate is never worse than the base), and a staged fit from the nominal
+   values with the effect's grid point of lowest short-horizon cost
+   (:func:`worm_pipe.sysid.effects.effect_specs`); accepted by
    :func:`worm_pipe.sysid.candidates.select`.
    For each candidate the Jacobian tells whether its effect can be told apart from changes of
    the base parameters on these data (its sensitivity columns inside their span).
