@@ -29,8 +29,9 @@ N_RUNS, N_SAMPLES, SEED = 3, 2000, 0
 NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
 # cell -> what the matrix measured in its noisy / seed-0 row (README): the target not met there
 MISSES: dict[str, str] = {
-    "none": "matrix: named piezo_hysteresis (validation nrmse 0.0035 -> 0.0028); the base error is 18x the "
-    "position noise (voltage sampling and estimate bias) and the hysteresis term absorbs part of it",
+    "none": "matrix (code with the slew corners put back): named piezo_hysteresis (error 1.24e-7 -> 9.7e-8 m); "
+    "the base error is 12x the position noise (was 18x; the estimate's error at corners and the held stack "
+    "stiffness/damping) and the hysteresis term absorbs part of it; the clean and 12-bit cells now name none",
     "tether_drag": "matrix: named piezo_hysteresis; at these values and 20 ms runs the tether's effect (base error "
     "15x the noise) is no larger than the no-effect cell's error",
     "incline_friction_known": "matrix: named tether_drag (its constant pull absorbs the incline's constant force; "
