@@ -32,10 +32,10 @@ MISSES: dict[str, str] = {
     "none": "matrix (code with the slew corners put back): named piezo_hysteresis (error 1.24e-7 -> 9.7e-8 m); "
     "the base error is 12x the position noise (was 18x; the estimate's error at corners and the held stack "
     "stiffness/damping) and the hysteresis term absorbs part of it; the clean and 12-bit cells now name none",
-    "tether_drag": "matrix: named piezo_hysteresis; at these values and 20 ms runs the tether's effect (base error "
-    "15x the noise) is no larger than the no-effect cell's error",
-    "incline_friction_known": "matrix: named tether_drag (its constant pull absorbs the incline's constant force; "
-    "error down 7.9x)",
+    "tether_drag": "matrix (slew corners put back): named none; at these values and 20 ms runs the tether's effect "
+    "(base error 18x the noise) is barely above the no-effect cell's error (12x)",
+    "incline_friction_known": "matrix (slew corners put back): named tether_drag (its constant pull absorbs the "
+    "incline's constant force; error down 9.7x); named right on the clean and 12-bit columns",
 }
 
 CASES = [  # (synth effect, extra synth options, effect identify must name)
