@@ -5,7 +5,11 @@ that exist (missing ones masked, so the per-run constant offset is removed by th
 divided by the noise std, plus the Gaussian priors of :mod:`worm_pipe.sysid.effects` that regularise weakly
 visible parameters toward nominal. Minimised by ``scipy.optimize.least_squares`` (trust region,
 bounds) with the Jacobian from ``jax.jacfwd`` through the JAX rollout, one jit per model
-structure (which terms are on and ``n_sub`` are static, so a fit compiles once).
+structure (which terms are on and ``n_sub`` are static, so a fit compiles once). All runs of a fit
+go through one ``vmap``ped evaluation (:class:`Batch`, padded and masked): the rollout's sequential
+loop is paid once for all runs (one evaluation of 4 x 6000 samples: 1.98 s one run at a time, 0.28 s
+batched, on the loaded 2-core machine). The model is driven by :meth:`RunData.drive`, the voltage
+over every sub-step with the amplifier's slew-limit corners between samples put back.
 
 Integrator: the default set-valued ``stick`` integrator, the same model that produced / will
 replay the data. Its Jacobian misses the sensitivity of stick-slip switching instants (the
@@ -30,9 +34,11 @@ from scipy import optimize
 
 from worm_env.config import MachineConfig
 from worm_env.physics import initial_state, make_params, rollout
+from worm_env.physics.actuator import effective_actuator
 from worm_env.simulate import substeps_for
 from worm_pipe.sysid.dataset import Run
 from worm_pipe.sysid.effects import ParamSpec
+from worm_pipe.sysid.voltage import substeps
 
 # s, integrator step of the fit: twice worm_env.simulate.DEFAULT_MAX_DT, for speed. At 100 kHz samples that
 # is 10 sub-steps; the lab twin (worm_pipe.sysid.synth) is simulated with the same step.
@@ -50,17 +56,25 @@ class RunData:
     mask: np.ndarray  # (n, 2) float 0/1
     dt: float
     lib: np.ndarray | None = None  # (n, K) signals of an output correction (see Model)
+    slew: float = np.inf  # V/s, the amplifier's slew limit the sidecar declares (to recognise its corners)
+    horizon: int | None = None  # samples counted (and integrated) from the start; None: all
 
     @classmethod
     def from_run(cls, run: Run, volt: np.ndarray | None = None) -> RunData:
         """``volt``: the stack-voltage estimate to drive the model with (default: the record as it is)."""
         m = run.mask & np.array(run.has_block)[None, :]
         v = run.voltage.astype(float) if volt is None else np.asarray(volt, float)
-        return cls(run.name, v, np.where(m, run.x, 0.0), m.astype(float), run.dt)
+        slew = float(effective_actuator(run.machine.flat, run.machine.kind)["slew"])
+        return cls(run.name, v, np.where(m, run.x, 0.0), m.astype(float), run.dt, slew=slew)
 
     @property
     def n_valid(self) -> int:
         return int(self.mask.sum())
+
+    def drive(self) -> np.ndarray:
+        """The model's input, the voltage over every sub-step (n - 1, n_sub): the samples joined
+        linearly, with the corners between samples put back (:func:`worm_pipe.sysid.voltage.substeps`)."""
+        return substeps(self.volt, substeps_for(self.dt, MAX_DT), self.slew * self.dt)
 
 
 def demean(x, mask):
@@ -92,8 +106,11 @@ class Model:
         pri = [(i, s.prior) for i, s in enumerate(self.specs) if s.prior]
         self.prior_idx = np.array([i for i, _ in pri], dtype=int)
         self.prior_std = np.array([p for _, p in pri], dtype=float)
-        self._resjac = jax.jit(jax.jacfwd(self._res, has_aux=True))
-        self._sim = jax.jit(self._simulate)
+        # one jitted residual + Jacobian for a batch of runs (vmap over runs: the rollout's sequential
+        # loop is paid once for all of them); JAX compiles it once per batch shape
+        batched = jax.vmap(self._res, in_axes=(None, 0, 0, 0, 0, None, 0, None))
+        self._resjac = jax.jit(jax.jacfwd(batched, has_aux=True))
+        self._sim = jax.jit(jax.vmap(self._simulate, in_axes=(None, 0, 0, None)))
 
     # ---- theta <-> values
     def flat(self, theta) -> dict:
@@ -132,17 +149,19 @@ class Model:
         return self.cfg.with_values(self.values(theta))
 
     # ---- simulation
-    def _simulate(self, theta, volt):
+    def _simulate(self, theta, volt, drive, n_active):
         # the voltage of a measured run is the voltage AT the stack: the amplifier's slew limit and
-        # range are already in it and are never applied to it again
+        # range are already in it and are never applied to it again. `drive` (n - 1, n_sub): the
+        # voltage over each sub-step (RunData.drive), `volt` (n,) the samples (the initial state)
         p = dataclasses.replace(make_params(self.flat(theta), self.cfg.kind, jnp.float64),
                                 slew=jnp.asarray(jnp.inf), v_min=jnp.asarray(-jnp.inf), v_max=jnp.asarray(jnp.inf))
         s0 = initial_state(p, volt[0])
-        _, tr = rollout(p, s0, volt, self.dt, n_sub=self.n_sub, integrator="stick")
+        _, tr = rollout(p, s0, drive, self.dt, n_sub=self.n_sub, integrator="stick", n_active=n_active)
         return jnp.concatenate([jnp.zeros((1, 2)), tr.x], axis=0)
 
-    def simulate(self, theta, volt) -> np.ndarray:
-        return np.asarray(self._sim(jnp.asarray(theta, jnp.float64), jnp.asarray(volt, jnp.float64)))
+    def simulate(self, theta, rd: RunData) -> np.ndarray:
+        """Positions (n, 2) of one run, from 0."""
+        return predictions(self, theta, [rd])[0]
 
     def correction(self, theta, lib):
         """The output correction (n, 2); zero without one."""
@@ -152,19 +171,52 @@ class Model:
         c = c.at[np.nonzero(self.corr_active)].set(theta[self.n_phys :] * CORR_UNIT)
         return jnp.asarray(lib) @ c
 
-    def _res(self, theta, volt, meas, mask, sigma, lib):
-        x = self._simulate(theta, volt) + self.correction(theta, lib)
+    def _res(self, theta, volt, drive, meas, mask, sigma, lib, n_active):
+        x = self._simulate(theta, volt, drive, n_active) + self.correction(theta, lib)
         r = (demean(meas, mask) - demean(x, mask)) * mask / sigma
         r = r.ravel()
         return r, r
 
-    def res_jac(self, theta, rd: RunData, sigma: float):
+    def res_jac(self, theta, batch: Batch, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled residuals (R, 2n) and their Jacobian (R, 2n, k) of a padded batch of runs."""
         j, r = self._resjac(
-            jnp.asarray(theta, jnp.float64), jnp.asarray(rd.volt), jnp.asarray(rd.meas),
-            jnp.asarray(rd.mask), jnp.asarray(sigma, jnp.float64),
-            jnp.zeros((rd.volt.size, 0)) if rd.lib is None else jnp.asarray(rd.lib),
+            jnp.asarray(theta, jnp.float64), batch.volt, batch.drive, batch.meas, batch.mask,
+            jnp.asarray(sigma, jnp.float64), batch.lib, batch.n_active,
         )
         return np.asarray(r), np.asarray(j)
+
+
+@dataclass
+class Batch:
+    """Runs stacked for one vmapped evaluation: padded to the longest (padding masked), as JAX arrays."""
+
+    volt: jax.Array  # (R, n)
+    drive: jax.Array  # (R, n - 1, n_sub)
+    meas: jax.Array  # (R, n, 2)
+    mask: jax.Array  # (R, n, 2)
+    lib: jax.Array  # (R, n, K)
+    rows: tuple[int, ...]  # residual rows of each run that can be nonzero: 2 x its samples within its horizon
+    n_active: jax.Array  # samples integrated: the longest horizon (traced: a horizon compiles nothing)
+
+    @classmethod
+    def of(cls, runs: Sequence[RunData]) -> Batch:
+        n = max(rd.volt.size for rd in runs)
+        k = 0 if runs[0].lib is None else runs[0].lib.shape[1]
+
+        def pad(a, fill_edge, rd):  # the padding repeats the last voltage (a machine at rest) and is masked
+            w = [(0, n - rd.volt.size)] + [(0, 0)] * (a.ndim - 1)
+            return np.pad(a, w, mode="edge" if fill_edge else "constant")
+
+        return cls(
+            volt=jnp.asarray(np.stack([pad(rd.volt, True, rd) for rd in runs])),
+            drive=jnp.asarray(np.stack([pad(rd.drive(), True, rd) for rd in runs])),
+            meas=jnp.asarray(np.stack([pad(rd.meas, False, rd) for rd in runs])),
+            mask=jnp.asarray(np.stack([pad(rd.mask, False, rd) for rd in runs])),
+            lib=jnp.asarray(np.stack([pad(np.zeros((rd.volt.size, 0)) if rd.lib is None else rd.lib, False, rd)
+                                      for rd in runs]).reshape(len(runs), n, k)),
+            rows=tuple(2 * (rd.volt.size if rd.horizon is None else rd.horizon) for rd in runs),
+            n_active=jnp.asarray(max(n if rd.horizon is None else rd.horizon for rd in runs), jnp.int32),
+        )
 
 
 @dataclass
@@ -195,17 +247,16 @@ class Objective:
 
     def __init__(self, model: Model, runs: Sequence[RunData], sigma: float):
         self.model, self.runs, self.sigma = model, list(runs), sigma
+        self.batch = Batch.of(self.runs)
         self._key: bytes | None = None
         self._rj: tuple[np.ndarray, np.ndarray] | None = None
 
     def _eval(self, theta):
         key = np.asarray(theta).tobytes()
         if key != self._key:
-            rs, js = [], []
-            for rd in self.runs:
-                r, j = self.model.res_jac(theta, rd, self.sigma)
-                rs.append(r)
-                js.append(j)
+            rb, jb = self.model.res_jac(theta, self.batch, self.sigma)
+            rs = [rb[i, :rows] for i, rows in enumerate(self.batch.rows)]
+            js = [jb[i, :rows] for i, rows in enumerate(self.batch.rows)]
             m = self.model
             if m.prior_idx.size:
                 rs.append(theta[m.prior_idx] / m.prior_std)
@@ -229,16 +280,18 @@ class Objective:
         return self._eval(theta)[1]
 
     def data_rows(self) -> int:
-        return sum(rd.meas.size for rd in self.runs)
+        """Data rows of the residual: past a run's horizon they are masked (exactly zero) and left out,
+        which changes no cost or step and keeps the solver's SVD to the rows that count."""
+        return sum(self.batch.rows)
 
 
 def truncate(rd: RunData, n: int) -> RunData:
-    """The run with only its first n samples counted: the rest is masked, not cut, so the arrays
-    keep their shape and the jitted loss is not compiled again (compiling costs ~3 s a shape,
-    an evaluation 0.02-0.08 s)."""
+    """The run with only its first n samples counted and integrated: the rest is masked, not cut, so
+    the arrays keep their shape and nothing compiles again (compiling costs ~3 s a shape); the
+    rollout skips the samples past the horizon (``n_active``), so they cost nothing either."""
     mask = rd.mask.copy()
     mask[n:] = 0.0
-    return RunData(rd.name, rd.volt, rd.meas, mask, rd.dt, rd.lib)
+    return dataclasses.replace(rd, mask=mask, horizon=min(n, rd.volt.size))
 
 
 @dataclass(frozen=True)
@@ -310,9 +363,13 @@ def _solve(obj: Objective, th0: np.ndarray, model: Model, max_nfev: int):
 
 def predictions(model: Model, theta, runs: Sequence[RunData]) -> list[np.ndarray]:
     """Model positions (n, 2) per run, from 0, with the model's output correction if it has one."""
+    if not runs:
+        return []
+    batch = Batch.of(runs)
+    xs = np.asarray(model._sim(jnp.asarray(theta, jnp.float64), batch.volt, batch.drive, batch.n_active))
     out = []
-    for rd in runs:
-        x = model.simulate(theta, rd.volt)
+    for i, rd in enumerate(runs):
+        x = xs[i, : rd.volt.size]
         if model.corr_active is not None:
             x = x + np.asarray(model.correction(jnp.asarray(theta, jnp.float64), rd.lib))
         out.append(x)

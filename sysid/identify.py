@@ -11,10 +11,11 @@ Steps (each documented where it is done):
    (parameters of :func:`worm_pipe.sysid.effects.base_specs`; starts: nominal, staged, then friction levels
    x0.6 / x1.6 unless the first start already reaches the noise).
 5. Residual analysis of the base model on the validation runs (:mod:`worm_pipe.sysid.residuals`).
-6. Candidates: every vocabulary effect added to the base model, all parameters refitted from two
-   starts: the base fit with the effect at its null value (so a nested candidate is never worse
-   than the base), and a staged fit from the nominal values with the effect's grid point of lowest
-   short-horizon cost (:func:`worm_pipe.sysid.effects.effect_specs`); accepted by
+6. Candidates: every vocabulary effect added to the base model (``CANDIDATE_WORKERS`` fitted at once,
+   in threads), all parameters refitted from two starts: the base fit with the effect at its null
+   value (so a nested candidate is never worse than the base), and a staged fit from the nominal
+   values with the effect's grid point of lowest short-horizon cost
+   (:func:`worm_pipe.sysid.effects.effect_specs`); accepted by
    :func:`worm_pipe.sysid.candidates.select`.
    For each candidate the Jacobian tells whether its effect can be told apart from changes of
    the base parameters on these data (its sensitivity columns inside their span).
@@ -72,6 +73,7 @@ INDISTINGUISHABLE_TOL = 1e-4  # fraction of an effect's sensitivity outside the 
 UNMODELLED_FACTOR = 2.0  # best named model rmse above this x noise floor = structure left
 STRUCTURE_R2 = 0.1  # binned-dependence R^2 above which a residual counts as structured
 LIBRARY = ("voltage", "voltage^2", "voltage_rate", "time")
+CANDIDATE_WORKERS = 2  # candidates fitted at once (threads): the 2-core machine of the speed target
 
 
 def split_runs(names: list[str]) -> tuple[list[str], list[str]]:
@@ -248,9 +250,9 @@ def fit_correction(base: FitResult, fit_rd, val_rd, sigma):
     """Sparse output correction, its terms chosen by STLSQ on the base residual, then refitted
     jointly with the base parameters (the base fit was distorted by what it could not model)."""
     libs, scale = library(fit_rd)
-    fit_c = [RunData(r.name, r.volt, r.meas, r.mask, r.dt, lb) for r, lb in zip(fit_rd, libs, strict=True)]
+    fit_c = [dataclasses.replace(r, lib=lb) for r, lb in zip(fit_rd, libs, strict=True)]
     vlibs, _ = library(val_rd, scale)
-    val_c = [RunData(r.name, r.volt, r.meas, r.mask, r.dt, lb) for r, lb in zip(val_rd, vlibs, strict=True)]
+    val_c = [dataclasses.replace(r, lib=lb) for r, lb in zip(val_rd, vlibs, strict=True)]
     coef0 = stlsq(fit_c, predictions(base.model, base.theta, fit_rd))
     active = coef0 != 0.0
     model = Model(base.model.cfg, base.model.specs, base.model.dt, corr_active=active)
@@ -385,7 +387,7 @@ def _candidates_stage(st: _State, progress: bool) -> None:
         Candidate(e, TERMS[e], lambda e=e, **kw: candidate_fit(e, base, st.fit_rd, st.val_rd, st.floor))
         for e in VOCABULARY
     ]
-    st.fitted = fit_candidates(cands, progress=progress)
+    st.fitted = fit_candidates(cands, progress=progress, workers=CANDIDATE_WORKERS)
     meas_val, _ = pooled(st.val_rd, st.base_preds)
     st.floor_nrmse = st.eff_floor / float(np.std(meas_val))
     st.sel = sel = select(st.err_base["nrmse"], st.base_bic, st.fitted, floor_nrmse=st.floor_nrmse)
