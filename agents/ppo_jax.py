@@ -110,7 +110,7 @@ def init_policy(key, obs_dim: int, act_dim: int, cfg: PPOConfig) -> dict:
     hidden = tuple(cfg.net_arch)
     return {"pi": _mlp_init(k_pi, (obs_dim, *hidden, act_dim), 0.01),
             "vf": _mlp_init(k_vf, (obs_dim, *hidden, 1), 1.0),
-            "log_std": jnp.full(act_dim, cfg.log_std_init)}
+            "log_std": jnp.full(act_dim, cfg.log_std_init, jnp.float32)}  # not weak-typed: no recompile
 
 
 def policy_mean(policy: dict, obs):
@@ -243,7 +243,10 @@ def shard_envs(r: Runner, n_envs: int) -> Runner:
 
     mesh = Mesh(np.asarray(devices), ("env",))
     by_env, whole = NamedSharding(mesh, PartitionSpec("env")), NamedSharding(mesh, PartitionSpec())
-    return r._replace(env_state=jax.device_put(r.env_state, by_env), obs=jax.device_put(r.obs, by_env),
+    # empty leaves (e.g. no position history) stay replicated, as jit returns them: the second call
+    # then sees the first one's shardings and does not compile again
+    env_state = jax.tree_util.tree_map(lambda a: jax.device_put(a, by_env if a.size else whole), r.env_state)
+    return r._replace(env_state=env_state, obs=jax.device_put(r.obs, by_env),
                       policy=jax.device_put(r.policy, whole), opt_state=jax.device_put(r.opt_state, whole),
                       key=jax.device_put(r.key, whole))
 
