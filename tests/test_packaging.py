@@ -69,7 +69,8 @@ def test_presets_and_gym_make_from_the_wheel(installed):
             "env.reset(seed=0); env.step(env.action_space.sample())\n"
             "print(names)")
     out = _run([str(venv / "bin" / "python"), "-c", code], work)
-    assert out.strip() == "['double_round', 'linear_motor', 'rectangular', 'round']"
+    shipped = sorted(p.stem for p in (REPO / "configs" / "machine").glob("*.yaml"))  # every preset, no more
+    assert out.strip() == str(shipped) and {"round", "seed"} <= set(shipped)
 
 
 def test_every_command_helps_and_worm_sim_runs(installed):
