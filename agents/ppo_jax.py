@@ -29,8 +29,7 @@ import optax
 
 from worm_env import core
 from worm_env.errors import InputError
-
-ENV_ID = "WormPipe-v0"
+from worm_env.registration import ENV_ID
 
 
 @dataclass(frozen=True)

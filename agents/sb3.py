@@ -20,12 +20,12 @@ import numpy as np
 
 from worm_env.errors import InputError
 from worm_env.files import load_yaml
+from worm_env.registration import ENV_ID
 from worm_env.resources import config_dir
 
 ALGOS = ("ppo", "sac", "td3")
 OFF_POLICY = ("sac", "td3")  # these keep a replay buffer (saved beside the model, restored on --resume)
 TRAIN_CONFIG_DIR = config_dir("train")
-ENV_ID = "WormPipe-v0"
 # keys of the YAML that are not constructor arguments of the SB3 algorithm (rl_zoo3's meta keys)
 _META = ("policy", "n_envs", "n_timesteps", "normalize", "noise_type", "noise_std")
 _SCHEDULED = ("learning_rate", "clip_range", "clip_range_vf")

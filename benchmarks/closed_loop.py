@@ -59,22 +59,25 @@ def closed_loop_drive(policy: dict, env_opts: dict, machine, seed: int, settle_s
             "volt": volt, "rate_hz": rate}
 
 
-def high_band_power(volt, rate_hz: float, f_hi: float) -> float:
-    """Share of the AC power of a sampled signal above `f_hi` (periodogram)."""
+def _periodogram(volt, rate_hz: float):
+    """(frequencies, power) of a sampled signal's AC part."""
     import numpy as np
 
-    spec = np.abs(np.fft.rfft(np.asarray(volt) - np.mean(volt))) ** 2
-    f = np.fft.rfftfreq(len(volt), 1.0 / rate_hz)
-    total = spec.sum()
-    return float(spec[f > f_hi].sum() / total) if total > 0 else 0.0
+    power = np.abs(np.fft.rfft(np.asarray(volt) - np.mean(volt))) ** 2
+    return np.fft.rfftfreq(len(volt), 1.0 / rate_hz), power
+
+
+def high_band_power(volt, rate_hz: float, f_hi: float) -> float:
+    """Share of the AC power of a sampled signal above `f_hi`."""
+    f, power = _periodogram(volt, rate_hz)
+    total = power.sum()
+    return float(power[f > f_hi].sum() / total) if total > 0 else 0.0
 
 
 def dominant_hz(volt, rate_hz: float) -> float:
     """The frequency of the largest periodogram peak of a sampled signal (its fundamental, usually)."""
-    import numpy as np
-
-    spec = np.abs(np.fft.rfft(np.asarray(volt) - np.mean(volt))) ** 2
-    return float(np.fft.rfftfreq(len(volt), 1.0 / rate_hz)[int(np.argmax(spec))])
+    f, power = _periodogram(volt, rate_hz)
+    return float(f[int(power.argmax())])
 
 
 def open_loop(cfg, band: tuple[float, float], evals: int, seed: int) -> dict[str, dict]:
