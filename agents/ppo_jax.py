@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.flatten_util import ravel_pytree
 
 from worm_env import core
 from worm_env.errors import InputError
@@ -88,14 +89,17 @@ def load_config(path: str | Path | None = None) -> PPOConfig:
 # ---------------------------------------------------------------- networks
 
 
-def _dense_init(key, n_in: int, n_out: int, gain: float) -> dict:
-    return {"w": jax.nn.initializers.orthogonal(gain)(key, (n_in, n_out)), "b": jnp.zeros(n_out)}
+def _orthogonal(rng: np.random.Generator, n_in: int, n_out: int, gain: float) -> np.ndarray:
+    """SB3's orthogonal initialisation, on the host: a JAX QR costs 1.4 s of compile on CPU for no gain."""
+    q, r = np.linalg.qr(rng.standard_normal((max(n_in, n_out), min(n_in, n_out))))
+    q = q * np.sign(np.diag(r))
+    return (gain * (q if n_in >= n_out else q.T)).astype(np.float32)
 
 
-def _mlp_init(key, sizes: tuple[int, ...], out_gain: float) -> list[dict]:
-    keys = jax.random.split(key, len(sizes) - 1)
+def _mlp_init(rng: np.random.Generator, sizes: tuple[int, ...], out_gain: float) -> list[dict]:
     gains = [np.sqrt(2.0)] * (len(sizes) - 2) + [out_gain]
-    return [_dense_init(k, a, b, g) for k, a, b, g in zip(keys, sizes[:-1], sizes[1:], gains, strict=True)]
+    return [{"w": jnp.asarray(_orthogonal(rng, a, b, g)), "b": jnp.zeros(b, jnp.float32)}
+            for a, b, g in zip(sizes[:-1], sizes[1:], gains, strict=True)]
 
 
 def _mlp(layers: list[dict], x):
@@ -105,10 +109,11 @@ def _mlp(layers: list[dict], x):
 
 
 def init_policy(key, obs_dim: int, act_dim: int, cfg: PPOConfig) -> dict:
-    k_pi, k_vf = jax.random.split(key)
+    """Float32 weights from `key` (a JAX PRNG key; the draws are NumPy's, seeded by it)."""
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key)))
     hidden = tuple(cfg.net_arch)
-    return {"pi": _mlp_init(k_pi, (obs_dim, *hidden, act_dim), 0.01),
-            "vf": _mlp_init(k_vf, (obs_dim, *hidden, 1), 1.0),
+    return {"pi": _mlp_init(rng, (obs_dim, *hidden, act_dim), 0.01),
+            "vf": _mlp_init(rng, (obs_dim, *hidden, 1), 1.0),
             "log_std": jnp.full(act_dim, cfg.log_std_init, jnp.float32)}  # not weak-typed: no recompile
 
 
@@ -193,12 +198,15 @@ def _update(params: core.EnvParams, cfg: PPOConfig, r: Runner, _):
     n = cfg.n_envs * cfg.n_steps
     flat = jax.tree_util.tree_map(lambda a: a.reshape((n,) + a.shape[2:]), (traj, adv, target))
     opt = _optimiser(cfg)
+    # the optimiser runs on the policy as one flat vector: one Adam kernel instead of one per layer
+    # (measured on the default config: compile 2.8 -> 1.5 s, the epochs 97 -> 46 ms per update)
+    vec, unravel = ravel_pytree(r.policy)
 
     def minibatch(carry, batch):
-        policy, opt_state = carry
-        grads = jax.grad(_loss)(policy, cfg, batch)
-        updates, opt_state = opt.update(grads, opt_state, policy)
-        return (optax.apply_updates(policy, updates), opt_state), None
+        theta, opt_state = carry
+        grads = jax.grad(lambda th: _loss(unravel(th), cfg, batch))(theta)
+        updates, opt_state = opt.update(grads, opt_state, theta)
+        return (optax.apply_updates(theta, updates), opt_state), None
 
     def epoch(carry, key):
         perm = jax.random.permutation(key, n)
@@ -208,7 +216,8 @@ def _update(params: core.EnvParams, cfg: PPOConfig, r: Runner, _):
         return jax.lax.scan(minibatch, carry, mbs)[0], None
 
     key, k_epochs = jax.random.split(r.key)
-    (policy, opt_state), _ = jax.lax.scan(epoch, (r.policy, r.opt_state), jax.random.split(k_epochs, cfg.n_epochs))
+    (vec, opt_state), _ = jax.lax.scan(epoch, (vec, r.opt_state), jax.random.split(k_epochs, cfg.n_epochs))
+    policy = unravel(vec)
     return r._replace(policy=policy, opt_state=opt_state, key=key), traj.env_reward.mean()
 
 
@@ -218,12 +227,14 @@ def train_updates(params: core.EnvParams, cfg: PPOConfig, r: Runner, n_updates: 
     return jax.lax.scan(partial(_update, params, cfg), r, None, n_updates)
 
 
-@partial(jax.jit, static_argnames="cfg")
+_reset_envs = jax.jit(jax.vmap(core.reset, in_axes=(None, 0)))
+
+
 def init_runner(params: core.EnvParams, cfg: PPOConfig, key) -> Runner:
     k_pol, k_env, key = jax.random.split(key, 3)
-    obs, env_state = jax.vmap(core.reset, in_axes=(None, 0))(params, jax.random.split(k_env, cfg.n_envs))
+    obs, env_state = _reset_envs(params, jax.random.split(k_env, cfg.n_envs))
     policy = init_policy(k_pol, params.spec.obs_dim, params.spec.act_dim, cfg)
-    return Runner(policy, _optimiser(cfg).init(policy), env_state, obs, key)
+    return Runner(policy, _optimiser(cfg).init(ravel_pytree(policy)[0]), env_state, obs, key)
 
 
 # ---------------------------------------------------------------- host side
