@@ -227,14 +227,17 @@ def train_updates(params: core.EnvParams, cfg: PPOConfig, r: Runner, n_updates: 
     return jax.lax.scan(partial(_update, params, cfg), r, None, n_updates)
 
 
-_reset_envs = jax.jit(jax.vmap(core.reset, in_axes=(None, 0)))
+@partial(jax.jit, static_argnames="cfg")
+def _start(params: core.EnvParams, cfg: PPOConfig, policy: dict, key) -> Runner:
+    """Reset every env and the optimiser, as one compiled call (eager splits compile one by one)."""
+    k_env, key = jax.random.split(key)
+    obs, env_state = jax.vmap(core.reset, in_axes=(None, 0))(params, jax.random.split(k_env, cfg.n_envs))
+    return Runner(policy, _optimiser(cfg).init(ravel_pytree(policy)[0]), env_state, obs, key)
 
 
 def init_runner(params: core.EnvParams, cfg: PPOConfig, key) -> Runner:
-    k_pol, k_env, key = jax.random.split(key, 3)
-    obs, env_state = _reset_envs(params, jax.random.split(k_env, cfg.n_envs))
-    policy = init_policy(k_pol, params.spec.obs_dim, params.spec.act_dim, cfg)
-    return Runner(policy, _optimiser(cfg).init(ravel_pytree(policy)[0]), env_state, obs, key)
+    """The policy drawn on the host from `key`'s bits, the envs reset from its JAX stream."""
+    return _start(params, cfg, init_policy(key, params.spec.obs_dim, params.spec.act_dim, cfg), key)
 
 
 # ---------------------------------------------------------------- host side
