@@ -56,7 +56,10 @@ def run(args: argparse.Namespace) -> int:
     rep = identify(data, out / "identify", progress=not args.no_progress, bootstrap=budget.bootstrap)
     say(f"identified: effect {rep['effect']}, validation nrmse {rep['error_after']['nrmse']:.3g}")
     cfg, intervals = pipeline.calibrated_machine(out / "identify")
-    result = pipeline.design(cfg, intervals, budget, args.seed, say)
+    disc = pipeline.model_discrepancy(cfg, data, rep["validation_runs"])
+    say(f"model discrepancy on the held-out runs: {100 * disc['relative']:.1f} % of the travel")
+    result = pipeline.design(cfg, intervals, budget, args.seed, say, discrepancy=disc["relative"])
+    result["discrepancy"] = disc
     summary = report.write(out, cfg, intervals, result, rep, seconds=time.perf_counter() - t0)
     say(f"best: {summary['method']} at {summary['frequency_hz']:.0f} Hz, "
         f"{1e3 * summary['predicted_reward_speed_m_s']:.2f} mm/s predicted; {out / 'drive.json'}")

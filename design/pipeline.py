@@ -57,15 +57,26 @@ class Drive:
     frequency_hz: float
     calibrated: dict = field(default_factory=dict)  # evaluate_tables metrics on the calibrated machine
     draws: list[float] = field(default_factory=list)  # reward speed on each uncertainty draw
+    discrepancy: float = 0.0  # relative model-form error measured on held-out runs (`model_discrepancy`)
 
     @property
     def robust_reward_speed(self) -> float:
         return float(np.mean(self.draws)) if self.draws else self.calibrated["reward_speed_m_s"]
 
-    def interval(self) -> list[float]:
+    def parameter_interval(self) -> list[float]:
         """[lo, hi] of the reward speed over the draws (2.5th and 97.5th percentiles)."""
         vals = np.asarray(self.draws or [self.calibrated["reward_speed_m_s"]])
         return [float(np.percentile(vals, 2.5)), float(np.percentile(vals, 97.5))]
+
+    def interval(self) -> list[float]:
+        """The parameter interval widened by the model-form error: +-discrepancy x |prediction|.
+
+        Why: parameter intervals only say how well the data pin the parameters of THIS model; how
+        wrong the model itself is shows only on runs the fit did not use (`model_discrepancy`).
+        """
+        lo, hi = self.parameter_interval()
+        half = self.discrepancy * abs(self.calibrated["reward_speed_m_s"])
+        return [lo - half, hi + half]
 
     def summary(self) -> dict:
         return {
@@ -73,6 +84,7 @@ class Drive:
             "reward_speed_m_s": self.calibrated["reward_speed_m_s"],
             "speed_m_s": self.calibrated["speed_m_s"],
             "interval_m_s": self.interval(),
+            "interval_parameters_m_s": self.parameter_interval(),
             "mean_over_uncertainty_m_s": self.robust_reward_speed,
         }
 
@@ -168,6 +180,56 @@ def learned(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], ba
     return Drive("ppo_jax", np.asarray(table, float), float(freq)), np.asarray(action, float)
 
 
+TRAVEL_EDGE = 20  # samples averaged at each end of a run to read its travel (the 10 nm noise averages out)
+
+
+def run_travel(x: np.ndarray, edge: int = TRAVEL_EDGE) -> float:
+    """Net travel (m) of the mean block position over a run: mean of the last `edge` samples minus the
+    first `edge`, per block (NaN-aware: measured runs have missing samples), then averaged."""
+    x = np.asarray(x, float)
+    return float(np.nanmean(np.nanmean(x[-edge:], axis=0) - np.nanmean(x[:edge], axis=0)))
+
+
+def _validation(dataset: Path, names: list[str]) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """(measured positions, stack-voltage estimate as identify makes it, dt) of each named run."""
+    from worm_pipe.sysid import voltage
+    from worm_pipe.sysid.dataset import load_dataset
+
+    ds = load_dataset(dataset)
+    runs = [ds.run(n) for n in names]
+    return [(r.x, voltage.estimate(r.voltage, r.sensor.get("voltage_noise_std_v"), r.dt)[0], r.dt) for r in runs]
+
+
+def _predict(cfg: MachineConfig, volt: np.ndarray, dt: float) -> np.ndarray:
+    from worm_env.simulate import simulate_samples
+    from worm_pipe.sysid.fit import MAX_DT  # the fit's integrator step
+
+    return np.asarray(simulate_samples(cfg, volt, dt, max_dt=MAX_DT).x, float)
+
+
+def model_discrepancy(cfg: MachineConfig, dataset: Path, validation_runs: list[str], noise_m: float = 1e-8) -> dict:
+    """Relative error of the calibrated model's travel on the held-out validation runs.
+
+    Why: the fit never saw these runs, so how far the model's predicted travel (driven by the same
+    stack-voltage estimate identify uses) lands from the measured travel is a measure of model-form
+    error that parameter intervals cannot give. Travel is what a reward speed integrates (advance
+    minus regress), so its relative error is taken as the relative error of a predicted speed;
+    `relative` is the largest over the validation runs. Runs whose measured travel is within 100x the
+    position noise of zero carry no speed information and are left out.
+    """
+    runs = {}
+    for name, (x, volt, dt) in zip(validation_runs, _validation(dataset, validation_runs), strict=True):
+        measured = run_travel(x)
+        if abs(measured) <= 100.0 * noise_m:
+            continue
+        predicted = run_travel(_predict(cfg, volt, dt))
+        runs[name] = {"measured_travel_m": measured, "predicted_travel_m": predicted,
+                      "relative_error": (predicted - measured) / abs(measured)}
+    rel = max((abs(v["relative_error"]) for v in runs.values()), default=0.0)
+    return {"relative": float(rel), "runs": runs,
+            "how": "largest |predicted - measured| / |measured| net travel over the held-out validation runs"}
+
+
 def calibrated_machine(id_dir: Path) -> tuple[MachineConfig, dict[str, tuple[float, float]]]:
     cfg = load_machine(id_dir / "calibrated.yaml")
     return cfg, load_intervals(id_dir / "calibrated_uncertainty.yaml", cfg)
@@ -179,7 +241,7 @@ def _line(label: str, d: Drive) -> str:
 
 
 def design(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], budget: Budget, seed: int,
-           progress: Progress) -> dict:
+           progress: Progress, discrepancy: float = 0.0) -> dict:
     """Every candidate on the calibrated machine, scored over the uncertainty; the best one first."""
     band = trusted_band_hz(cfg)  # the machine's bristles.geometry when it has one
     machines = draw_machines(cfg, intervals, budget.draws, seed)
@@ -193,5 +255,7 @@ def design(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], bud
         progress(_line("learner (JAX PPO)", cands[-1]))
     cands.append(score(trajectory_optimum(cfg, band, budget.trajopt_evals, seed, x0=x0), cfg, machines))
     progress(_line("trajectory optimum", cands[-1]))
+    for d in cands:
+        d.discrepancy = discrepancy
     best = max(cands, key=lambda d: d.robust_reward_speed)
     return {"band": band, "machines": machines, "candidates": cands, "best": best}

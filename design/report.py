@@ -22,7 +22,8 @@ def drive_json(cfg: MachineConfig, result: dict, rep: dict, out: Path, seconds: 
     predicted = {f"predicted_{k}": v for k, v in best.summary().items() if k != "frequency_hz"}
     return {
         "frequency_hz": best.frequency_hz,
-        **predicted,  # reward_speed_m_s, speed_m_s, interval_m_s, mean_over_uncertainty_m_s
+        **predicted,  # reward_speed_m_s, speed_m_s, interval_m_s, interval_parameters_m_s, mean_over_uncertainty_m_s
+        "model_discrepancy": result.get("discrepancy", {"relative": best.discrepancy, "runs": {}}),
         "trusted_band_hz": [float(result["band"][0]), float(result["band"][1])],
         "method": best.method,
         "baselines": {"sine_tuned": by["sine_tuned"].summary(), "optimum": (opt or best).summary()},
@@ -83,7 +84,7 @@ def _markdown(summary: Mapping, result: dict, figs: list[tuple[str, str]]) -> st
         "(docs/bristle_model.md); "
         f"{summary['uncertainty_draws']} machines drawn over the 95 % intervals.", "",
         "| candidate | frequency (Hz) | reward speed, calibrated (mm/s) | mean over uncertainty (mm/s) | "
-        "2.5-97.5 % (mm/s) |",
+        "interval: 2.5-97.5 % over the draws +- model discrepancy (mm/s) |",
         "|---|---|---|---|---|",
     ]
     for d in result["candidates"]:
@@ -92,6 +93,10 @@ def _markdown(summary: Mapping, result: dict, figs: list[tuple[str, str]]) -> st
                      f"{1e3 * d.calibrated['reward_speed_m_s']:.3f} | {1e3 * d.robust_reward_speed:.3f} | "
                      f"{1e3 * lo:.3f} - {1e3 * hi:.3f} |")
     learner = next((d for d in result["candidates"] if d.method == "ppo_jax"), None)
+    disc = summary["model_discrepancy"]
+    lines += ["", f"Model discrepancy: the calibrated model's net travel on the held-out validation runs is off the "
+              f"measured by up to {100 * disc['relative']:.1f} %; every interval is widened by that fraction of its "
+              "prediction (parameter intervals alone miss model-form error)."]
     lines.append("")
     if learner is not None and learner is not best:
         lines.append(f"The learner lost to `{best.method}` ({1e3 * learner.robust_reward_speed:.3f} against "

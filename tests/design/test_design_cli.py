@@ -82,7 +82,7 @@ def test_designed_drive_holds_on_the_true_machine(tmp_path):
 
 
 def test_drive_json_carries_the_contract_keys(seed_cfg, tmp_path):
-    from design.report import drive_json
+    from worm_pipe.design.report import drive_json
 
     table = np.linspace(0.0, 150.0, 256)
     sine = pipeline.Drive("sine_tuned", table, 300.0, {"reward_speed_m_s": 0.01, "speed_m_s": 0.011}, [0.009, 0.01])
@@ -94,3 +94,37 @@ def test_drive_json_carries_the_contract_keys(seed_cfg, tmp_path):
     assert lo <= js["predicted_mean_over_uncertainty_m_s"] <= hi
     assert js["baselines"]["sine_tuned"]["frequency_hz"] == 300.0 and js["method"] == "trajopt"
     assert js["trusted_band_hz"] == [50.0, 500.0]
+
+
+def test_interval_adds_the_model_discrepancy_to_the_parameter_interval():
+    table = np.zeros(256)
+    d = pipeline.Drive("trajopt", table, 400.0, {"reward_speed_m_s": 0.02, "speed_m_s": 0.021},
+                       [0.019, 0.020, 0.021], discrepancy=0.1)
+    lo, hi = d.parameter_interval()
+    assert lo < hi and d.interval() == pytest.approx([lo - 0.002, hi + 0.002])
+    assert d.summary()["interval_parameters_m_s"] == [lo, hi]
+
+
+def test_run_travel_reads_through_missing_samples():
+    x = np.full((500, 2), np.nan)  # the middle of the run is all missing: only the ends count
+    x[:30], x[-30:] = [3e-4, -2e-4], [3e-4 + 1e-4, -2e-4 + 3e-4]  # offsets cancel
+    x[-5, 0] = x[3, 1] = np.nan
+    assert pipeline.run_travel(x) == pytest.approx(2e-4, rel=1e-12)
+
+
+@pytest.mark.slow
+def test_discrepancy_is_small_for_the_true_machine_and_large_for_a_wrong_one(tmp_path):
+    """Held-out runs of the oracle integrator: the true machine's travel error is the integrators'
+    and the noise's; a machine with 20 % less stack gain misses the travel by much more."""
+    from worm_env.config import load_machine
+    from worm_pipe.sysid.identify import split_runs
+    from worm_pipe.sysid.synth import synth_dataset
+
+    synth_dataset("none", tmp_path, n_runs=3, n_samples=2000, seed=0)
+    true = load_machine(tmp_path / "true_machine.yaml")
+    names = split_runs(sorted(p.stem for p in tmp_path.glob("run*.csv")))[1]
+    right = pipeline.model_discrepancy(true, tmp_path, names)
+    wrong = pipeline.model_discrepancy(true.with_values({"actuator.gain": 0.8 * true.flat["actuator.gain"]}),
+                                       tmp_path, names)
+    assert set(right["runs"]) == set(names)
+    assert right["relative"] < 0.05 and wrong["relative"] > max(0.1, 3 * right["relative"])
