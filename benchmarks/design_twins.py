@@ -1,0 +1,346 @@
+"""``python -m worm_pipe.benchmarks.design_twins --out DIR``: issue 9's targets for `worm-design`, on lab twins.
+
+Per effect cell (the vocabulary of :mod:`worm_pipe.sysid.matrix`, noisy voltage) and seed: ``worm-sysid
+synth`` (the independent oracle integrator) and ``worm-design --quick`` as subprocesses, exactly as a
+user types them; the same design stages on the dataset's NOMINAL machine (same budget, no
+identification); on the twin's TRUE machine (``true_machine.yaml``, which the design never sees) the
+tuned sine and the CMA-ES trajectory optimum. Every drive is scored on the true machine by the
+project's evaluator (``worm_pipe.agents.baselines.evaluate_tables``); the written drive and the true
+machine's tuned sine are confirmed by the oracle integrator too. A Prandtl-Ishlinskii twin's stack
+has no config term, so its true machine exists only in the oracle: there the drives are scored by the
+oracle alone and the sine is tuned by the oracle on a coarse grid (no true trajectory optimum).
+
+Resumable: every stage writes its JSON next to the dataset and is skipped when that file exists
+(``--collect`` only tabulates). Writes ``design_twins.json`` and ``design_twins.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from worm_pipe.sysid.matrix import EFFECT_CELLS, cell_commands
+
+CONDITION = "noisy"  # the sysid matrix's noisy voltage column
+TARGETS = {"vs_sine_true": 0.95, "vs_optimum_true": 0.9, "within_prediction": 0.2, "vs_nominal_design": 1.5}
+ORACLE_SINE_GRID = 7  # frequencies of the oracle's sine search on a twin with no config of its stack
+
+
+# ---------------------------------------------------------------- scoring (pure, tested)
+
+
+def _ratio(num: float | None, den: float | None, target: float) -> dict:
+    """`worm_env.metrics.speed_ratio` with its target: met only where the ratio is defined."""
+    from worm_env.metrics import speed_ratio
+
+    if num is None or den is None:
+        return {"value": None, "target": target, "met": None, "why": "not measured"}
+    r = speed_ratio(num, den)
+    out = {"value": r.value, "target": target, "met": None if r.value is None else bool(r.value >= target)}
+    if r.value is None:
+        out["why"] = r.why
+    return out
+
+
+def prediction_check(true_speed: float, predicted: float, interval: list[float]) -> dict:
+    """Is the true reward speed inside the predicted interval, or within +-20 % of the prediction?"""
+    lo, hi = interval
+    rel = (true_speed - predicted) / abs(predicted) if predicted else float("inf")
+    inside = bool(lo <= true_speed <= hi)
+    near = bool(abs(rel) <= TARGETS["within_prediction"])
+    return {"true_m_s": true_speed, "predicted_m_s": predicted, "interval_m_s": [lo, hi], "relative_error": rel,
+            "inside_interval": inside, "within_20_percent": near, "met": inside or near}
+
+
+def score_twin(designed: float | None, sine_true: float | None, optimum_true: float | None,
+               nominal_designed: float | None, predicted: float, interval: list[float], effect: bool) -> dict:
+    """The issue's four targets for one twin, from reward speeds (m/s) on the true machine."""
+    out = {
+        "vs_sine_true": _ratio(designed, sine_true, TARGETS["vs_sine_true"]),
+        "vs_optimum_true": _ratio(designed, optimum_true, TARGETS["vs_optimum_true"]),
+        "prediction": (prediction_check(designed, predicted, interval) if designed is not None
+                       else {"met": None, "why": "not measured"}),
+    }
+    if effect:
+        out["vs_nominal_design"] = _ratio(designed, nominal_designed, TARGETS["vs_nominal_design"])
+    return out
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Per target: how many twins met it, out of those where it was measured (met is not None)."""
+    out = {"twins": len(rows), "done": sum("targets" in r for r in rows)}
+    for key in (*TARGETS, "prediction"):
+        if key == "within_prediction":
+            continue
+        vals = [r["targets"][key]["met"] for r in rows if "targets" in r and key in r["targets"]]
+        out[key] = {"met": sum(v is True for v in vals), "measured": sum(v is not None for v in vals)}
+    return out
+
+
+# ---------------------------------------------------------------- the true machine
+
+
+def oracle_rates(truth, table, freq: float, pi=None) -> dict:
+    """Reward speed and speed of a periodic drive on the oracle integrator, on the evaluator's window
+    (`worm_pipe.agents.baselines.SETTLE_S`, `WINDOW_S`, `EVAL_DT`): an independent check of the evaluator."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from worm_env.metrics import MICRO, reward_um
+    from worm_env.waveforms import sample_table
+    from worm_pipe.agents.baselines import EVAL_DT, SETTLE_S, WINDOW_S
+    from worm_pipe.sysid.oracle import simulate_event_driven
+    from worm_pipe.sysid.synth import MAX_DT
+
+    n_settle, n_window = round(SETTLE_S / EVAL_DT), round(WINDOW_S / EVAL_DT)
+    cmd = np.asarray(sample_table(jnp.asarray(np.asarray(table, float)), freq, EVAL_DT, n_settle + n_window))
+    ref = simulate_event_driven(truth.flat, cmd, EVAL_DT, max_dt=MAX_DT, pi_hysteresis=pi)
+    advance = float(np.mean(ref.x[-1] - ref.x[n_settle]))
+    regress = float(np.sum(ref.back[-1] - ref.back[n_settle]))
+    t = n_window * EVAL_DT
+    return {"frequency_hz": float(freq), "speed_m_s": advance / t,
+            "reward_speed_m_s": float(reward_um(advance, regress)) / MICRO / t}
+
+
+def _pi_of(cell: str):
+    from worm_pipe.sysid.synth import PI_PLAYS
+
+    return PI_PLAYS if "prandtl_ishlinskii" in EFFECT_CELLS[cell][1] else None
+
+
+def _drive_dict(d) -> dict:
+    return {"method": d.method, "frequency_hz": d.frequency_hz, "table": [float(v) for v in d.table]}
+
+
+def true_references(data: Path, cell: str, budget, seed: int) -> dict:
+    """The tuned sine and the trajectory optimum of the TRUE machine (the oracles the design never sees)."""
+    import numpy as np
+
+    from worm_env.config import load_machine
+    from worm_env.trusted import trusted_band_hz
+    from worm_env.waveforms import shape_table
+    from worm_pipe.design import pipeline
+
+    true = load_machine(data / "true_machine.yaml")
+    band = trusted_band_hz(true)
+    pi = _pi_of(cell)
+    if pi is None:
+        sine = pipeline.tuned_sine(true, band, budget.sine_grid)
+        opt = pipeline.trajectory_optimum(true, band, budget.trajopt_evals, seed)
+        return {"band": list(band), "sine": _drive_dict(sine), "optimum": _drive_dict(opt)}
+    table = shape_table("sine", true.flat["actuator.v_min"], true.flat["actuator.v_max"])
+    grid = [oracle_rates(true, table, f, pi) for f in np.geomspace(band[0], band[1], ORACLE_SINE_GRID)]
+    best = max(grid, key=lambda r: r["reward_speed_m_s"])
+    return {"band": list(band), "sine": {"method": "sine_tuned_by_oracle", "frequency_hz": best["frequency_hz"],
+                                         "table": table.tolist()}, "oracle_sine_grid": grid, "optimum": None}
+
+
+def nominal_design(data: Path, budget, seed: int) -> dict:
+    """The same design stages on the dataset's nominal machine (no identification, no uncertainty)."""
+    from worm_pipe.design import pipeline
+    from worm_pipe.eval.payoff import nominal_of
+
+    res = pipeline.design(nominal_of(data), {}, budget, seed, lambda msg: print(f"  nominal: {msg}", file=sys.stderr))
+    return {"best": _drive_dict(res["best"]), "band": list(res["band"])}
+
+
+# ---------------------------------------------------------------- one twin
+
+
+def _paths(out: Path, cell: str, seed: int, runs: int, samples: int) -> dict:
+    synth, _ = cell_commands(out, cell, CONDITION, seed, runs, samples)
+    data = Path(synth[synth.index("--out") + 1])
+    stages = {k: Path(f"{data}_{k}.json") for k in ("nominal", "true", "speeds", "score")}
+    return {"synth": synth, "data": data, "design": Path(f"{data}_design"), **stages}
+
+
+def _stage(path: Path, make) -> dict:
+    """Load a stage's JSON, or compute and write it (the resume rule)."""
+    if path.exists():
+        return json.loads(path.read_text())
+    res = make()
+    path.write_text(json.dumps(res, indent=1))
+    return res
+
+
+def _cmd(args: list[str]) -> None:
+    p = subprocess.run(args, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise RuntimeError(((p.stderr or p.stdout).strip().splitlines() or ["failed"])[-1])
+
+
+def _designed_drive(ps: dict, quick: bool) -> tuple[dict, dict]:
+    """Run worm-design (a subprocess) unless its drive.json exists; (drive.json, model discrepancy)."""
+    from worm_env.config import load_machine
+    from worm_pipe.design import pipeline
+
+    if not (ps["design"] / "drive.json").exists():
+        _cmd([sys.executable, "-m", "worm_pipe.design.cli", str(ps["data"]), "--out", str(ps["design"]),
+              "--no-progress", *(["--quick"] if quick else [])])
+    js = json.loads((ps["design"] / "drive.json").read_text())
+    if "model_discrepancy" in js:
+        return js, js["model_discrepancy"]
+    # a design written before the discrepancy term: measure it from its identify outputs (no re-design)
+    rep = json.loads((ps["design"] / "identify" / "report.json").read_text())
+    cfg = load_machine(ps["design"] / "identify" / "calibrated.yaml")
+    return js, pipeline.model_discrepancy(cfg, ps["data"], rep["validation_runs"])
+
+
+def _on_true(data: Path, cell: str, drives: dict, oracle: tuple[str, ...]) -> dict:
+    """Reward speed of each named drive on the true machine: evaluator (unless PI) and oracle for `oracle`."""
+    import numpy as np
+
+    from worm_env.config import load_machine
+    from worm_pipe.agents.baselines import evaluate_table
+
+    true = load_machine(data / "true_machine.yaml")
+    pi = _pi_of(cell)
+    out = {}
+    for name, d in drives.items():
+        if d is None:
+            continue
+        table = np.asarray(d["table"], float)
+        row = {"frequency_hz": d["frequency_hz"]}
+        if pi is None:
+            row["evaluator"] = evaluate_table(true, table, d["frequency_hz"])["reward_speed_m_s"]
+        if name in oracle or pi is not None:
+            try:
+                row["oracle"] = oracle_rates(true, table, d["frequency_hz"], pi)["reward_speed_m_s"]
+            except RuntimeError as exc:  # e.g. the event-driven oracle's cap on mode changes
+                row["oracle"], row["oracle_error"] = None, str(exc)
+        out[name] = row
+    return out
+
+
+def _combined_interval(js: dict, disc: dict) -> list[float]:
+    lo, hi = js.get("predicted_interval_parameters_m_s", js["predicted_interval_m_s"])
+    half = disc["relative"] * abs(js["predicted_reward_speed_m_s"])
+    return [lo - half, hi + half]
+
+
+def run_twin(out: Path, cell: str, seed: int, runs: int, samples: int, quick: bool, collect: bool) -> dict:
+    """Every stage of one twin (each skipped when its file exists), then its scores."""
+    from worm_env.waveforms import load_waveform_csv
+    from worm_pipe.design import pipeline
+
+    ps = _paths(out, cell, seed, runs, samples)
+    row: dict = {"cell": cell, "seed": seed, "effect": EFFECT_CELLS[cell][0], "commands": [" ".join(ps["synth"])]}
+    if collect and not (ps["design"] / "drive.json").exists():
+        return {**row, "error": "not run"}
+    budget = pipeline.QUICK if quick else pipeline.DEFAULT
+    t0 = time.perf_counter()
+    if not (ps["data"] / "true_machine.yaml").exists():
+        _cmd([sys.executable, "-m", "worm_pipe.sysid.cli", *ps["synth"][1:]])
+    js, disc = _designed_drive(ps, quick)
+    row["commands"].append(f"worm-design {ps['data']} --out {ps['design']}{' --quick' if quick else ''}")
+    table, period = load_waveform_csv(ps["design"] / "drive.csv")
+    designed = {"method": js["method"], "frequency_hz": 1.0 / period, "table": table.tolist()}
+    effect = row["effect"] != "none"
+    nominal = _stage(ps["nominal"], lambda: nominal_design(ps["data"], budget, seed)) if effect else None
+    true = _stage(ps["true"], lambda: true_references(ps["data"], cell, budget, seed))
+    drives = {"designed": designed, "sine_true": true["sine"], "optimum_true": true["optimum"],
+              "nominal_design": nominal and nominal["best"]}
+    speeds = _stage(ps["speeds"], lambda: _on_true(ps["data"], cell, drives, oracle=("designed", "sine_true")))
+    key = "oracle" if _pi_of(cell) is not None else "evaluator"
+    get = lambda name: speeds[name][key] if name in speeds else None  # noqa: E731
+    interval = _combined_interval(js, disc)
+    row.update(
+        identified=js["effect"], method=js["method"], frequency_hz=js["frequency_hz"], scored_by=key,
+        predicted_m_s=js["predicted_reward_speed_m_s"], interval_m_s=interval, discrepancy=disc["relative"],
+        interval_parameters_m_s=js.get("predicted_interval_parameters_m_s", js["predicted_interval_m_s"]),
+        on_true=speeds, band_true_hz=true["band"],
+        oracle_vs_sine_true=_ratio(speeds["designed"].get("oracle"), speeds["sine_true"].get("oracle"),
+                                   TARGETS["vs_sine_true"]),
+        targets=score_twin(get("designed"), get("sine_true"), get("optimum_true"), get("nominal_design"),
+                           js["predicted_reward_speed_m_s"], interval, effect),
+        seconds=time.perf_counter() - t0, design_s=js.get("seconds"),
+    )
+    ps["score"].write_text(json.dumps(row, indent=1))
+    return row
+
+
+# ---------------------------------------------------------------- table and command
+
+
+def _fmt(r: dict | None) -> str:
+    if not r or r.get("value") is None:
+        return "n/a" if not r else f"undefined ({r.get('why', '')})"
+    return f"{r['value']:.2f} {'yes' if r['met'] else 'NO'}"
+
+
+def _mm(v) -> str:
+    return "" if v is None else f"{1e3 * v:.2f}"
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| twin | identified | written | designed on true (mm/s) | oracle (mm/s) | predicted [interval] (mm/s) | "
+             "true / predicted - 1 | vs true sine (>= 0.95) | vs true optimum (>= 0.9) | vs nominal design (>= 1.5) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "targets" not in r:
+            lines.append(f"| {r['cell']} s{r['seed']} | error: {r.get('error')} | | | | | | | | |")
+            continue
+        t, d = r["targets"], r["on_true"]["designed"]
+        lo, hi = r["interval_m_s"]
+        pred = t["prediction"]
+        lines.append(
+            f"| {r['cell']} s{r['seed']} | {r['identified']} | {r['method']} {r['frequency_hz']:.0f} Hz | "
+            f"{_mm(d.get('evaluator'))} | {_mm(d.get('oracle'))} | {_mm(r['predicted_m_s'])} [{_mm(lo)}, {_mm(hi)}] | "
+            f"{100 * pred['relative_error']:+.0f} % {'yes' if pred['met'] else 'NO'} | {_fmt(t['vs_sine_true'])} | "
+            f"{_fmt(t['vs_optimum_true'])} | {_fmt(t.get('vs_nominal_design'))} |")
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from worm_env.cli_common import Parser, positive
+
+    ap = Parser(prog="python -m worm_pipe.benchmarks.design_twins",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, required=True, help="folder for the twins, their designs and the table")
+    ap.add_argument("--effects", nargs="+", choices=list(EFFECT_CELLS), default=list(EFFECT_CELLS),
+                    help="cells of the sysid matrix (default: all)")
+    ap.add_argument("--seeds", type=positive(int, allow_zero=True), nargs="+", default=[0],
+                    help="twin seeds (default 0)")
+    ap.add_argument("--runs", type=positive(int), default=3, help="runs per dataset (default 3)")
+    ap.add_argument("--samples", type=positive(int), default=2000, help="samples per run (default 2000)")
+    ap.add_argument("--quick", action="store_true", help="worm-design --quick budgets (and the same for the rest)")
+    ap.add_argument("--collect", action="store_true", help="only tabulate the twins whose design exists")
+    ap.add_argument("--json", action="store_true", help="print the summary as JSON")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if args.runs < 2:
+        ap.error(f"--runs {args.runs}: identify needs at least 2 (one to fit, one to validate)")
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    rows: list[dict] = []
+    for seed in args.seeds:
+        for cell in args.effects:
+            print(f"design_twins: {cell} seed {seed} [{time.perf_counter() - t0:.0f} s]", file=sys.stderr, flush=True)
+            try:
+                rows.append(run_twin(args.out, cell, seed, args.runs, args.samples, args.quick, args.collect))
+            except RuntimeError as exc:
+                rows.append({"cell": cell, "seed": seed, "error": str(exc)})
+            summ = _write(args.out, rows, t0, args)
+    summ = _write(args.out, rows, t0, args)
+    print(json.dumps(summ) if args.json else table(rows))
+    return 0
+
+
+def _write(out: Path, rows: list[dict], t0: float, args) -> dict:
+    summ = {**summarise(rows), "wall_s": time.perf_counter() - t0, "runs": args.runs, "samples": args.samples,
+            "quick": args.quick, "condition": CONDITION}
+    (out / "design_twins.json").write_text(json.dumps({"summary": summ, "rows": rows}, indent=1))
+    (out / "design_twins.md").write_text(table(rows) + "\n\n" + json.dumps(summ) + "\n")
+    return summ
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,77 @@
+"""`python -m worm_pipe.benchmarks.design_twins`: its scoring of the issue's targets, and its refusals.
+
+The benchmark's numbers are measured by running it and written in the README; never asserted here.
+"""
+
+import numpy as np
+import pytest
+
+from worm_pipe.benchmarks import design_twins as dt
+
+
+def test_targets_are_met_and_missed_by_the_ratio_rule():
+    s = dt.score_twin(designed=0.010, sine_true=0.0100, optimum_true=0.0125, nominal_designed=0.006,
+                      predicted=0.0115, interval=[0.0112, 0.0118], effect=True)
+    assert s["vs_sine_true"]["value"] == pytest.approx(1.0) and s["vs_sine_true"]["met"] is True
+    assert s["vs_optimum_true"]["value"] == pytest.approx(0.8) and s["vs_optimum_true"]["met"] is False
+    assert s["vs_nominal_design"]["value"] == pytest.approx(10 / 6) and s["vs_nominal_design"]["met"] is True
+    p = s["prediction"]  # outside the interval, but 13 % off the prediction: the +-20 % rule holds
+    assert not p["inside_interval"] and p["within_20_percent"] and p["met"]
+    assert p["relative_error"] == pytest.approx(-0.0015 / 0.0115)
+
+
+def test_a_ratio_over_a_backward_speed_is_undefined_not_a_win():
+    s = dt.score_twin(designed=-0.002, sine_true=-0.004, optimum_true=0.001, nominal_designed=0.003,
+                      predicted=0.01, interval=[0.009, 0.011], effect=True)
+    assert s["vs_sine_true"]["value"] is None and s["vs_sine_true"]["met"] is None
+    assert "<= 0" in s["vs_sine_true"]["why"]
+    assert s["vs_optimum_true"]["met"] is None and s["prediction"]["met"] is False
+
+
+def test_no_effect_twin_has_no_nominal_target_and_missing_numbers_are_not_measured():
+    s = dt.score_twin(designed=0.01, sine_true=0.01, optimum_true=None, nominal_designed=None,
+                      predicted=0.01, interval=[0.0099, 0.0101], effect=False)
+    assert "vs_nominal_design" not in s
+    assert s["vs_optimum_true"] == {"value": None, "target": 0.9, "met": None, "why": "not measured"}
+    assert s["prediction"]["inside_interval"]
+
+
+def test_summary_counts_met_out_of_measured():
+    good = {"targets": dt.score_twin(0.01, 0.01, 0.01, 0.005, 0.01, [0.009, 0.011], True)}
+    bad = {"targets": dt.score_twin(0.005, 0.01, None, 0.005, 0.01, [0.009, 0.011], True)}
+    summ = dt.summarise([good, bad, {"cell": "x", "error": "not run"}])
+    assert summ["twins"] == 3 and summ["done"] == 2
+    assert summ["vs_sine_true"] == {"met": 1, "measured": 2}
+    assert summ["vs_optimum_true"] == {"met": 1, "measured": 1}
+    assert summ["vs_nominal_design"] == {"met": 1, "measured": 2}
+    assert summ["prediction"] == {"met": 1, "measured": 2}
+
+
+def test_the_interval_is_widened_by_the_measured_discrepancy():
+    js = {"predicted_reward_speed_m_s": 0.02, "predicted_interval_parameters_m_s": [0.019, 0.021],
+          "predicted_interval_m_s": [0.018, 0.022]}
+    assert dt._combined_interval(js, {"relative": 0.1}) == pytest.approx([0.017, 0.023])
+    old = {"predicted_reward_speed_m_s": 0.02, "predicted_interval_m_s": [0.019, 0.021]}  # before the term
+    assert dt._combined_interval(old, {"relative": 0.0}) == pytest.approx([0.019, 0.021])
+
+
+def test_too_few_runs_is_one_line_exit_2_before_any_work(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        dt.main(["--out", str(tmp_path / "b"), "--runs", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and "at least 2" in err[0]
+    assert not (tmp_path / "b").exists()
+
+
+@pytest.mark.slow
+def test_oracle_scoring_agrees_with_the_evaluator(round_cfg):
+    """Two integrators written independently, one drive, the evaluator's window: within 5 %."""
+    from worm_env.waveforms import shape_table
+    from worm_pipe.agents.baselines import evaluate_table
+
+    table = shape_table("sine", 0.0, 150.0)
+    ref = dt.oracle_rates(round_cfg, table, 500.0)
+    jax_rate = evaluate_table(round_cfg, table, 500.0)["reward_speed_m_s"]
+    assert ref["reward_speed_m_s"] > 0 and jax_rate > 0
+    assert abs(ref["reward_speed_m_s"] - jax_rate) <= 0.05 * jax_rate
+    assert np.isfinite(ref["speed_m_s"])
