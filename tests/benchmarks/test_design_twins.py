@@ -64,14 +64,17 @@ def test_too_few_runs_is_one_line_exit_2_before_any_work(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_oracle_scoring_agrees_with_the_evaluator(round_cfg):
-    """Two integrators written independently, one drive, the evaluator's window: within 5 %."""
+def test_oracle_scoring_agrees_with_the_evaluator():
+    """Two integrators written independently, one drive (a bristle-compliance twin's true machine, the
+    full-swing sine at 700 Hz), the evaluator's window: within 2 %."""
     from worm_env.waveforms import shape_table
     from worm_pipe.agents.baselines import evaluate_table
+    from worm_pipe.sysid.synth import true_machine
 
+    truth = true_machine("bristle_compliance", seed=0)
     table = shape_table("sine", 0.0, 150.0)
-    ref = dt.oracle_rates(round_cfg, table, 500.0)
-    jax_rate = evaluate_table(round_cfg, table, 500.0)["reward_speed_m_s"]
+    ref = dt.oracle_rates(truth, table, 700.0)
+    jax_rate = evaluate_table(truth, table, 700.0)["reward_speed_m_s"]
     assert ref["reward_speed_m_s"] > 0 and jax_rate > 0
-    assert abs(ref["reward_speed_m_s"] - jax_rate) <= 0.05 * jax_rate
+    assert abs(ref["reward_speed_m_s"] - jax_rate) <= 0.02 * jax_rate
     assert np.isfinite(ref["speed_m_s"])
