@@ -71,13 +71,15 @@ def score_twin(designed: float | None, sine_true: float | None, optimum_true: fl
 
 
 def summarise(rows: list[dict]) -> dict:
-    """Per target: how many twins met it, out of those where it was measured (met is not None)."""
+    """Per target: how many twins met it, out of those where it was measured (met is not None), and how
+    many ratios `speed_ratio` left undefined (a speed <= 0)."""
     out = {"twins": len(rows), "done": sum("targets" in r for r in rows)}
     for key in (*TARGETS, "prediction"):
         if key == "within_prediction":
             continue
-        vals = [r["targets"][key]["met"] for r in rows if "targets" in r and key in r["targets"]]
-        out[key] = {"met": sum(v is True for v in vals), "measured": sum(v is not None for v in vals)}
+        res = [r["targets"][key] for r in rows if "targets" in r and key in r["targets"]]
+        out[key] = {"met": sum(v["met"] is True for v in res), "measured": sum(v["met"] is not None for v in res),
+                    "undefined": sum(v["met"] is None and v.get("why") != "not measured" for v in res)}
     return out
 
 
@@ -278,11 +280,12 @@ def _mm(v) -> str:
 
 def table(rows: list[dict]) -> str:
     lines = ["| twin | identified | written | designed on true (mm/s) | oracle (mm/s) | predicted [interval] (mm/s) | "
-             "true / predicted - 1 | vs true sine (>= 0.95) | vs true optimum (>= 0.9) | vs nominal design (>= 1.5) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "discrepancy | true / predicted - 1 | vs true sine (>= 0.95) | vs true optimum (>= 0.9) | "
+             "vs nominal design (>= 1.5) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "targets" not in r:
-            lines.append(f"| {r['cell']} s{r['seed']} | error: {r.get('error')} | | | | | | | | |")
+            lines.append(f"| {r['cell']} s{r['seed']} | error: {r.get('error')} | | | | | | | | | |")
             continue
         t, d = r["targets"], r["on_true"]["designed"]
         lo, hi = r["interval_m_s"]
@@ -290,6 +293,7 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['cell']} s{r['seed']} | {r['identified']} | {r['method']} {r['frequency_hz']:.0f} Hz | "
             f"{_mm(d.get('evaluator'))} | {_mm(d.get('oracle'))} | {_mm(r['predicted_m_s'])} [{_mm(lo)}, {_mm(hi)}] | "
+            f"{100 * r['discrepancy']:.2f} % | "
             f"{100 * pred['relative_error']:+.0f} % {'yes' if pred['met'] else 'NO'} | {_fmt(t['vs_sine_true'])} | "
             f"{_fmt(t['vs_optimum_true'])} | {_fmt(t.get('vs_nominal_design'))} |")
     return "\n".join(lines)

@@ -39,12 +39,13 @@ def test_no_effect_twin_has_no_nominal_target_and_missing_numbers_are_not_measur
 def test_summary_counts_met_out_of_measured():
     good = {"targets": dt.score_twin(0.01, 0.01, 0.01, 0.005, 0.01, [0.009, 0.011], True)}
     bad = {"targets": dt.score_twin(0.005, 0.01, None, 0.005, 0.01, [0.009, 0.011], True)}
-    summ = dt.summarise([good, bad, {"cell": "x", "error": "not run"}])
-    assert summ["twins"] == 3 and summ["done"] == 2
-    assert summ["vs_sine_true"] == {"met": 1, "measured": 2}
-    assert summ["vs_optimum_true"] == {"met": 1, "measured": 1}
-    assert summ["vs_nominal_design"] == {"met": 1, "measured": 2}
-    assert summ["prediction"] == {"met": 1, "measured": 2}
+    backward = {"targets": dt.score_twin(0.01, 0.01, 0.01, -0.002, 0.01, [0.009, 0.011], True)}
+    summ = dt.summarise([good, bad, backward, {"cell": "x", "error": "not run"}])
+    assert summ["twins"] == 4 and summ["done"] == 3
+    assert summ["vs_sine_true"] == {"met": 2, "measured": 3, "undefined": 0}
+    assert summ["vs_optimum_true"] == {"met": 2, "measured": 2, "undefined": 0}
+    assert summ["vs_nominal_design"] == {"met": 1, "measured": 2, "undefined": 1}
+    assert summ["prediction"] == {"met": 2, "measured": 3, "undefined": 0}
 
 
 def test_the_interval_is_widened_by_the_measured_discrepancy():
