@@ -288,11 +288,12 @@ def table(rows: list[dict]) -> str:
             lines.append(f"| {r['cell']} s{r['seed']} | error: {r.get('error')} | | | | | | | | | |")
             continue
         t, d = r["targets"], r["on_true"]["designed"]
+        oracle = "failed" if d.get("oracle_error") else _mm(d.get("oracle"))
         lo, hi = r["interval_m_s"]
         pred = t["prediction"]
         lines.append(
             f"| {r['cell']} s{r['seed']} | {r['identified']} | {r['method']} {r['frequency_hz']:.0f} Hz | "
-            f"{_mm(d.get('evaluator'))} | {_mm(d.get('oracle'))} | {_mm(r['predicted_m_s'])} [{_mm(lo)}, {_mm(hi)}] | "
+            f"{_mm(d.get('evaluator'))} | {oracle} | {_mm(r['predicted_m_s'])} [{_mm(lo)}, {_mm(hi)}] | "
             f"{100 * r['discrepancy']:.2f} % | "
             f"{100 * pred['relative_error']:+.0f} % {'yes' if pred['met'] else 'NO'} | {_fmt(t['vs_sine_true'])} | "
             f"{_fmt(t['vs_optimum_true'])} | {_fmt(t.get('vs_nominal_design'))} |")
