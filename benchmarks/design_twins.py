@@ -156,7 +156,7 @@ def nominal_design(data: Path, budget, seed: int) -> dict:
 def _paths(out: Path, cell: str, seed: int, runs: int, samples: int) -> dict:
     synth, _ = cell_commands(out, cell, CONDITION, seed, runs, samples)
     data = Path(synth[synth.index("--out") + 1])
-    stages = {k: Path(f"{data}_{k}.json") for k in ("nominal", "true", "speeds", "score")}
+    stages = {k: Path(f"{data}_{k}.json") for k in ("nominal", "true", "speeds", "held", "score")}
     return {"synth": synth, "data": data, "design": Path(f"{data}_design"), **stages}
 
 
@@ -218,6 +218,22 @@ def _on_true(data: Path, cell: str, drives: dict, oracle: tuple[str, ...]) -> di
     return out
 
 
+def held_diagnosis(design_dir: Path, data: Path, designed: dict) -> dict:
+    """The written drive on the calibrated machine with only its held-at-nominal parameters set to the
+    true values: how much of the prediction's miss the parameters identify does not fit explain."""
+    import numpy as np
+
+    from worm_env.config import load_machine
+    from worm_pipe.agents.baselines import evaluate_table
+
+    rep = json.loads((design_dir / "identify" / "report.json").read_text())
+    cal, true = load_machine(design_dir / "identify" / "calibrated.yaml"), load_machine(data / "true_machine.yaml")
+    held = sorted(k for k in rep.get("held_at_nominal", {}) if k in true.flat and true.flat[k] != cal.flat.get(k))
+    machine = cal.with_values({k: true.flat[k] for k in held})
+    speed = evaluate_table(machine, np.asarray(designed["table"], float), designed["frequency_hz"])["reward_speed_m_s"]
+    return {"held_set_to_true": {k: [cal.flat.get(k), true.flat[k]] for k in held}, "reward_speed_m_s": speed}
+
+
 def _combined_interval(js: dict, disc: dict) -> list[float]:
     lo, hi = js.get("predicted_interval_parameters_m_s", js["predicted_interval_m_s"])
     half = disc["relative"] * abs(js["predicted_reward_speed_m_s"])
@@ -231,7 +247,7 @@ def run_twin(out: Path, cell: str, seed: int, runs: int, samples: int, quick: bo
 
     ps = _paths(out, cell, seed, runs, samples)
     row: dict = {"cell": cell, "seed": seed, "effect": EFFECT_CELLS[cell][0], "commands": [" ".join(ps["synth"])]}
-    if collect and not (ps["design"] / "drive.json").exists():
+    if collect and not ps["speeds"].exists():  # --collect never runs a heavy stage
         return {**row, "error": "not run"}
     budget = pipeline.QUICK if quick else pipeline.DEFAULT
     t0 = time.perf_counter()
@@ -247,6 +263,7 @@ def run_twin(out: Path, cell: str, seed: int, runs: int, samples: int, quick: bo
     drives = {"designed": designed, "sine_true": true["sine"], "optimum_true": true["optimum"],
               "nominal_design": nominal and nominal["best"]}
     speeds = _stage(ps["speeds"], lambda: _on_true(ps["data"], cell, drives, oracle=("designed", "sine_true")))
+    held = _stage(ps["held"], lambda: held_diagnosis(ps["design"], ps["data"], designed))
     key = "oracle" if _pi_of(cell) is not None else "evaluator"
     get = lambda name: speeds[name][key] if name in speeds else None  # noqa: E731
     interval = _combined_interval(js, disc)
@@ -254,7 +271,7 @@ def run_twin(out: Path, cell: str, seed: int, runs: int, samples: int, quick: bo
         identified=js["effect"], method=js["method"], frequency_hz=js["frequency_hz"], scored_by=key,
         predicted_m_s=js["predicted_reward_speed_m_s"], interval_m_s=interval, discrepancy=disc["relative"],
         interval_parameters_m_s=js.get("predicted_interval_parameters_m_s", js["predicted_interval_m_s"]),
-        on_true=speeds, band_true_hz=true["band"],
+        on_true=speeds, band_true_hz=true["band"], calibrated_with_true_held=held,
         oracle_vs_sine_true=_ratio(speeds["designed"].get("oracle"), speeds["sine_true"].get("oracle"),
                                    TARGETS["vs_sine_true"]),
         targets=score_twin(get("designed"), get("sine_true"), get("optimum_true"), get("nominal_design"),
@@ -280,12 +297,13 @@ def _mm(v) -> str:
 
 def table(rows: list[dict]) -> str:
     lines = ["| twin | identified | written | designed on true (mm/s) | oracle (mm/s) | predicted [interval] (mm/s) | "
-             "discrepancy | true / predicted - 1 | vs true sine (>= 0.95) | vs true optimum (>= 0.9) | "
+             "discrepancy | calibrated, held values true (mm/s) | true / predicted - 1 | vs true sine (>= 0.95) | "
+             "vs true optimum (>= 0.9) | "
              "vs nominal design (>= 1.5) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "targets" not in r:
-            lines.append(f"| {r['cell']} s{r['seed']} | error: {r.get('error')} | | | | | | | | | |")
+            lines.append(f"| {r['cell']} s{r['seed']} | error: {r.get('error')} | | | | | | | | | | |")
             continue
         t, d = r["targets"], r["on_true"]["designed"]
         oracle = "failed" if d.get("oracle_error") else _mm(d.get("oracle"))
@@ -294,7 +312,7 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['cell']} s{r['seed']} | {r['identified']} | {r['method']} {r['frequency_hz']:.0f} Hz | "
             f"{_mm(d.get('evaluator'))} | {oracle} | {_mm(r['predicted_m_s'])} [{_mm(lo)}, {_mm(hi)}] | "
-            f"{100 * r['discrepancy']:.2f} % | "
+            f"{100 * r['discrepancy']:.2f} % | {_mm(r['calibrated_with_true_held']['reward_speed_m_s'])} | "
             f"{100 * pred['relative_error']:+.0f} % {'yes' if pred['met'] else 'NO'} | {_fmt(t['vs_sine_true'])} | "
             f"{_fmt(t['vs_optimum_true'])} | {_fmt(t.get('vs_nominal_design'))} |")
     return "\n".join(lines)
@@ -313,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--runs", type=positive(int), default=3, help="runs per dataset (default 3)")
     ap.add_argument("--samples", type=positive(int), default=2000, help="samples per run (default 2000)")
     ap.add_argument("--quick", action="store_true", help="worm-design --quick budgets (and the same for the rest)")
-    ap.add_argument("--collect", action="store_true", help="only tabulate the twins whose design exists")
+    ap.add_argument("--collect", action="store_true", help="only tabulate the twins whose heavy stages are done")
     ap.add_argument("--json", action="store_true", help="print the summary as JSON")
     return ap
 
