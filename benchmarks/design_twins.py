@@ -135,8 +135,16 @@ def true_references(data: Path, cell: str, budget, seed: int) -> dict:
         opt = pipeline.trajectory_optimum(true, band, budget.trajopt_evals, seed)
         return {"band": list(band), "sine": _drive_dict(sine), "optimum": _drive_dict(opt)}
     table = shape_table("sine", true.flat["actuator.v_min"], true.flat["actuator.v_max"])
-    grid = [oracle_rates(true, table, f, pi) for f in np.geomspace(band[0], band[1], ORACLE_SINE_GRID)]
-    best = max(grid, key=lambda r: r["reward_speed_m_s"])
+    grid = []
+    for f in np.geomspace(band[0], band[1], ORACLE_SINE_GRID):
+        try:
+            grid.append(oracle_rates(true, table, f, pi))
+        except RuntimeError as exc:  # the oracle's cap on mode changes: that frequency is not scored
+            grid.append({"frequency_hz": float(f), "error": str(exc)})
+    scored = [r for r in grid if "error" not in r]
+    if not scored:
+        raise RuntimeError("the oracle scored no sine frequency of the true machine")
+    best = max(scored, key=lambda r: r["reward_speed_m_s"])
     return {"band": list(band), "sine": {"method": "sine_tuned_by_oracle", "frequency_hz": best["frequency_hz"],
                                          "table": table.tolist()}, "oracle_sine_grid": grid, "optimum": None}
 
