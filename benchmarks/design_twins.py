@@ -294,8 +294,10 @@ def run_twin(out: Path, cell: str, seed: int, runs: int, samples: int, quick: bo
 
 
 def _fmt(r: dict | None) -> str:
-    if not r or r.get("value") is None:
-        return "n/a" if not r else f"undefined ({r.get('why', '')})"
+    if not r or r.get("why") == "not measured":
+        return "n/a" if not r else "not measured"
+    if r.get("value") is None:
+        return f"undefined ({r.get('why', '')})"
     return f"{r['value']:.2f} {'yes' if r['met'] else 'NO'}"
 
 
