@@ -49,7 +49,7 @@ from worm_env.errors import InputError
 from worm_pipe.sysid import metrics, residuals, uncertainty, voltage
 from worm_pipe.sysid.candidates import Candidate, CandidateFit, fit_candidates, select
 from worm_pipe.sysid.dataset import Dataset, load_dataset
-from worm_pipe.sysid.effects import VOCABULARY, base_specs, effect_specs
+from worm_pipe.sysid.effects import HELD_NAMES, VOCABULARY, base_specs, effect_specs
 from worm_pipe.sysid.fit import (
     CORR_UNIT,
     HORIZONS,
@@ -74,6 +74,8 @@ UNMODELLED_FACTOR = 2.0  # best named model rmse above this x noise floor = stru
 STRUCTURE_R2 = 0.1  # binned-dependence R^2 above which a residual counts as structured
 LIBRARY = ("voltage", "voltage^2", "voltage_rate", "time")
 CANDIDATE_WORKERS = 2  # candidates fitted at once (threads): the 2-core machine of the speed target
+STACK_STEP = math.log(1.1)  # profile step of the stack's stiffness and damping (log units, 10 %)
+STACK_NFEV = 10  # evaluations of each warm refit of the profile
 
 
 def split_runs(names: list[str]) -> tuple[list[str], list[str]]:
@@ -146,6 +148,39 @@ def fit_base(cfg, known, fit_rd, sigma) -> FitResult:
                 th[i] += math.log(f)
         starts.append(Start(th))
     return fit(model, fit_rd, sigma, starts)
+
+
+def _refit_at(res: FitResult, name: str, value: float, fit_rd, sigma) -> FitResult:
+    """The fit ``res`` refitted (warm, few evaluations) with the held parameter ``name`` set to ``value``."""
+    model = Model(res.model.cfg.with_values({name: value}), res.model.specs, res.model.dt)
+    return fit(model, fit_rd, sigma, [Start(res.theta)], max_nfev=STACK_NFEV)
+
+
+def profile_stack(base: FitResult, fit_rd, sigma) -> tuple[FitResult, dict]:
+    """Actuator stiffness, then damping, by a profile of the base fit's cost (one at a time).
+
+    Why not in the gradient fit: the positions show them only through the stack's ringing, and the
+    stick-slip Jacobian does not see them (a freed stage stopped at nominal), but the cost of the
+    base model refitted at a fixed value is smooth on a 10 % scale (measured on the no-effect twin,
+    README). Refits at +-``STACK_STEP`` around the current value, then at the parabola's vertex
+    (within +-2 steps; a concave profile steps 2 steps toward its lower side); the lowest cost wins,
+    so the profile never ends worse than the base fit. Returns the fit and, per parameter, the
+    value taken and the factor on nominal.
+    """
+    best, out = base, {}
+    for name in HELD_NAMES:
+        v0, h = best.model.flat0[name], STACK_STEP
+        pts = {0.0: best, **{u: _refit_at(best, name, v0 * math.exp(u), fit_rd, sigma) for u in (-h, h)}}
+        cm, c0, cp = (pts[u].cost for u in (-h, 0.0, h))
+        curv, slope = (cp + cm - 2.0 * c0) / (2.0 * h * h), (cp - cm) / (2.0 * h)
+        u = float(np.clip(-slope / (2.0 * curv), -2 * h, 2 * h)) if curv > 0 else 2 * h * math.copysign(1.0, cm - cp)
+        if all(abs(u - k) > 1e-3 for k in pts):
+            pts[u] = _refit_at(best, name, v0 * math.exp(u), fit_rd, sigma)
+        u_best = min(pts, key=lambda k: pts[k].cost)
+        best = pts[u_best]
+        out[name] = {"value": float(best.model.flat0[name]), "factor_on_start": float(math.exp(u_best)),
+                     "costs": {f"{math.exp(k):.4g}": float(r.cost) for k, r in sorted(pts.items())}}
+    return best, out
 
 
 def _effect_model(base: FitResult, effect: str, fit_rd, sigma) -> tuple[Model, list[Start]]:
@@ -334,6 +369,7 @@ class _State:
     structure: dict = dataclasses.field(default_factory=dict)
     input_floor: float = 0.0  # m: what the voltage estimate's own uncertainty moves the predictions
     eff_floor: float = 0.0  # m: sqrt(position floor^2 + input floor^2), the selection's floor
+    stack: dict = dataclasses.field(default_factory=dict)  # the stack stiffness/damping profile
 
 
 def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True, bootstrap: int = 0) -> dict:
@@ -369,7 +405,7 @@ def _fit_base_stage(st: _State) -> None:
     base_cfg = st.ds.machine.without_terms()
     nominal_model = Model(base_cfg, base_specs(base_cfg, st.ds.known), st.fit_rd[0].dt)
     st.err_nominal = _errors(st.val_rd, predictions(nominal_model, nominal_model.theta_of({}), st.val_rd))
-    st.base = fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor)
+    st.base, st.stack = profile_stack(fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor), st.fit_rd, st.floor)
     st.base_preds = predictions(st.base.model, st.base.theta, st.val_rd)
     st.err_base = _errors(st.val_rd, st.base_preds)
     st.base_bic = _bic(st.base)
@@ -511,7 +547,8 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
         error_nominal=st.err_nominal,
         params_base_fit=base.values,
         held_at_nominal={k: v for k, v in nominal.flat.items() if k not in base.model.names
-                         and k not in ds.known and not k.startswith("terms.")},
+                         and k not in ds.known and k not in st.stack and not k.startswith("terms.")},
+        stack_profile=st.stack,
         known=list(ds.known),
         indistinguishable=st.indist,
         sensor_noise_declared_m=ds.runs[0].noise_std_m,
