@@ -12,6 +12,7 @@ miss are marked xfail(strict): they document the target not met, and fail loudly
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import numpy as np
@@ -231,3 +232,37 @@ def test_no_motion_is_refused(small, tmp_path):
     d = _rewrite(small, tmp_path / "still", still)
     with pytest.raises(InputError, match="no motion"):
         identify(d, tmp_path / "o", progress=False)
+
+
+class _Fit:
+    """Stand-in for a FitResult in the profile's logic: a machine value and a cost."""
+
+    def __init__(self, flat, cost):
+        self.model = type("M", (), {"flat0": flat})()
+        self.cost = cost
+        self.theta = np.zeros(0)
+
+
+@pytest.mark.parametrize("k_factor,expected", [(1.08, 1.08), (0.93, 0.93), (1.6, 1.21)])
+def test_stack_profile_takes_the_cost_minimum_within_two_steps(monkeypatch, k_factor, expected):
+    """A cost quadratic in log stiffness (minimum at k_factor x the start) and flat in damping: the
+    profile lands on the minimum (a parabola through three points is exact), clipped to two 10 %
+    steps; the damping stays where it is; it never ends at a higher cost than its start."""
+    from worm_pipe.sysid import identify as ident
+
+    k0, c0 = 5e7, 35.0
+
+    def cost(flat):
+        return 1000.0 + 5e4 * math.log(flat["actuator.stiffness"] / (k_factor * k0)) ** 2
+
+    def refit(res, name, value, fit_rd, sigma):
+        flat = {**res.model.flat0, name: value}
+        return _Fit(flat, cost(flat))
+
+    monkeypatch.setattr(ident, "_refit_at", refit)
+    start_flat = {"actuator.stiffness": k0, "actuator.damping": c0}
+    best, out = ident.profile_stack(_Fit(start_flat, cost(start_flat)), [], 1e-8)
+    assert best.model.flat0["actuator.stiffness"] / k0 == pytest.approx(expected, rel=1e-6)
+    assert best.model.flat0["actuator.damping"] == c0
+    assert best.cost <= cost(start_flat)
+    assert out["actuator.stiffness"]["factor_on_start"] == pytest.approx(expected, rel=1e-6)
