@@ -30,13 +30,14 @@ N_RUNS, N_SAMPLES, SEED = 3, 2000, 0
 NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
 # cell -> what the matrix measured in its noisy / seed-0 row (README): the target not met there
 MISSES: dict[str, str] = {
-    "none": "matrix (code with the slew corners put back): named piezo_hysteresis (error 1.24e-7 -> 9.7e-8 m); "
-    "the base error is 12x the position noise (was 18x; the estimate's error at corners and the held stack "
-    "stiffness/damping) and the hysteresis term absorbs part of it; the clean and 12-bit cells now name none",
-    "tether_drag": "matrix (slew corners put back): named none; at these values and 20 ms runs the tether's effect "
-    "(base error 18x the noise) is barely above the no-effect cell's error (12x)",
-    "incline_friction_known": "matrix (slew corners put back): named tether_drag (its constant pull absorbs the "
-    "incline's constant force; error down 9.7x); named right on the clean and 12-bit columns",
+    "none": "matrix (stack stiffness/damping profiled, 338aa76): named none (was piezo_hysteresis), but the "
+    "bic_margin is -964 (the unmodelled correction has the lower fit-data BIC and fails the validation margin) "
+    "and the base error is 14x the position noise (was 12x): the two sines' input error (the true machine leaves "
+    "28 nm on them) is absorbed by the friction levels and the Stribeck velocity",
+    "tether_drag": "matrix (stack profiled, 338aa76): named tether_drag (was none) but the error is down only "
+    "2.4x (2.42e-7 -> 9.9e-8 m; target 3x): the base error left after the tether is the no-effect cell's 10-14x",
+    "incline_friction_known": "matrix (stack profiled, 338aa76): named tether_drag (its constant pull absorbs the "
+    "incline's constant force; error down 12x, 2.07e-6 -> 1.7e-7 m); named right on the clean and 12-bit columns",
 }
 
 CASES = [  # (synth effect, extra synth options, effect identify must name)
