@@ -112,9 +112,6 @@ def test_identify_names_the_effect(tmp_path, effect, opts, expected):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="measured on the integrated main (3 x 2000 samples, noisy voltage, seed 0): "
-                   "named 'none': no candidate beat the floor; the base residual depended most on time "
-                   "(binned R^2 0.92), not on the voltage")
 def test_outside_the_vocabulary_is_unmodelled(tmp_path):
     """Sensor crosstalk (position ~ voltage) is no model term: unmodelled, error down >= 1.5x."""
     rep, _ = _identify(tmp_path, "sensor_crosstalk")
