@@ -12,6 +12,7 @@ miss are marked xfail(strict): they document the target not met, and fail loudly
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import numpy as np
@@ -29,13 +30,14 @@ N_RUNS, N_SAMPLES, SEED = 3, 2000, 0
 NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
 # cell -> what the matrix measured in its noisy / seed-0 row (README): the target not met there
 MISSES: dict[str, str] = {
-    "none": "matrix (code with the slew corners put back): named piezo_hysteresis (error 1.24e-7 -> 9.7e-8 m); "
-    "the base error is 12x the position noise (was 18x; the estimate's error at corners and the held stack "
-    "stiffness/damping) and the hysteresis term absorbs part of it; the clean and 12-bit cells now name none",
-    "tether_drag": "matrix (slew corners put back): named none; at these values and 20 ms runs the tether's effect "
-    "(base error 18x the noise) is barely above the no-effect cell's error (12x)",
-    "incline_friction_known": "matrix (slew corners put back): named tether_drag (its constant pull absorbs the "
-    "incline's constant force; error down 9.7x); named right on the clean and 12-bit columns",
+    "none": "matrix (stack stiffness/damping profiled, 338aa76): named none (was piezo_hysteresis), but the "
+    "bic_margin is -964 (the unmodelled correction has the lower fit-data BIC and fails the validation margin) "
+    "and the base error is 14x the position noise (was 12x): the two sines' input error (the true machine leaves "
+    "28 nm on them) is absorbed by the friction levels and the Stribeck velocity",
+    "tether_drag": "matrix (stack profiled, 338aa76): named tether_drag (was none) but the error is down only "
+    "2.4x (2.42e-7 -> 9.9e-8 m; target 3x): the base error left after the tether is the no-effect cell's 10-14x",
+    "incline_friction_known": "matrix (stack profiled, 338aa76): named tether_drag (its constant pull absorbs the "
+    "incline's constant force; error down 12x, 2.07e-6 -> 1.7e-7 m); named right on the clean and 12-bit columns",
 }
 
 CASES = [  # (synth effect, extra synth options, effect identify must name)
@@ -110,9 +112,6 @@ def test_identify_names_the_effect(tmp_path, effect, opts, expected):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="measured on the integrated main (3 x 2000 samples, noisy voltage, seed 0): "
-                   "named 'none': no candidate beat the floor; the base residual depended most on time "
-                   "(binned R^2 0.92), not on the voltage")
 def test_outside_the_vocabulary_is_unmodelled(tmp_path):
     """Sensor crosstalk (position ~ voltage) is no model term: unmodelled, error down >= 1.5x."""
     rep, _ = _identify(tmp_path, "sensor_crosstalk")
@@ -231,3 +230,37 @@ def test_no_motion_is_refused(small, tmp_path):
     d = _rewrite(small, tmp_path / "still", still)
     with pytest.raises(InputError, match="no motion"):
         identify(d, tmp_path / "o", progress=False)
+
+
+class _Fit:
+    """Stand-in for a FitResult in the profile's logic: a machine value and a cost."""
+
+    def __init__(self, flat, cost):
+        self.model = type("M", (), {"flat0": flat})()
+        self.cost = cost
+        self.theta = np.zeros(0)
+
+
+@pytest.mark.parametrize("k_factor,expected", [(1.08, 1.08), (0.93, 0.93), (1.6, 1.21)])
+def test_stack_profile_takes_the_cost_minimum_within_two_steps(monkeypatch, k_factor, expected):
+    """A cost quadratic in log stiffness (minimum at k_factor x the start) and flat in damping: the
+    profile lands on the minimum (a parabola through three points is exact), clipped to two 10 %
+    steps; the damping stays where it is; it never ends at a higher cost than its start."""
+    from worm_pipe.sysid import identify as ident
+
+    k0, c0 = 5e7, 35.0
+
+    def cost(flat):
+        return 1000.0 + 5e4 * math.log(flat["actuator.stiffness"] / (k_factor * k0)) ** 2
+
+    def refit(res, name, value, fit_rd, sigma):
+        flat = {**res.model.flat0, name: value}
+        return _Fit(flat, cost(flat))
+
+    monkeypatch.setattr(ident, "_refit_at", refit)
+    start_flat = {"actuator.stiffness": k0, "actuator.damping": c0}
+    best, out = ident.profile_stack(_Fit(start_flat, cost(start_flat)), [], 1e-8)
+    assert best.model.flat0["actuator.stiffness"] / k0 == pytest.approx(expected, rel=1e-6)
+    assert best.model.flat0["actuator.damping"] == c0
+    assert best.cost <= cost(start_flat)
+    assert out["actuator.stiffness"]["factor_on_start"] == pytest.approx(expected, rel=1e-6)
