@@ -150,9 +150,9 @@ def fit_base(cfg, known, fit_rd, sigma) -> FitResult:
     return fit(model, fit_rd, sigma, starts)
 
 
-def _refit_at(res: FitResult, name: str, value: float, fit_rd, sigma) -> FitResult:
-    """The fit ``res`` refitted (warm, few evaluations) with the held parameter ``name`` set to ``value``."""
-    model = Model(res.model.cfg.with_values({name: value}), res.model.specs, res.model.dt)
+def _refit_at(res: FitResult, values: dict[str, float], fit_rd, sigma) -> FitResult:
+    """The fit ``res`` refitted (warm, few evaluations) with held parameters set to ``values``."""
+    model = Model(res.model.cfg.with_values(values), res.model.specs, res.model.dt)
     return fit(model, fit_rd, sigma, [Start(res.theta)], max_nfev=STACK_NFEV)
 
 
@@ -170,12 +170,12 @@ def profile_stack(base: FitResult, fit_rd, sigma) -> tuple[FitResult, dict]:
     best, out = base, {}
     for name in HELD_NAMES:
         v0, h = best.model.flat0[name], STACK_STEP
-        pts = {0.0: best, **{u: _refit_at(best, name, v0 * math.exp(u), fit_rd, sigma) for u in (-h, h)}}
+        pts = {0.0: best, **{u: _refit_at(best, {name: v0 * math.exp(u)}, fit_rd, sigma) for u in (-h, h)}}
         cm, c0, cp = (pts[u].cost for u in (-h, 0.0, h))
         curv, slope = (cp + cm - 2.0 * c0) / (2.0 * h * h), (cp - cm) / (2.0 * h)
         u = float(np.clip(-slope / (2.0 * curv), -2 * h, 2 * h)) if curv > 0 else 2 * h * math.copysign(1.0, cm - cp)
         if all(abs(u - k) > 1e-3 for k in pts):
-            pts[u] = _refit_at(best, name, v0 * math.exp(u), fit_rd, sigma)
+            pts[u] = _refit_at(best, {name: v0 * math.exp(u)}, fit_rd, sigma)
         u_best = min(pts, key=lambda k: pts[k].cost)
         best = pts[u_best]
         out[name] = {"value": float(best.model.flat0[name]), "factor_on_start": float(math.exp(u_best)),

@@ -23,7 +23,8 @@ FACTORS_C = (0.8, 1.0, 1.12, 1.3)
 def study(dataset: Path) -> tuple[list[tuple[str, float, float]], list[tuple[float, float, float, float, float]]]:
     from worm_env.config import load_machine
     from worm_pipe.sysid import identify as ident
-    from worm_pipe.sysid.fit import Model, Start, fit, predictions
+    from worm_pipe.sysid.effects import HELD_NAMES
+    from worm_pipe.sysid.fit import Model, predictions
 
     st = ident._load(dataset)
     truth = load_machine(dataset / "true_machine.yaml")
@@ -33,19 +34,17 @@ def study(dataset: Path) -> tuple[list[tuple[str, float, float]], list[tuple[flo
         return tuple(ident._errors(rd, predictions(model, theta, rd))["rmse_m"] for rd in (st.val_rd, st.fit_rd))
 
     base = ident.fit_base(cfg, st.ds.known, st.fit_rd, st.floor)
-    kc = {k: truth.flat[k] for k in ("actuator.stiffness", "actuator.damping")}
+    kc = {k: truth.flat[k] for k in HELD_NAMES}
     base_kc = ident.fit_base(cfg.with_values(kc), st.ds.known, st.fit_rd, st.floor)
     rows = [("base fit, stiffness and damping nominal", *errs(base.model, base.theta)),
             ("base fit, stiffness and damping TRUE", *errs(base_kc.model, base_kc.theta)),
             ("true machine", *errs(Model(truth.without_terms(), [], st.fit_rd[0].dt), np.zeros(0)))]
-    k0, c0 = cfg.flat["actuator.stiffness"], cfg.flat["actuator.damping"]
+    k0, c0 = (cfg.flat[k] for k in HELD_NAMES)
     grid = []
     for fk in FACTORS_K:
         for fc in FACTORS_C:
-            m = Model(cfg.with_values({"actuator.stiffness": k0 * fk, "actuator.damping": c0 * fc}),
-                      base.model.specs, base.model.dt)
-            r = fit(m, st.fit_rd, st.floor, [Start(base.theta)], max_nfev=ident.STACK_NFEV)
-            grid.append((fk, fc, r.cost, *errs(m, r.theta)[::-1]))
+            r = ident._refit_at(base, dict(zip(HELD_NAMES, (k0 * fk, c0 * fc), strict=True)), st.fit_rd, st.floor)
+            grid.append((fk, fc, r.cost, *errs(r.model, r.theta)[::-1]))
     return rows, grid
 
 

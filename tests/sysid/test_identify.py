@@ -257,8 +257,8 @@ def test_stack_profile_takes_the_cost_minimum_within_two_steps(monkeypatch, k_fa
     def cost(flat):
         return 1000.0 + 5e4 * math.log(flat["actuator.stiffness"] / (k_factor * k0)) ** 2
 
-    def refit(res, name, value, fit_rd, sigma):
-        flat = {**res.model.flat0, name: value}
+    def refit(res, values, fit_rd, sigma):
+        flat = {**res.model.flat0, **values}
         return _Fit(flat, cost(flat))
 
     monkeypatch.setattr(ident, "_refit_at", refit)
