@@ -58,6 +58,7 @@ class RunData:
     lib: np.ndarray | None = None  # (n, K) signals of an output correction (see Model)
     slew: float = np.inf  # V/s, the amplifier's slew limit the sidecar declares (to recognise its corners)
     horizon: int | None = None  # samples counted (and integrated) from the start; None: all
+    sub: np.ndarray | None = None  # (n - 1, n_sub) the voltage over every sub-step when it is known (a command)
 
     @classmethod
     def from_run(cls, run: Run, volt: np.ndarray | None = None) -> RunData:
@@ -73,7 +74,10 @@ class RunData:
 
     def drive(self) -> np.ndarray:
         """The model's input, the voltage over every sub-step (n - 1, n_sub): the samples joined
-        linearly, with the corners between samples put back (:func:`worm_pipe.sysid.voltage.substeps`)."""
+        linearly, with the corners between samples put back (:func:`worm_pipe.sysid.voltage.substeps`),
+        or, for a run whose command rebuilt the stack voltage, that voltage (``sub``)."""
+        if self.sub is not None:
+            return self.sub
         return substeps(self.volt, substeps_for(self.dt, MAX_DT), self.slew * self.dt)
 
 
@@ -312,7 +316,7 @@ def fit(
     sigma: float,
     starts: Sequence[Start | np.ndarray],
     max_nfev: int = 40,
-    enough: float = 1.5,
+    enough_sigmas: float = 3.0,
 ) -> FitResult:
     """Least-squares fit from every start; the lowest cost wins.
 
@@ -321,8 +325,11 @@ def fit(
     horizon has not yet accumulated the stick-slip events that make the long-horizon cost
     rugged, so the fit walks into the right basin before it sees the whole run (measured: it
     takes the compliance model from a local minimum at 650x the noise variance to the noise).
-    Later starts are skipped once a fit's data residual is within ``enough`` times the noise
-    (RMS of the scaled residual): nothing is left for another start to find.
+    Later starts are skipped once a fit's data residual is as small as the noise alone would leave
+    it: the sum of squares of the scaled residual within ``enough_sigmas`` standard deviations of
+    its chi-square mean (n_data, sd sqrt(2 n_data)); nothing is left for another start to find.
+    (This was "RMS within 1.5x the noise", which let a warm start at 1.19x stop a viscous candidate
+    in a wrong basin, Stribeck velocity 45x the truth, when the next start reached 1.0x, the truth.)
     """
     obj = Objective(model, runs, sigma)
     n_data = sum(rd.n_valid for rd in runs)
@@ -343,7 +350,7 @@ def fit(
         used += 1
         if best is None or sol.cost < best.cost:
             best = sol
-        if 2.0 * best.cost < enough**2 * n_data:
+        if 2.0 * best.cost < n_data + enough_sigmas * math.sqrt(2.0 * n_data):
             break
     r, j = obj._eval(best.x)
     nd = obj.data_rows()

@@ -46,6 +46,7 @@ import numpy as np
 
 from worm_env.config import TERMS, save_machine
 from worm_env.errors import InputError
+from worm_env.simulate import substeps_for
 from worm_pipe.sysid import metrics, residuals, uncertainty, voltage
 from worm_pipe.sysid.candidates import Candidate, CandidateFit, fit_candidates, select
 from worm_pipe.sysid.dataset import Dataset, load_dataset
@@ -53,6 +54,7 @@ from worm_pipe.sysid.effects import HELD_NAMES, VOCABULARY, base_specs, effect_s
 from worm_pipe.sysid.fit import (
     CORR_UNIT,
     HORIZONS,
+    MAX_DT,
     MIN_HORIZON,
     FitResult,
     Model,
@@ -345,6 +347,7 @@ class _State:
     val_rd: list[RunData]
     vest: dict
     t_start: float
+    commands: dict = dataclasses.field(default_factory=dict)  # run -> voltage.CommandFit (runs with a command)
     err_nominal: dict = dataclasses.field(default_factory=dict)
     base: FitResult | None = None
     base_preds: list = dataclasses.field(default_factory=list)
@@ -397,8 +400,22 @@ def _load(dataset_dir) -> _State:
     fit_names, val_names = split_runs([r.name for r in ds.runs])
     vest = {r.name: voltage.estimate(r.voltage, r.sensor.get("voltage_noise_std_v"), r.dt) for r in ds.runs}
     rd = {r.name: RunData.from_run(r, vest[r.name][0]) for r in ds.runs}
+    commands = {r.name: _command_fit(r) for r in ds.runs if voltage.COMMAND_COLUMN in r.extra}
+    for name, cf in commands.items():
+        if cf.adequate:  # the stack voltage rebuilt from the command replaces the record's estimate
+            rd[name] = dataclasses.replace(rd[name], volt=cf.volt, sub=cf.sub)
     return _State(ds, floor, fit_names, val_names, [rd[n] for n in fit_names], [rd[n] for n in val_names],
-                  vest, t_start)
+                  vest, t_start, commands=commands)
+
+
+def _command_fit(run) -> voltage.CommandFit:
+    """The amplifier fitted from a run's recorded command to its recorded voltage (one exit-2 error if unusable)."""
+    cmd = run.extra[voltage.COMMAND_COLUMN]
+    if cmd.dtype.kind != "f" or not np.all(np.isfinite(cmd)):
+        raise InputError(f"{run.csv_path}: column '{voltage.COMMAND_COLUMN}' must hold a number (V) in every row")
+    n_sub = substeps_for(run.dt, MAX_DT)  # the fit's sub-step grid
+    sigma = run.sensor.get("voltage_noise_std_v")
+    return voltage.from_command(cmd, run.voltage, run.machine.flat, run.dt, n_sub, sigma)
 
 
 def _fit_base_stage(st: _State) -> None:
@@ -539,7 +556,10 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
         voltage_noise_declared=all("voltage_noise_std_v" in r.sensor for r in ds.runs),
         voltage_estimate={"method": "corner-aware: l1 trend filter (lam by SURE) near corners, zero-phase "
                           f"{voltage.LOWPASS_HZ:g} Hz low-pass elsewhere (worm_pipe.sysid.voltage)",
-                          "lam_v": {n: v[2] for n, v in st.vest.items()}},
+                          "lam_v": {n: v[2] for n, v in st.vest.items()},
+                          "source": {n: "command" if n in st.commands and st.commands[n].adequate else "record"
+                                     for n in st.vest},
+                          "command": {n: cf.summary() for n, cf in st.commands.items()}},
         params_bootstrap_interval=boot,
         input_noise_floor_m=st.input_floor,
         effective_floor_m=st.eff_floor,
@@ -563,10 +583,23 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
         "error_before: the fitted base model; error_after: the accepted model; both open-loop on the "
         "validation runs, both blocks, offsets removed. params_before: nominal values (the fit's start). "
         "Held at nominal (not visible or not fittable): see held_at_nominal in report.json. "
-        f"Runs: every third run validates. Selection: {st.sel.reason}."
+        f"Runs: every third run validates. Selection: {st.sel.reason}. {_voltage_note(st)}"
     )
     write_report(out, rep, plots, title="Worm-robot identification report", notes=notes)
     return rep
+
+
+def _voltage_note(st: _State) -> str:
+    """One sentence: where the stack voltage that drove the model came from, run by run."""
+    used = sorted(n for n, cf in st.commands.items() if cf.adequate)
+    refused = {n: cf for n, cf in st.commands.items() if not cf.adequate}
+    text = (f"Stack voltage: rebuilt from the recorded command in {len(used)} of {len(st.vest)} runs"
+            + (f" (amplifier gain {st.commands[used[0]].gain:.4f}, offset {st.commands[used[0]].offset_v:.3f} V)"
+               if used else "") + ", estimated from the recorded channel in the others.")
+    for n, cf in sorted(refused.items()):
+        text += (f" {n}: its command was not used (the record differs from the rebuilt voltage by "
+                 f"{cf.residual_v:.3g} V RMS, {cf.residual_v / max(cf.noise_v, 1e-12):.1f}x the channel noise).")
+    return text
 
 
 def input_floor(base: FitResult, val_rd: list[RunData], vest: dict, seed: int = 0) -> float:
@@ -582,7 +615,7 @@ def input_floor(base: FitResult, val_rd: list[RunData], vest: dict, seed: int = 
     diffs = []
     for rd in val_rd:
         _, s, _ = vest[rd.name]
-        if s < voltage.CLEAN_V:
+        if s < voltage.CLEAN_V or rd.sub is not None:  # clean, or rebuilt from the command: no channel noise in it
             continue
         v2 = voltage.estimate(rd.volt + rng.normal(0.0, s, rd.volt.size), s, rd.dt)[0]
         a, b = predictions(base.model, base.theta, [rd, dataclasses.replace(rd, volt=v2)])

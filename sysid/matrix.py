@@ -5,7 +5,9 @@ Every cell is one ``worm-sysid synth`` dataset from the independent event-driven
 ``worm-sysid identify`` that is not told the effect. Cells: each effect of the vocabulary and none
 (stack hysteresis twice: Bouc-Wen and Prandtl-Ishlinskii machines; the incline with the friction
 declared known, since with free levels it is indistinguishable, see README) x voltage channel
-{clean, noisy 0.03 % of the range, 12-bit quantised} x seeds. Both commands run as subprocesses,
+{clean, noisy 0.03 % of the range, 12-bit quantised} x seeds (``--conditions noisy_command
+adc12_command``: the noisy and 12-bit channels with the generator's command recorded too,
+``synth --record-command``). Both commands run as subprocesses,
 exactly as a user types them (each cell's commands are in ``matrix.json``), ``--jobs`` at a time.
 Cells with a report already present are not run again (resume). Writes ``matrix.json`` and
 ``matrix.md`` (the README's table) and prints the summary against the issue's targets:
@@ -36,7 +38,11 @@ CONDITIONS = {
     "clean": ["--voltage-noise", "0", "--adc-bits", "0"],
     "noisy": ["--voltage-noise", "3e-4", "--adc-bits", "0"],
     "adc12": ["--voltage-noise", "0", "--adc-bits", "12"],
+    # the same two channels with the generator's command recorded too (the stack voltage rebuilt from it)
+    "noisy_command": ["--voltage-noise", "3e-4", "--adc-bits", "0", "--record-command"],
+    "adc12_command": ["--voltage-noise", "0", "--adc-bits", "12", "--record-command"],
 }
+DEFAULT_CONDITIONS = ("clean", "noisy", "adc12")  # the issue's three columns: what a record alone gives
 
 
 def cell_commands(out: Path, cell: str, cond: str, seed: int, runs: int, samples: int) -> tuple[list[str], list[str]]:
@@ -106,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True, help="folder for the cells' datasets, reports and the table")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds (default 0 1)")
     ap.add_argument("--cells", nargs="+", choices=list(EFFECT_CELLS), default=list(EFFECT_CELLS))
-    ap.add_argument("--conditions", nargs="+", choices=list(CONDITIONS), default=list(CONDITIONS))
+    ap.add_argument("--conditions", nargs="+", choices=list(CONDITIONS), default=list(DEFAULT_CONDITIONS),
+                    help="voltage channels (default: %(default)s; the *_command ones record the command too)")
     ap.add_argument("--runs", type=int, default=6, help="runs per dataset (default 6)")
     ap.add_argument("--samples", type=int, default=6000, help="samples per run (default 6000)")
     ap.add_argument("--jobs", type=int, default=1, help="cells at a time (default 1)")

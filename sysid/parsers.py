@@ -57,6 +57,9 @@ def add_synth_parser(sub) -> None:
                    help=f"voltage converter bits (default {ADC_BITS}; 0 = none)")
     p.add_argument("--amp-bandwidth", type=float, default=None, metavar="HZ",
                    help="amplifier bandwidth (default: none)")
+    p.add_argument("--record-command", action="store_true",
+                   help="also write the commanded voltage (column 'command', before an amplifier with its own "
+                        "gain and offset error): identify then rebuilds the stack voltage from it")
     p.add_argument("--hysteresis", choices=HYSTERESIS_LAWS, default="bouc_wen",
                    help="law of the stack's hysteresis when the effect includes piezo_hysteresis")
     p.add_argument("--integrator", choices=INTEGRATORS, default="oracle",

@@ -19,7 +19,9 @@ Acquisition, as a card records it:
   first-order amplifier bandwidth) plus white noise of ``voltage_noise`` x the drive range (default
   0.03 %) and quantised by a ``adc_bits`` converter (default 12 bit) spanning the range +-5 %;
 - positions: 10 nm white noise, a random offset per column, a slow linear drift (up to +-5 nm over
-  the run), isolated missing samples and one short gap; an extra column identify must keep.
+  the run), isolated missing samples and one short gap; an extra column identify must keep;
+- with ``record_command``, the generator's command too (column ``command``): what the amplifier was
+  told, which then has a gain error (up to +-2 %) and an offset (up to +-0.4 V) of its own.
 
 Drives cycle through sines, a sawtooth, a trapezoid and a chirp from 50 Hz to 900 Hz.
 Effects outside the vocabulary (identify must answer ``unmodelled``): ``sensor_crosstalk``, the
@@ -38,12 +40,15 @@ from worm_env.config import TERMS, MachineConfig, load_machine, save_machine, to
 from worm_env.errors import InputError
 from worm_env.measured_run import write_run
 from worm_pipe.sysid.parsers import ADC_BITS, HYSTERESIS_LAWS, INTEGRATORS, VOLTAGE_NOISE
+from worm_pipe.sysid.voltage import COMMAND_COLUMN
 
 VOCABULARY = tuple(TERMS)
 OUTSIDE = ("sensor_crosstalk",)
 EFFECTS = ("none", *VOCABULARY, *OUTSIDE)
 DT = 1e-5  # 100 kHz
 MAX_DT = 1e-6  # s, integrator step of the twin (and of the fit)
+AMP_GAIN_ERR = 0.02  # the amplifier's gain is off by up to +-2 % (--record-command) ...
+AMP_OFFSET_V = 0.4  # ... and its offset by up to +-0.4 V
 NOISE_STD = 1e-8
 DRIFT_M = 5e-9  # largest drift over a run
 CROSSTALK = (3e-9, 2e-9)  # m/V, front and rear
@@ -206,6 +211,7 @@ def synth_dataset(
     amp_bandwidth_hz: float | None = None,
     off_nominal: float = 0.2,
     hysteresis: str = "bouc_wen",
+    record_command: bool = False,
     progress: bool = False,
 ) -> list[Path]:
     """Write ``n_runs`` runs and ``true_machine.yaml`` into ``out``; returns the CSV paths."""
@@ -227,11 +233,16 @@ def synth_dataset(
     rng = np.random.default_rng(seed)
     v_min, v_max = nom.flat["actuator.v_min"], nom.flat["actuator.v_max"]
     paths = []
+    # the amplifier's own gain and offset error: the recorded command is what it was told, so the stack
+    # gets gain x command + offset (drawn apart from the runs' noise, which stays as without a command)
+    u_amp = np.random.default_rng([seed, 1]).uniform(-1.0, 1.0, 2)
+    amp_gain, amp_offset = 1.0 + AMP_GAIN_ERR * u_amp[0], AMP_OFFSET_V * u_amp[1]
     from tqdm import tqdm
 
     for i in tqdm(range(n_runs), desc="synth runs", disable=not progress):
         spec = DRIVES[i % len(DRIVES)]
-        cmd = _stack_drive(drive(spec, n_samples, v_min, v_max), amp_bandwidth_hz)
+        told = drive(spec, n_samples, v_min, v_max)
+        cmd = _stack_drive(told, amp_bandwidth_hz)
         x_true, volt = simulate_truth(truth, cmd, integrator, pi)
         x = np.asarray(x_true, float).copy()
         if "sensor_crosstalk" in parts:
@@ -248,6 +259,8 @@ def synth_dataset(
         }
         t = np.arange(n_samples) * DT
         columns = {"t": t, "voltage": rec, "x1": x[:, 0], "x2": x[:, 1], "temperature_C": temperature}
+        if record_command:
+            columns[COMMAND_COLUMN] = np.round((told - amp_offset) / amp_gain, 6)
         write_run(out / stem, columns, meta)
         paths.append(out / f"{stem}.csv")
     header = (
@@ -274,7 +287,8 @@ def run_command(args: argparse.Namespace) -> int:
         args.effect, args.out, n_runs=args.runs, n_samples=args.samples, seed=args.seed,
         friction_known=args.friction_known, equal_masses=args.equal_masses, integrator=args.integrator,
         voltage_noise=args.voltage_noise, adc_bits=args.adc_bits, amp_bandwidth_hz=args.amp_bandwidth,
-        off_nominal=args.off_nominal, hysteresis=args.hysteresis, progress=not args.no_progress,
+        off_nominal=args.off_nominal, hysteresis=args.hysteresis, record_command=args.record_command,
+        progress=not args.no_progress,
     )
     if args.json:
         print_json({"runs": [str(p) for p in paths], "true_machine": str(out / "true_machine.yaml")})

@@ -19,6 +19,8 @@ zero-phase low-pass (see :func:`estimate`).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import splu
@@ -161,3 +163,101 @@ def substeps(v: np.ndarray, n_sub: int, slew: float = np.inf, corner_v: float = 
 
     big = antiderivative(np.broadcast_to(edges, (n, n_sub + 1)))
     return np.diff(big, axis=1) * n_sub
+
+
+# ---- the command path: when the run records what the amplifier was told
+COMMAND_COLUMN = "command"  # optional column of a measured run: the commanded stack voltage, V (docs/formats.md)
+ADEQUATE = 1.25  # the amplifier model explains the record when its residual RMS is <= this x the channel noise
+BANDWIDTHS_HZ = np.geomspace(300.0, 3.0e5, 16)  # the amplifier-bandwidth grid (plus none), refined around the best
+
+
+@dataclass(frozen=True)
+class CommandFit:
+    """The stack voltage rebuilt from the recorded command through the fitted amplifier."""
+
+    volt: np.ndarray  # (n,) stack voltage at the samples
+    sub: np.ndarray  # (n - 1, n_sub) stack voltage over every sub-step (the model's input)
+    gain: float
+    offset_v: float
+    bandwidth_hz: float | None  # first-order amplifier bandwidth; None: none found (flat)
+    residual_v: float  # RMS of record - rebuilt voltage
+    noise_v: float  # the channel noise it is compared with (declared or estimated)
+    adequate: bool
+
+    def summary(self) -> dict:
+        return {"gain": self.gain, "offset_v": self.offset_v, "bandwidth_hz": self.bandwidth_hz,
+                "residual_rms_v": self.residual_v, "noise_std_v": self.noise_v, "adequate": self.adequate}
+
+
+def lag(u: np.ndarray, bandwidth_hz: float | None, dt: float) -> np.ndarray:
+    """A first-order low-pass at ``bandwidth_hz`` per sample (starting settled at ``u[0]``); None: ``u``."""
+    from scipy.signal import lfilter
+
+    if not bandwidth_hz:
+        return np.asarray(u, float)
+    a = float(np.exp(-2.0 * np.pi * bandwidth_hz * dt))
+    return lfilter([1.0 - a], [1.0, -a], u, zi=[a * float(u[0])])[0]
+
+
+def amplifier(u: np.ndarray, flat, dt: float, n_sub: int) -> tuple[np.ndarray, np.ndarray]:
+    """(stack voltage at the samples, over every sub-step) of an amplifier told ``u`` (V at the stack).
+
+    The range clip and the discrete slew limiter of the machine (``actuator.v_min/v_max``, the slew
+    ``max_current / capacitance``) on the ``n_sub`` grid, the law of :func:`worm_pipe.sysid.oracle.stack_voltage`
+    (one implementation). Here it is applied to a COMMAND, which has no limit in it, never to a
+    recorded stack voltage. A sample sits between two sub-step midpoints: its value is their mean.
+    """
+    from worm_pipe.sysid.oracle import stack_voltage
+
+    _, v = stack_voltage(flat, u, dt, n_sub)
+    n = len(u) - 1
+    sub = v[1 : n * n_sub + 1].reshape(n, n_sub)
+    at = np.concatenate([[v[0]], 0.5 * (sub[:-1, -1] + sub[1:, 0]), [sub[-1, -1]]])
+    return at, sub
+
+
+def _fit_at(cmd, record, flat, dt, n_sub, bw):
+    """Gain and offset by least squares on the samples the limiter leaves alone; (rss, fit tuple)."""
+    x = lag(cmd, bw, dt)
+    use = np.ones(x.size, bool)
+    for _ in range(4):
+        g, o = np.linalg.lstsq(np.stack([x[use], np.ones(use.sum())], 1), record[use], rcond=None)[0]
+        at, sub = amplifier(g * x + o, flat, dt, n_sub)
+        free = np.abs(at - (g * x + o)) < CLEAN_V  # (a sample is the mean of its neighbouring sub-steps:
+        # curvature alone moves it by ~1e-4 V, the limiter by volts)
+        if free.sum() < 10 or np.array_equal(free, use):
+            break
+        use = free
+    return float(np.sum((record - at) ** 2)), (at, sub, float(g), float(o), bw)
+
+
+def from_command(cmd: np.ndarray, record: np.ndarray, flat, dt: float, n_sub: int,
+                 sigma: float | None = None) -> CommandFit:
+    """Fit the amplifier (gain, offset, bandwidth) that takes the recorded command to the recorded voltage.
+
+    The command is exact (a generator's own samples), so the rebuilt stack voltage carries none of
+    the channel's noise: the record only calibrates the amplifier, three numbers from thousands of
+    samples. The bandwidth is searched on a log grid (and none), then refined (bounded search in log
+    frequency). ``adequate``: the record minus the rebuilt voltage is no larger than ``ADEQUATE`` x
+    the channel noise (or ``CLEAN_V`` on a clean record); otherwise the amplifier is not this one and
+    the caller falls back to :func:`estimate` on the record.
+    """
+    from scipy.optimize import minimize_scalar
+
+    cmd, record = np.asarray(cmd, float), np.asarray(record, float)
+    s = noise_std(record) if sigma is None else float(sigma)
+    trials = {bw: _fit_at(cmd, record, flat, dt, n_sub, bw) for bw in (None, *BANDWIDTHS_HZ)}
+    best_bw = min(trials, key=lambda b: trials[b][0])
+    if best_bw is not None:
+        i = int(np.flatnonzero(BANDWIDTHS_HZ == best_bw)[0])
+        lo, hi = np.log(BANDWIDTHS_HZ[max(i - 1, 0)]), np.log(BANDWIDTHS_HZ[min(i + 1, BANDWIDTHS_HZ.size - 1)])
+        r = minimize_scalar(lambda lb: _fit_at(cmd, record, flat, dt, n_sub, float(np.exp(lb)))[0],
+                            bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
+        refined = _fit_at(cmd, record, flat, dt, n_sub, float(np.exp(r.x)))
+        if refined[0] < trials[best_bw][0]:
+            trials[best_bw] = refined
+    if best_bw is not None and record.size * np.log(trials[None][0] / trials[best_bw][0]) < np.log(record.size):
+        best_bw = None  # BIC: a bandwidth is one parameter more, kept only when it pays for itself
+    rss, (at, sub, g, o, bw) = trials[best_bw]
+    resid = float(np.sqrt(rss / record.size))
+    return CommandFit(at, sub, g, o, bw, resid, s, resid <= max(ADEQUATE * s, CLEAN_V))

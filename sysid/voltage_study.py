@@ -7,8 +7,10 @@ positions of the independent oracle (no sensor noise): the true stack voltage at
 linearly (the floor that sampling alone leaves) and with the slew-limit corners between samples put
 back (`worm_pipe.sysid.voltage.substeps`, what `identify` drives with), the record as it is, a
 zero-phase 5 kHz low-pass of it, the l1 trend filter alone, and the estimate, linear and with its
-corners put back (used); and, to show what holding the stack's stiffness and damping at nominal
-leaves, the true machine with those two at their nominal values driven by the true stack voltage.
+corners put back (used), and, where the run records its command (``synth --record-command``), the
+voltage rebuilt from it (`worm_pipe.sysid.voltage.from_command`, what identify then uses); and, to
+show what holding the stack's stiffness and damping at nominal leaves, the true machine with those
+two at their nominal values driven by the true stack voltage.
 Prints one markdown table of RMS errors (nm).
 Bouc-Wen / no-term machines only (the JAX model has no Prandtl-Ishlinskii term).
 """
@@ -60,6 +62,10 @@ def study(dataset: Path) -> list[tuple[str, dict[str, float]]]:
             errs[label] = _rms(ref.x, predictions(model, np.zeros(0), [dataclasses.replace(rd, slew=np.inf)])[0])
             if label in ("true stack voltage", "estimate"):  # with the slew-limit corners put back (used)
                 errs[label + " + corners"] = _rms(ref.x, predictions(model, np.zeros(0), [rd])[0])
+        if voltage.COMMAND_COLUMN in r.extra:  # what identify drives with when the run records its command
+            cf = voltage.from_command(r.extra[voltage.COMMAND_COLUMN], r.voltage, r.machine.flat, r.dt, model.n_sub)
+            rd = dataclasses.replace(RunData.from_run(r, cf.volt), sub=cf.sub)
+            errs["rebuilt from the command"] = _rms(ref.x, predictions(model, np.zeros(0), [rd])[0])
         x = predictions(model_held, np.zeros(0), [RunData.from_run(r, ref.volt)])[0]
         errs["true V + corners, k and c nominal"] = _rms(ref.x, x)
         rows.append((r.name, errs))

@@ -72,3 +72,26 @@ def test_short_horizon_equals_the_cut_run(model):
     r_cut, j_cut = Objective(model, [cut], 1e-8)._eval(th)
     np.testing.assert_allclose(r_short, r_cut, rtol=1e-9, atol=1e-9)  # the masked rows past it are left out
     np.testing.assert_allclose(j_short, j_cut, rtol=1e-7, atol=1e-7)
+
+
+@pytest.mark.parametrize("first_rms,tried", [(1.19, 2), (1.0, 1)])
+def test_a_start_stops_the_search_only_at_the_noise(model, monkeypatch, first_rms, tried):
+    """The next start is skipped only when a fit leaves what noise alone would (chi-square: within 3 sd
+    of n_data); a first start at 1.19x the noise RMS (the viscous candidate's wrong basin) is not enough."""
+    import types
+
+    from worm_pipe.sysid import fit as fit_mod
+
+    runs = _runs()
+    n_data = sum(rd.n_valid for rd in runs)
+    costs = iter([0.5 * n_data * first_rms**2, 0.5 * n_data * 1.0])
+    calls = []
+
+    def fake_solve(obj, th0, model, max_nfev):
+        calls.append(th0)
+        return types.SimpleNamespace(x=th0, cost=next(costs), nfev=1)
+
+    monkeypatch.setattr(fit_mod, "_solve", fake_solve)
+    th = model.theta_of({})
+    res = fit_mod.fit(model, runs, 1e-8, [th, th + 0.01])
+    assert len(calls) == tried and res.cost == pytest.approx(0.5 * n_data)

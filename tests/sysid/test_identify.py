@@ -69,6 +69,16 @@ def _cases():
         yield pytest.param(effect, opts, expected, id=cid, marks=marks)
 
 
+# cell -> what the matrix measured in its noisy_command / seed-0 row (README): the target not met there
+MISSES_COMMAND: dict[str, str] = {}
+
+
+def _command_cases():
+    for (effect, opts, expected), cid in zip(CASES, IDS, strict=True):
+        marks = [pytest.mark.xfail(strict=False, reason=MISSES_COMMAND[cid])] if cid in MISSES_COMMAND else []
+        yield pytest.param(effect, opts, expected, id=cid, marks=marks)
+
+
 def _check_uncertainty(rep, out):
     fitted = [k for k in rep["params_after"] if not k.startswith("correction.")]
     assert set(rep["params_stderr"]) == set(rep["params_interval"]) == set(fitted)
@@ -109,6 +119,25 @@ def test_identify_names_the_effect(tmp_path, effect, opts, expected):
     for line in md.splitlines():
         if line.startswith("![") and "](" in line:
             assert (out / line.split("](")[1].rstrip(")")).exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect,opts,expected", list(_command_cases()))
+def test_identify_with_the_command_recorded(tmp_path, effect, opts, expected):
+    """The same slice with the generator's command in every run (``synth --record-command``, an amplifier with
+    its own gain and offset error): the stack voltage is rebuilt from it, and the no-effect base error is
+    within the issue's 10x of the position noise (the record-only slice: 14x)."""
+    rep, out = _identify(tmp_path, effect, record_command=True, **opts)
+    _check_uncertainty(rep, out)
+    assert set(rep["voltage_estimate"]["source"].values()) == {"command"}
+    assert all(c["adequate"] for c in rep["voltage_estimate"]["command"].values())
+    assert rep["input_noise_floor_m"] == 0.0
+    assert rep["effect"] == expected, rep["evidence"]
+    before, after = rep["error_before"]["rmse_m"], rep["error_after"]["rmse_m"]
+    if expected == "none":
+        assert before <= 10.0 * rep["noise_floor_m"], before
+    else:
+        assert after <= before / 3, (before, after)
 
 
 @pytest.mark.slow
@@ -268,3 +297,16 @@ def test_stack_profile_takes_the_cost_minimum_within_two_steps(monkeypatch, k_fa
     assert best.model.flat0["actuator.damping"] == c0
     assert best.cost <= cost(start_flat)
     assert out["actuator.stiffness"]["factor_on_start"] == pytest.approx(expected, rel=1e-6)
+
+
+def test_a_command_column_with_an_empty_cell_is_refused(small, tmp_path, capsys):
+    def with_command(lines):
+        out = [lines[0] + ",command"]
+        for i, ln in enumerate(lines[1:]):
+            out.append(ln + "," + ("" if i == 7 else ln.split(",")[1]))
+        return out
+
+    d = _rewrite(small, tmp_path / "cmd", with_command)
+    code = main(["identify", str(d), "--out", str(tmp_path / "o"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and "column 'command' must hold a number" in err and err.count("\n") == 1
