@@ -1,8 +1,8 @@
 """``python -m worm_pipe.benchmarks.design_twins --out DIR``: issue 9's targets for `worm-design`, on lab twins.
 
-Per effect cell (the vocabulary of :mod:`worm_pipe.sysid.matrix`, noisy voltage) and seed: ``worm-sysid
-synth`` (the independent oracle integrator) and ``worm-design --quick`` as subprocesses, exactly as a
-user types them; the same design stages on the dataset's NOMINAL machine (same budget, no
+Per effect cell (the vocabulary of :mod:`worm_pipe.sysid.matrix`, noisy voltage unless ``--condition``)
+and seed: ``worm-sysid synth`` (the independent oracle integrator) and ``worm-design --quick`` as
+subprocesses, exactly as a user types them; the same design stages on the dataset's NOMINAL machine (same budget, no
 identification); on the twin's TRUE machine (``true_machine.yaml``, which the design never sees) the
 tuned sine and the CMA-ES trajectory optimum. Every drive is scored on the true machine by the
 project's evaluator (``worm_pipe.agents.baselines.evaluate_tables``); the written drive and the true
@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from worm_pipe.sysid.matrix import EFFECT_CELLS, cell_commands
+from worm_pipe.sysid.matrix import CONDITIONS, EFFECT_CELLS, cell_commands
 
 CONDITION = "noisy"  # the sysid matrix's noisy voltage column
 TARGETS = {"vs_sine_true": 0.95, "vs_optimum_true": 0.9, "within_prediction": 0.2, "vs_nominal_design": 1.5}
@@ -161,8 +161,8 @@ def nominal_design(data: Path, budget, seed: int) -> dict:
 # ---------------------------------------------------------------- one twin
 
 
-def _paths(out: Path, cell: str, seed: int, runs: int, samples: int) -> dict:
-    synth, _ = cell_commands(out, cell, CONDITION, seed, runs, samples)
+def _paths(out: Path, cell: str, seed: int, runs: int, samples: int, condition: str = CONDITION) -> dict:
+    synth, _ = cell_commands(out, cell, condition, seed, runs, samples)
     data = Path(synth[synth.index("--out") + 1])
     stages = {k: Path(f"{data}_{k}.json") for k in ("nominal", "true", "speeds", "held", "score")}
     return {"synth": synth, "data": data, "design": Path(f"{data}_design"), **stages}
@@ -248,12 +248,13 @@ def _combined_interval(js: dict, disc: dict) -> list[float]:
     return [lo - half, hi + half]
 
 
-def run_twin(out: Path, cell: str, seed: int, runs: int, samples: int, quick: bool, collect: bool) -> dict:
+def run_twin(out: Path, cell: str, seed: int, runs: int, samples: int, quick: bool, collect: bool,
+             condition: str = CONDITION) -> dict:
     """Every stage of one twin (each skipped when its file exists), then its scores."""
     from worm_env.waveforms import load_waveform_csv
     from worm_pipe.design import pipeline
 
-    ps = _paths(out, cell, seed, runs, samples)
+    ps = _paths(out, cell, seed, runs, samples, condition)
     row: dict = {"cell": cell, "seed": seed, "effect": EFFECT_CELLS[cell][0], "commands": [" ".join(ps["synth"])]}
     if collect and not ps["speeds"].exists():  # --collect never runs a heavy stage
         return {**row, "error": "not run"}
@@ -341,6 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--runs", type=positive(int), default=3, help="runs per dataset (default 3)")
     ap.add_argument("--samples", type=positive(int), default=2000, help="samples per run (default 2000)")
     ap.add_argument("--quick", action="store_true", help="worm-design --quick budgets (and the same for the rest)")
+    ap.add_argument("--condition", choices=list(CONDITIONS), default=CONDITION,
+                    help="the twins' voltage channel, a column of the sysid matrix (default %(default)s; "
+                         "noisy_command: the same channel with the generator's command recorded)")
     ap.add_argument("--collect", action="store_true", help="only tabulate the twins whose heavy stages are done")
     ap.add_argument("--json", action="store_true", help="print the summary as JSON")
     return ap
@@ -358,7 +362,8 @@ def main(argv: list[str] | None = None) -> int:
         for cell in args.effects:
             print(f"design_twins: {cell} seed {seed} [{time.perf_counter() - t0:.0f} s]", file=sys.stderr, flush=True)
             try:
-                rows.append(run_twin(args.out, cell, seed, args.runs, args.samples, args.quick, args.collect))
+                rows.append(run_twin(args.out, cell, seed, args.runs, args.samples, args.quick, args.collect,
+                                     args.condition))
             except RuntimeError as exc:
                 rows.append({"cell": cell, "seed": seed, "error": str(exc)})
             summ = _write(args.out, rows, t0, args)
@@ -369,7 +374,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _write(out: Path, rows: list[dict], t0: float, args) -> dict:
     summ = {**summarise(rows), "wall_s": time.perf_counter() - t0, "runs": args.runs, "samples": args.samples,
-            "quick": args.quick, "condition": CONDITION}
+            "quick": args.quick, "condition": args.condition}
     (out / "design_twins.json").write_text(json.dumps({"summary": summ, "rows": rows}, indent=1))
     (out / "design_twins.md").write_text(table(rows) + "\n\n" + json.dumps(summ) + "\n")
     return summ

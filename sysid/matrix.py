@@ -76,8 +76,21 @@ def run_cell(out: Path, cell: str, cond: str, seed: int, runs: int, samples: int
         before_m=rep["error_before"]["rmse_m"], after_m=rep["error_after"]["rmse_m"],
         identify_s=rep.get("timing_s", {}).get("total"), confidence=rep.get("confidence"),
         voltage_noise_std_v=rep.get("voltage_noise_std_v"),
+        interval_holds=interval_coverage(rep, Path(synth[synth.index("--out") + 1]) / "true_machine.yaml"),
     )
     return row
+
+
+def interval_coverage(rep: dict, truth_path: Path) -> list[int]:
+    """[intervals holding the true value, intervals with a true value to hold]: the 95 % intervals of
+    report.json checked against the twin's true machine (names it lacks, e.g. a wrongly named term, are
+    not counted)."""
+    from worm_env.config import load_machine
+
+    truth = load_machine(truth_path).flat
+    names = [k for k in rep.get("params_interval", {}) if k in truth]
+    inside = sum(rep["params_interval"][k][0] <= truth[k] <= rep["params_interval"][k][1] for k in names)
+    return [int(inside), len(names)]
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -89,20 +102,21 @@ def summarise(rows: list[dict]) -> dict:
         "right_effect": sum(r["ok"] for r in done),
         "error_down_3x": sum(r["after_m"] <= r["before_m"] / 3.0 for r in eff), "effect_cells": len(eff),
         "none_base_within_10x_floor": sum(r["before_m"] <= 10.0 * r["floor_m"] for r in none), "none_cells": len(none),
+        "intervals_hold_truth": [sum(r["interval_holds"][i] for r in done if "interval_holds" in r) for i in (0, 1)],
     }
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| cell | voltage | seed | named | ok | before (m) | after (m) | before / floor | identify (s) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| cell | voltage | seed | named | ok | before (m) | after (m) | before / floor | intervals hold truth "
+             "| identify (s) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "named" not in r:
-            lines.append(f"| {r['cell']} | {r['condition']} | {r['seed']} | error: {r.get('error')} | | | | | |")
+            lines.append(f"| {r['cell']} | {r['condition']} | {r['seed']} | error: {r.get('error')} | | | | | | |")
             continue
         lines.append(
             f"| {r['cell']} | {r['condition']} | {r['seed']} | {r['named']} | {'yes' if r['ok'] else 'NO'} | "
-            f"{r['before_m']:.3g} | {r['after_m']:.3g} | {r['before_m'] / r['floor_m']:.0f} | "
-            f"{(r['identify_s'] or 0):.0f} |"
+            f"{r['before_m']:.3g} | {r['after_m']:.3g} | {r['before_m'] / r['floor_m']:.1f} | "
+            f"{'/'.join(map(str, r.get('interval_holds', [])))} | {(r['identify_s'] or 0):.0f} |"
         )
     return "\n".join(lines)
 

@@ -79,3 +79,11 @@ def test_oracle_scoring_agrees_with_the_evaluator():
     assert ref["reward_speed_m_s"] > 0 and jax_rate > 0
     assert abs(ref["reward_speed_m_s"] - jax_rate) <= 0.02 * jax_rate
     assert np.isfinite(ref["speed_m_s"])
+
+
+def test_a_condition_picks_the_matrix_column_of_the_twins(tmp_path):
+    """``--condition noisy_command``: the same noisy channel, with the generator's command recorded."""
+    plain = dt._paths(tmp_path, "none", 0, 3, 2000)
+    cmd = dt._paths(tmp_path, "none", 0, 3, 2000, "noisy_command")
+    assert "--record-command" in cmd["synth"] and "--record-command" not in plain["synth"]
+    assert cmd["data"] != plain["data"] and "3e-4" in cmd["synth"]

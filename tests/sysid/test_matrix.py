@@ -1,0 +1,34 @@
+"""The benchmark matrix's bookkeeping: interval coverage against the twin's truth, the summary, the table."""
+
+from __future__ import annotations
+
+from worm_env.config import save_machine
+from worm_pipe.sysid.matrix import interval_coverage, summarise, table
+from worm_pipe.sysid.synth import nominal_machine
+
+
+def test_intervals_are_counted_against_the_true_machine_and_foreign_names_skipped(tmp_path):
+    truth = nominal_machine()
+    save_machine(truth, tmp_path / "true_machine.yaml")
+    k_fwd = truth.flat["bristles.static_fwd"]
+    rep = {"params_interval": {
+        "bristles.static_fwd": [0.9 * k_fwd, 1.1 * k_fwd],  # holds
+        "bristles.stribeck_velocity": [0.0, 1e-9],  # misses
+        "terms.viscous_friction.x": [0.0, 1.0],  # the twin has no such parameter: not counted
+    }}
+    assert interval_coverage(rep, tmp_path / "true_machine.yaml") == [1, 2]
+
+
+def test_summary_and_table_carry_the_coverage():
+    rows = [
+        {"cell": "none", "condition": "noisy", "seed": 0, "expected": "none", "named": "none", "ok": True,
+         "floor_m": 1e-8, "before_m": 3e-8, "after_m": 3e-8, "identify_s": 40.0, "interval_holds": [2, 6]},
+        {"cell": "viscous_friction", "condition": "noisy", "seed": 0, "expected": "viscous_friction",
+         "named": "tether_drag", "ok": False, "floor_m": 1e-8, "before_m": 9e-7, "after_m": 4e-7,
+         "identify_s": 50.0, "interval_holds": [1, 5]},
+    ]
+    s = summarise(rows)
+    assert s["right_effect"] == 1 and s["error_down_3x"] == 0 and s["none_base_within_10x_floor"] == 1
+    assert s["intervals_hold_truth"] == [3, 11]
+    md = table(rows)
+    assert "| 2/6 |" in md and "| NO |" in md and md.count("\n") == 3
