@@ -58,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     cfg, intervals = pipeline.calibrated_machine(out / "identify")
     disc = pipeline.model_discrepancy(cfg, data, rep["validation_runs"])
     say(f"model discrepancy on the held-out runs: {100 * disc['relative']:.1f} % of the travel")
-    result = pipeline.design(cfg, intervals, budget, args.seed, say, discrepancy=disc["relative"])
+    draws = pipeline.load_draws(out / "identify" / "calibrated_draws.yaml", cfg)
+    result = pipeline.design(cfg, intervals, budget, args.seed, say, discrepancy=disc["relative"], draws=draws)
     result["discrepancy"] = disc
     summary = report.write(out, cfg, intervals, result, rep, seconds=time.perf_counter() - t0)
     say(f"best: {summary['method']} at {summary['frequency_hz']:.0f} Hz, "

@@ -235,22 +235,56 @@ def calibrated_machine(id_dir: Path) -> tuple[MachineConfig, dict[str, tuple[flo
     return cfg, load_intervals(id_dir / "calibrated_uncertainty.yaml", cfg)
 
 
+def load_draws(path: Path, cfg: MachineConfig) -> list[dict[str, float]]:
+    """`calibrated_draws.yaml` (identify's joint draws) -> parameter sets of the names the machine has."""
+    if not path.is_file():
+        return []
+    raw = load_yaml(path, "draws YAML", DesignError) or []
+    if not isinstance(raw, list) or not all(isinstance(d, Mapping) for d in raw):
+        raise DesignError(f"{path}: expected a list of mappings of dotted names to values")
+    return [{k: float(v) for k, v in d.items() if k in cfg.flat} for d in raw]
+
+
+def draws_box(draws: list[dict[str, float]]) -> dict[str, tuple[float, float]]:
+    """The range each parameter spans over the joint draws: what the learner randomises over (its env
+    draws every parameter on its own; the draws' box keeps it among machines the data allow, where the
+    intervals' box of a poorly seen parameter would not)."""
+    names = set().union(*draws) if draws else set()
+    vals = {k: [d[k] for d in draws if k in d] for k in names}
+    return {k: (min(v), max(v)) for k, v in vals.items() if min(v) < max(v)}
+
+
+def machines_over(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]],
+                  draws: list[dict[str, float]], n: int, seed: int) -> list[MachineConfig]:
+    """The machines a drive is scored on: identify's joint draws when there are (correlations kept),
+    else a Latin hypercube over the intervals' box (a user's own uncertainty file); schema misses skipped."""
+    if not draws:
+        return draw_machines(cfg, intervals, n, seed)
+    out = []
+    for values in draws[: max(n, 0)]:
+        try:
+            out.append(cfg.with_values(values))
+        except InputError:
+            continue
+    return out
+
+
 def _line(label: str, d: Drive) -> str:
     return (f"{label}: {d.frequency_hz:.0f} Hz, {1e3 * d.calibrated['reward_speed_m_s']:.2f} mm/s calibrated, "
             f"{1e3 * d.robust_reward_speed:.2f} mm/s over the uncertainty")
 
 
 def design(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], budget: Budget, seed: int,
-           progress: Progress, discrepancy: float = 0.0) -> dict:
+           progress: Progress, discrepancy: float = 0.0, draws: list[dict[str, float]] | None = None) -> dict:
     """Every candidate on the calibrated machine, scored over the uncertainty; the best one first."""
     band = trusted_band_hz(cfg)  # the machine's bristles.geometry when it has one
-    machines = draw_machines(cfg, intervals, budget.draws, seed)
+    machines = machines_over(cfg, intervals, draws or [], budget.draws, seed)
     progress(f"trusted band {band[0]:.0f}-{band[1]:.0f} Hz; {len(machines)} machines over the uncertainty")
     cands = [score(tuned_sine(cfg, band, budget.sine_grid), cfg, machines)]
     progress(_line("tuned sine", cands[-1]))
     x0 = None
     if budget.ppo_timesteps > 0:
-        drive, x0 = learned(cfg, intervals, band, budget.ppo_timesteps, seed)
+        drive, x0 = learned(cfg, draws_box(draws) if draws else intervals, band, budget.ppo_timesteps, seed)
         cands.append(score(drive, cfg, machines))
         progress(_line("learner (JAX PPO)", cands[-1]))
     cands.append(score(trajectory_optimum(cfg, band, budget.trajopt_evals, seed, x0=x0), cfg, machines))
@@ -258,4 +292,5 @@ def design(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], bud
     for d in cands:
         d.discrepancy = discrepancy
     best = max(cands, key=lambda d: d.robust_reward_speed)
-    return {"band": band, "machines": machines, "candidates": cands, "best": best}
+    return {"band": band, "machines": machines, "candidates": cands, "best": best,
+            "sampling": "joint" if draws else "box"}

@@ -31,6 +31,7 @@ def drive_json(cfg: MachineConfig, result: dict, rep: dict, out: Path, seconds: 
         "machine": str(out / "identify" / "calibrated.yaml"),
         "effect": rep["effect"],
         "uncertainty_draws": len(result["machines"]),
+        "uncertainty_sampling": result.get("sampling", "box"),
         "seconds": seconds,
     }
 
@@ -82,7 +83,9 @@ def _markdown(summary: Mapping, result: dict, figs: list[tuple[str, str]]) -> st
         f"Identified effect: `{summary['effect']}`; calibrated machine `{summary['machine']}`; "
         f"trusted band {summary['trusted_band_hz'][0]:.0f}-{summary['trusted_band_hz'][1]:.0f} Hz "
         "(docs/bristle_model.md); "
-        f"{summary['uncertainty_draws']} machines drawn over the 95 % intervals.", "",
+        f"{summary['uncertainty_draws']} machines drawn over the identified uncertainty ("
+        + ("joint draws of identify, correlations kept" if summary["uncertainty_sampling"] == "joint"
+           else "a Latin hypercube over the 95 % intervals' box") + ").", "",
         "| candidate | frequency (Hz) | reward speed, calibrated (mm/s) | mean over uncertainty (mm/s) | "
         "interval: 2.5-97.5 % over the draws +- model discrepancy (mm/s) |",
         "|---|---|---|---|---|",

@@ -70,6 +70,7 @@ from worm_pipe.sysid.fit import (
 from worm_pipe.sysid.report import build_report, write_report
 
 MIN_SAMPLES = 200
+JOINT_DRAWS = 16  # parameter sets in calibrated_draws.yaml (worm-design scores on the first --draws of them)
 INDISTINGUISHABLE_TOL = 1e-4  # fraction of an effect's sensitivity outside the base span (structural
 # degeneracies such as incline vs friction levels sit near 1e-6; local near-collinearity near 1e-3)
 UNMODELLED_FACTOR = 2.0  # best named model rmse above this x noise floor = structure left
@@ -535,6 +536,7 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
     stderr, interval = uncertainty.intervals(final_res)
     boot = _bootstrap(final_res, st.fit_rd, st.floor, bootstrap) if bootstrap and effect != "unmodelled" else None
     _write_intervals(out / "calibrated_uncertainty.yaml", interval, effect)
+    draws_summary = _joint_draws_stage(final_res, st, out, effect)
     nominal = ds.machine
     plots = _plots(out, st.val_rd, st.base_preds, st.final_preds, None, st.an_base, st.r_base, st.signals, final_res)
     rep = build_report(
@@ -569,6 +571,7 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
         held_at_nominal={k: v for k, v in nominal.flat.items() if k not in base.model.names
                          and k not in ds.known and k not in st.stack and not k.startswith("terms.")},
         stack_profile=st.stack,
+        joint_draws=draws_summary,
         known=list(ds.known),
         indistinguishable=st.indist,
         sensor_noise_declared_m=ds.runs[0].noise_std_m,
@@ -676,6 +679,26 @@ def _write_intervals(path: Path, interval: dict[str, list[float]], effect: str) 
                            for a, b in [b_]}, sort_keys=False)
     path.write_text(f"# 95 % intervals of the calibrated parameters (effect: {effect}); worm-sysid identify\n"
                     + text, encoding="utf-8")
+
+
+def _joint_draws_stage(final_res: FitResult, st: _State, out: Path, effect: str) -> dict:
+    """calibrated_draws.yaml: machines over the joint uncertainty, checked against the fit runs."""
+    if final_res.model.corr_active is not None:  # an output correction is not a machine
+        draws, summary = [], {"drawn": 0, "why": "the accepted model is a data-driven correction"}
+    else:
+        draws, summary = uncertainty.joint_draws(final_res, st.fit_rd, JOINT_DRAWS)
+    _write_draws(out / "calibrated_draws.yaml", draws, effect)
+    return summary
+
+
+
+def _write_draws(path: Path, draws: list[dict[str, float]], effect: str) -> None:
+    """Machines drawn over the joint uncertainty (``uncertainty.joint_draws``), for drive design to score on."""
+    import yaml
+
+    path.write_text(f"# {len(draws)} parameter sets drawn from the joint 95 % uncertainty of the calibrated "
+                    f"parameters (effect: {effect}; correlations kept); worm-sysid identify\n"
+                    + yaml.safe_dump(draws, sort_keys=False), encoding="utf-8")
 
 
 def _plots(out, val_rd, base_preds, final_preds, corr, an_base, r_base, signals, final_res):

@@ -92,6 +92,90 @@ def intervals(res: FitResult, level: float = 0.95) -> tuple[dict[str, float], di
     return stderr, interval
 
 
+def joint_draws(res: FitResult, runs, n: int, seed: int = 0,
+                level: float = 0.95) -> tuple[list[dict[str, float]], dict]:
+    """``n`` parameter sets over the joint uncertainty that the fit data do not rule out; and a summary.
+
+    Start: the linearised joint distribution whose marginals the intervals are, in the fit's
+    coordinates theta (mapped to values by the model: log parameters stay positive, a kinetic level
+    stays its ratio of the static one, correlated parameters move together). Its principal axes are
+    then checked against the fit runs, the stick-slip model being far from linear over some of them:
+    along each axis, both ways, the step of 1.96 sd is kept if the cost rises by no more than
+    chi2_1(0.95) (2 dcost / (s^2 x inflation), the linear model's rise), else bisected
+    (``SHRINK_STEPS``) to where it does, and the axis's sd is cut to match. Draws (a Latin hypercube
+    through the normal quantile, t-scaled like the intervals) come from that corrected Gaussian and
+    are checked once more: ``accepted`` counts those within the joint 95 % region, chi2_k(0.95); the
+    others are pulled toward the optimum to its edge. Why: where parameters trade off (a tether's pull
+    against the friction levels) independent draws from the intervals' box are machines the data rule
+    out (measured on a tether twin: one sliding backward at 28 mm/s where the calibrated machine crawls
+    forward at 7), and a forward static level the data barely see (log-stderr 2.5) reaches levels that
+    stop the machine, where the linearisation says the cost is flat. ``axis_factors`` say how far.
+    """
+    import time
+
+    from scipy.stats import qmc
+
+    t0 = time.perf_counter()
+    m = res.model
+    k = m.n_phys
+    full = np.asarray(res.theta, float)
+    cov = covariance(res)
+    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+    sd = np.sqrt(np.maximum(w, 0.0))
+    s2i = max(res.rss_m2 / (res.sigma**2 * max(res.n - res.k, 1)), 1e-12) * inflation(res)
+    excess = _excess_cost(res, runs, s2i)
+    z95 = float(stats.norm.ppf(0.5 + level / 2.0))
+    factors = np.array([min(_step_within(excess, full[:k], z95 * sd[i] * v[:, i] * sign, z95**2)
+                            for sign in (1.0, -1.0)) for i in range(k)])
+    root = v * (sd * factors)
+    scale = float(stats.t.ppf(0.5 + level / 2.0, max(res.n - res.k, 1))) / z95
+    u = np.clip(qmc.LatinHypercube(d=k, seed=seed).random(n), 1e-9, 1.0 - 1e-9)
+    th = np.clip(full[:k] + scale * stats.norm.ppf(u) @ root.T, m.lo[:k], m.hi[:k])
+    bound = float(stats.chi2.ppf(level, k))
+    draws, accepted = [], 0
+    for t in th:
+        step = _step_within(excess, full[:k], t - full[:k], bound)
+        accepted += step == 1.0
+        tt = np.concatenate([full[:k] + step * (t - full[:k]), full[k:]])
+        draws.append({name: float(val) for name, val in m.values(tt).items()})
+    return draws, {"drawn": int(n), "accepted": int(accepted), "chi2_bound": bound,
+                   "axis_factors": [float(f) for f in factors],
+                   "rule": "principal axes cut where the fit runs' cost rises past chi2_1(0.95); draws beyond "
+                           "chi2_k(0.95) pulled toward the optimum to it", "seconds": time.perf_counter() - t0}
+
+
+SHRINK_STEPS = 3  # bisections of a step that the data rule out (its length known to 1/8)
+
+
+def _step_within(excess, th0: np.ndarray, delta: np.ndarray, bound: float) -> float:
+    """The largest fraction of ``delta`` from ``th0`` (1, or bisected) whose excess cost stays within ``bound``."""
+    if excess(th0 + delta) <= bound:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(SHRINK_STEPS):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if excess(th0 + mid * delta) <= bound else (lo, mid)
+    return lo
+
+
+def _excess_cost(res: FitResult, runs, s2i: float):
+    """theta (physical part) -> 2 (cost - cost at the optimum) / (s^2 x inflation) on ``runs``."""
+    from worm_pipe.sysid.fit import demean, predictions
+
+    m = res.model
+    full = np.asarray(res.theta, float)
+    k = m.n_phys
+
+    def cost(t: np.ndarray) -> float:
+        tt = np.concatenate([t, full[k:]])
+        c = sum(float(np.sum(((demean(rd.meas, rd.mask) - demean(x, rd.mask)) * rd.mask / res.sigma) ** 2))
+                for rd, x in zip(runs, predictions(m, tt, runs), strict=True))
+        return 0.5 * (c + float(np.sum((tt[m.prior_idx] / m.prior_std) ** 2)))
+
+    base = cost(full[:k])
+    return lambda t: 2.0 * (cost(np.asarray(t, float)) - base) / s2i
+
+
 def bootstrap_intervals(samples: list[dict[str, float]], level: float = 0.95) -> dict[str, list[float]]:
     """Percentile intervals of refits on resampled runs."""
     out = {}

@@ -185,8 +185,10 @@ class CommandFit:
     adequate: bool
 
     def summary(self) -> dict:
-        return {"gain": self.gain, "offset_v": self.offset_v, "bandwidth_hz": self.bandwidth_hz,
-                "residual_rms_v": self.residual_v, "noise_std_v": self.noise_v, "adequate": self.adequate}
+        bw = None if self.bandwidth_hz is None else float(self.bandwidth_hz)
+        return {"gain": float(self.gain), "offset_v": float(self.offset_v), "bandwidth_hz": bw,
+                "residual_rms_v": float(self.residual_v), "noise_std_v": float(self.noise_v),
+                "adequate": bool(self.adequate)}
 
 
 def lag(u: np.ndarray, bandwidth_hz: float | None, dt: float) -> np.ndarray:

@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
 
 from worm_pipe.design import pipeline
 from worm_pipe.design.cli import main
@@ -40,6 +41,25 @@ def test_draws_stay_inside_the_intervals(seed_cfg):
     for k, (lo, hi) in iv.items():
         vals = [m.flat[k] for m in ms]
         assert lo <= min(vals) and max(vals) <= hi and max(vals) - min(vals) > 0.5 * (hi - lo)
+
+
+def test_identify_draws_are_used_when_present_and_schema_misses_skipped(seed_cfg, tmp_path):
+    """calibrated_draws.yaml (joint, correlations kept) replaces the box; a draw the schema refuses (a kinetic
+    level above its static one) is skipped, never clipped into a machine."""
+    s = seed_cfg.flat["bristles.static_fwd"]
+    good = [{"bristles.static_fwd": s * f, "bristles.kinetic_fwd": 0.8 * s * f} for f in (0.9, 1.0, 1.1)]
+    bad = {"bristles.static_fwd": s, "bristles.kinetic_fwd": 2.0 * s}
+    path = tmp_path / "calibrated_draws.yaml"
+    path.write_text(yaml.safe_dump([*good, bad, {**good[0], "terms.unknown.x": 1.0}]))
+    draws = pipeline.load_draws(path, seed_cfg)
+    assert len(draws) == 5 and "terms.unknown.x" not in draws[4]
+    ms = pipeline.machines_over(seed_cfg, {"actuator.gain": (1.0e-7, 1.1e-7)}, draws, 16, seed=0)
+    assert [m.flat["bristles.static_fwd"] for m in ms] == pytest.approx([s * 0.9, s, s * 1.1, s * 0.9])
+    assert all(m.flat["actuator.gain"] == seed_cfg.flat["actuator.gain"] for m in ms)  # not the box
+    assert len(pipeline.machines_over(seed_cfg, {"actuator.gain": (1.0e-7, 1.1e-7)}, [], 4, seed=0)) == 4
+    assert pipeline.load_draws(tmp_path / "absent.yaml", seed_cfg) == []
+    box = pipeline.draws_box(good)
+    assert box["bristles.static_fwd"] == pytest.approx((0.9 * s, 1.1 * s)) and pipeline.draws_box([]) == {}
 
 
 def test_tuned_sine_stays_in_the_band(seed_cfg):

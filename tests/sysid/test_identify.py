@@ -34,10 +34,9 @@ MISSES: dict[str, str] = {
     "bic_margin is -964 (the unmodelled correction has the lower fit-data BIC and fails the validation margin) "
     "and the base error is 14x the position noise (was 12x): the two sines' input error (the true machine leaves "
     "28 nm on them) is absorbed by the friction levels and the Stribeck velocity",
-    "tether_drag": "matrix (stack profiled, 338aa76): named tether_drag (was none) but the error is down only "
-    "2.4x (2.42e-7 -> 9.9e-8 m; target 3x): the base error left after the tether is the no-effect cell's 10-14x",
-    "incline_friction_known": "matrix (stack profiled, 338aa76): named tether_drag (its constant pull absorbs the "
-    "incline's constant force; error down 12x, 2.07e-6 -> 1.7e-7 m); named right on the clean and 12-bit columns",
+    "incline_friction_known": "matrix (3eb55f6, five columns): named tether_drag (its constant pull absorbs the "
+    "incline's constant force; error down 12x, 2.07e-6 -> 1.7e-7 m); named right at seed 0 on the clean, 12-bit "
+    "and both command columns",
 }
 
 CASES = [  # (synth effect, extra synth options, effect identify must name)
@@ -90,6 +89,11 @@ def _check_uncertainty(rep, out):
     for k, bounds in rep["params_interval"].items():
         assert unc[k] == pytest.approx(bounds), k
     assert set(rep["confidence"]) == {"bic_margin", "validation_error_ratio"}
+    draws = yaml.safe_load((out / "calibrated_draws.yaml").read_text()) or []
+    cal = load_machine(out / "calibrated.yaml")
+    assert len(draws) == rep["joint_draws"]["drawn"] and 0 <= rep["joint_draws"]["accepted"] <= len(draws)
+    for d in draws:  # every draw is a machine of the schema, over the fitted names
+        assert set(d) == set(rep["params_interval"]) and cal.with_values(d)
     assert rep["voltage_noise_std_v"] == pytest.approx(3e-4 * 150.0, rel=0.3)  # estimated, not declared
 
 
@@ -150,16 +154,23 @@ def test_outside_the_vocabulary_is_unmodelled(tmp_path):
     assert any(k.startswith("correction.") and "voltage" in k for k in rep["params_after"])
 
 
+PAIR_RECORD_ONLY = ("CI of 2026-12-18 (stack profile, 338aa76): the dominant effect is named, but the accepted model's "
+                    "residual is 1.6x the noise floor (binned R^2 0.96 on time), under the rule's 2x gate, so the rule "
+                    "does not flag the second effect; on the two-seed matrix the same rule flags 35 of 42 "
+                    "single-effect cells, so it separates poorly either way (README)")
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="CI of 2026-12-18 (stack profile, 338aa76): the dominant effect is named, but "
-                   "the accepted model's residual is 1.6x the noise floor (binned R^2 0.96 on time), under the rule's "
-                   "2x gate, so the rule does not flag the second effect; on the two-seed matrix the same rule flags "
-                   "35 of 42 single-effect cells, so it separates poorly either way (README)")
-def test_pair_names_the_dominant_effect_and_flags_the_rest(tmp_path):
+@pytest.mark.parametrize("record_command", [
+    pytest.param(False, id="record", marks=pytest.mark.xfail(strict=False, reason=PAIR_RECORD_ONLY)),
+    pytest.param(True, id="command"),
+])
+def test_pair_names_the_dominant_effect_and_flags_the_rest(tmp_path, record_command):
     """Viscous friction and tether drag at once: the named effect is the one whose single-effect
     candidate lowers the validation error most, and the residual-structure rule
-    (`worm_pipe.sysid.identify.residual_structure`) says something is left."""
-    rep, _ = _identify(tmp_path, "viscous_friction+tether_drag")
+    (`worm_pipe.sysid.identify.residual_structure`) says something is left. With the command recorded
+    (measured: viscous named, the residual 87x the floor, R^2 0.99 on time) the rule flags it."""
+    rep, _ = _identify(tmp_path, "viscous_friction+tether_drag", record_command=record_command)
     rows = {c["effect"]: c for c in rep["candidates"]}
     dominant = min(("viscous_friction", "tether_drag"), key=lambda e: rows[e]["nrmse"])
     assert rep["effect"] == dominant, rep["evidence"]

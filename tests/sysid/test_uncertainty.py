@@ -31,3 +31,21 @@ def test_ar1_residual_is_inflated_by_its_correlation_time():
 def test_bootstrap_percentiles():
     samples = [{"a": float(v)} for v in range(101)]
     assert bootstrap_intervals(samples)["a"] == pytest.approx([2.5, 97.5])
+
+
+def test_a_step_inside_the_region_is_kept_whole():
+    from worm_pipe.sysid.uncertainty import _step_within
+
+    quadratic = lambda t: float(np.sum(t**2))  # noqa: E731  the linear model's cost rise
+    assert _step_within(quadratic, np.zeros(3), np.array([1.0, 1.0, 0.5]), 3.84) == 1.0
+
+
+def test_a_step_past_a_cliff_is_cut_to_where_the_data_still_allow_it():
+    """Flat, then a wall at 30 % of the way (a static level that stops the machine): the step is bisected to
+    the last eighth inside, never past the wall."""
+    from worm_pipe.sysid.uncertainty import SHRINK_STEPS, _step_within
+
+    cliff = lambda t: 0.0 if t[0] < 0.3 else 1e9  # noqa: E731
+    step = _step_within(cliff, np.zeros(2), np.array([1.0, 0.0]), 3.84)
+    assert step == 0.25 and step < 0.3 and SHRINK_STEPS == 3
+    assert _step_within(lambda t: 1e9 if t[0] > 0 else 0.0, np.zeros(2), np.array([1.0, 0.0]), 3.84) == 0.0
