@@ -399,12 +399,16 @@ def _load(dataset_dir) -> _State:
     ds = load_dataset(dataset_dir)
     floor = check_fittable(ds)
     fit_names, val_names = split_runs([r.name for r in ds.runs])
-    vest = {r.name: voltage.estimate(r.voltage, r.sensor.get("voltage_noise_std_v"), r.dt) for r in ds.runs}
-    rd = {r.name: RunData.from_run(r, vest[r.name][0]) for r in ds.runs}
     commands = {r.name: _command_fit(r) for r in ds.runs if voltage.COMMAND_COLUMN in r.extra}
-    for name, cf in commands.items():
-        if cf.adequate:  # the stack voltage rebuilt from the command replaces the record's estimate
-            rd[name] = dataclasses.replace(rd[name], volt=cf.volt, sub=cf.sub)
+    vest, rd = {}, {}
+    for r in ds.runs:
+        cf = commands.get(r.name)
+        if cf is not None and cf.adequate:  # the stack voltage rebuilt from the command: no estimate needed
+            vest[r.name] = (cf.volt, cf.noise_v, 0.0)
+            rd[r.name] = dataclasses.replace(RunData.from_run(r, cf.volt), sub=cf.sub)
+        else:
+            vest[r.name] = voltage.estimate(r.voltage, r.sensor.get("voltage_noise_std_v"), r.dt)
+            rd[r.name] = RunData.from_run(r, vest[r.name][0])
     return _State(ds, floor, fit_names, val_names, [rd[n] for n in fit_names], [rd[n] for n in val_names],
                   vest, t_start, commands=commands)
 
@@ -689,7 +693,6 @@ def _joint_draws_stage(final_res: FitResult, st: _State, out: Path, effect: str)
         draws, summary = uncertainty.joint_draws(final_res, st.fit_rd, JOINT_DRAWS)
     _write_draws(out / "calibrated_draws.yaml", draws, effect)
     return summary
-
 
 
 def _write_draws(path: Path, draws: list[dict[str, float]], effect: str) -> None:

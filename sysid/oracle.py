@@ -175,11 +175,14 @@ def stack_voltage(
     volt = np.empty(n * n_fine + 1)
     volt[0] = u[0]
     lim = mc.slew * h
-    vcur = float(u[0])
-    for i, ui in enumerate(u_mid.tolist(), start=1):  # a sequential recursion; ~0.1 s per 10^6 steps
-        dv = ui - vcur
-        vcur += lim if dv > lim else (-lim if dv < -lim else dv)
-        volt[i] = vcur
+    if np.all(np.abs(np.diff(np.concatenate([u[:1], u_mid]))) <= lim):  # the limiter never acts: it follows
+        volt[1:] = u_mid
+    else:
+        vcur = float(u[0])
+        for i, ui in enumerate(u_mid.tolist(), start=1):  # a sequential recursion; ~0.1 s per 10^6 steps
+            dv = ui - vcur
+            vcur += lim if dv > lim else (-lim if dv < -lim else dv)
+            volt[i] = vcur
     tau = np.concatenate([[0.0], (np.arange(n * n_fine) + 0.5) * h, [n * dt_sample]])
     volt = np.concatenate([volt, volt[-1:]])
     return tau, volt

@@ -40,7 +40,7 @@ from worm_env.config import TERMS, MachineConfig, load_machine, save_machine, to
 from worm_env.errors import InputError
 from worm_env.measured_run import write_run
 from worm_pipe.sysid.parsers import ADC_BITS, HYSTERESIS_LAWS, INTEGRATORS, VOLTAGE_NOISE
-from worm_pipe.sysid.voltage import COMMAND_COLUMN
+from worm_pipe.sysid.voltage import COMMAND_COLUMN, lag
 
 VOCABULARY = tuple(TERMS)
 OUTSIDE = ("sensor_crosstalk",)
@@ -145,19 +145,6 @@ def drive(label_shape, n_samples: int, v_min: float, v_max: float) -> np.ndarray
     return np.asarray(sample_table(table, freq, DT, n_samples - 1))
 
 
-def _stack_drive(cmd: np.ndarray, bandwidth_hz: float | None) -> np.ndarray:
-    """The amplifier's output before its slew limit: the command through a first-order lag."""
-    if not bandwidth_hz:
-        return cmd
-    a = float(np.exp(-2.0 * np.pi * bandwidth_hz * DT))
-    out = np.empty_like(cmd)
-    y = float(cmd[0])
-    for i, c in enumerate(cmd.tolist()):
-        y = a * y + (1.0 - a) * c
-        out[i] = y
-    return out
-
-
 def simulate_truth(truth: MachineConfig, cmd: np.ndarray, integrator: str = "oracle", pi=None):
     """Positions (n, 2) and the stack voltage (n,) of the true machine at the sample times."""
     if integrator == "oracle":
@@ -242,7 +229,7 @@ def synth_dataset(
     for i in tqdm(range(n_runs), desc="synth runs", disable=not progress):
         spec = DRIVES[i % len(DRIVES)]
         told = drive(spec, n_samples, v_min, v_max)
-        cmd = _stack_drive(told, amp_bandwidth_hz)
+        cmd = lag(told, amp_bandwidth_hz, DT)  # the amplifier's bandwidth, before its slew limit
         x_true, volt = simulate_truth(truth, cmd, integrator, pi)
         x = np.asarray(x_true, float).copy()
         if "sensor_crosstalk" in parts:

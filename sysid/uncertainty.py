@@ -30,9 +30,14 @@ def covariance(res: FitResult) -> np.ndarray:
     a = j.T @ j
     for i, std in zip(m.prior_idx, m.prior_std, strict=True):
         a[i, i] += 1.0 / std**2
-    dof = max(res.n - res.k, 1)
-    s2 = res.rss_m2 / (res.sigma**2 * dof) if res.sigma else 1.0
-    return s2 * inflation(res) * np.linalg.pinv(a)
+    return noise_scale(res) * np.linalg.pinv(a)
+
+
+def noise_scale(res: FitResult) -> float:
+    """s^2 x inflation: the residual variance in units of the assumed noise, times the residual's
+    integrated autocorrelation time (what one unit of cost is worth in the covariance)."""
+    s2 = res.rss_m2 / (res.sigma**2 * max(res.n - res.k, 1)) if res.sigma else 1.0
+    return s2 * inflation(res)
 
 
 def inflation(res: FitResult, max_lag: int = 2000) -> float:
@@ -122,8 +127,7 @@ def joint_draws(res: FitResult, runs, n: int, seed: int = 0,
     cov = covariance(res)
     w, v = np.linalg.eigh(0.5 * (cov + cov.T))
     sd = np.sqrt(np.maximum(w, 0.0))
-    s2i = max(res.rss_m2 / (res.sigma**2 * max(res.n - res.k, 1)), 1e-12) * inflation(res)
-    excess = _excess_cost(res, runs, s2i)
+    excess = _excess_cost(res, runs, max(noise_scale(res), 1e-12))
     z95 = float(stats.norm.ppf(0.5 + level / 2.0))
     factors = np.array([min(_step_within(excess, full[:k], z95 * sd[i] * v[:, i] * sign, z95**2)
                             for sign in (1.0, -1.0)) for i in range(k)])
@@ -165,11 +169,12 @@ def _excess_cost(res: FitResult, runs, s2i: float):
     m = res.model
     full = np.asarray(res.theta, float)
     k = m.n_phys
+    meas = [np.asarray(demean(rd.meas, rd.mask)) for rd in runs]
 
     def cost(t: np.ndarray) -> float:
         tt = np.concatenate([t, full[k:]])
-        c = sum(float(np.sum(((demean(rd.meas, rd.mask) - demean(x, rd.mask)) * rd.mask / res.sigma) ** 2))
-                for rd, x in zip(runs, predictions(m, tt, runs), strict=True))
+        c = sum(float(np.sum(((y - demean(x, rd.mask)) * rd.mask / res.sigma) ** 2))
+                for rd, y, x in zip(runs, meas, predictions(m, tt, runs), strict=True))
         return 0.5 * (c + float(np.sum((tt[m.prior_idx] / m.prior_std) ** 2)))
 
     base = cost(full[:k])

@@ -99,15 +99,26 @@ def test_oracle_slew_corners_are_recovered_and_command_corners_left_alone():
             assert rec == lin
 
 
+def _lagged(u, bandwidth_hz, dt=1e-5):
+    """A first-order lag written out sample by sample (not voltage.lag, the law under test)."""
+    if not bandwidth_hz:
+        return np.asarray(u, float)
+    a, y, out = np.exp(-2.0 * np.pi * bandwidth_hz * dt), float(u[0]), []
+    for c in u:
+        y = a * y + (1.0 - a) * c
+        out.append(y)
+    return np.array(out)
+
+
 def _amplified_chirp(n=3000, gain=1.015, offset=0.3, bandwidth=2.0e4, sigma=0.045, seed=0):
-    """The synth's amplifier (its own lag loop, then the oracle's limiter) told a chirp that slews."""
+    """An amplifier (a lag written out here, then the oracle's limiter) told a chirp that slews."""
     from worm_env.config import load_machine
     from worm_pipe.sysid.oracle import stack_voltage
-    from worm_pipe.sysid.synth import DRIVES, DT, _stack_drive, drive
+    from worm_pipe.sysid.synth import DRIVES, DT, drive
 
     flat = load_machine("round").flat
     told = drive(DRIVES[2], n, 0.0, 150.0)  # the chirp to 900 Hz: 424 kV/s asked, 250 kV/s allowed
-    tau, v = stack_voltage(flat, _stack_drive(told, bandwidth), DT, 10)
+    tau, v = stack_voltage(flat, _lagged(told, bandwidth), DT, 10)
     truth = np.interp(np.arange(n) * DT, tau, v)
     record = truth + np.random.default_rng(seed).normal(0.0, sigma, n)
     return flat, (told - offset) / gain, truth, record
