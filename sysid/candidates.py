@@ -19,8 +19,17 @@ Selection rule (documented contract, used by every report):
       the noise; the second asks the improvement to be larger than the noise itself
       (default 1x), so nothing is accepted when the base model is already at the noise floor.
 
-2. Among the eligible candidates the one with the lowest BIC is accepted (ties: fewer extra
+2. Among the eligible candidates the one with the lowest BIC is taken (ties: fewer extra
    parameters, then lower nrmse). If none is eligible the effect is ``"none"``.
+
+3. Parsimony: the taken candidate gives way to an eligible one with fewer extra parameters unless
+   it also beats that one's validation nrmse by the same kind of margin, computed against it
+   (``max(rel_margin * (its nrmse - floor), noise_margin * floor)``); the smaller one (lowest BIC
+   among such) is taken instead, and the check repeats. Why: on n ~ 1e4-1e5 correlated rows a BIC
+   gap of hundreds is what a spare parameter buys by absorbing model error that is not the effect
+   (measured: on incline twins with the friction known, a tether's distance term took a BIC
+   margin of 325-1271 while the validation error moved 0.2-1.6 %, in either direction); the
+   validation data must see the extra parameters pay, as they must for the base model.
 
 Exactly one candidate is marked ``accepted`` when an effect is chosen, none otherwise.
 """
@@ -158,11 +167,25 @@ def select(
     if not eligible:
         reason = "no candidate lowers BIC and validation nrmse by a margin above the noise floor"
         return Selection("none", results, base_nrmse, base_bic, floor, margin, reason)
-    best = min(eligible, key=lambda r: (r.bic, r.n_extra, r.nrmse))
+    best = _parsimonious(min(eligible, key=lambda r: (r.bic, r.n_extra, r.nrmse)), eligible,
+                         lambda ref: max(rel_margin * max(ref - floor, 0.0), noise_margin * floor))
     best.accepted = True
+    lowest = "lowest BIC" if best.bic == min(r.bic for r in eligible) else "fewest parameters that validation supports"
     reason = (
-        f"{best.effect}: lowest BIC among {len(eligible)} eligible candidate(s) "
+        f"{best.effect}: {lowest} among {len(eligible)} eligible candidate(s) "
         f"(BIC {best.bic - base_bic:+.1f}, validation nrmse {base_nrmse:.4g} -> {best.nrmse:.4g}, "
         f"margin {margin:.3g})"
     )
     return Selection(best.effect, results, base_nrmse, base_bic, floor, margin, reason)
+
+
+def _parsimonious(best: CandidateResult, eligible: list[CandidateResult], margin) -> CandidateResult:
+    """Rule 3 of the module docstring: give way to a smaller eligible candidate that validation cannot
+    tell apart from ``best`` (``margin(nrmse)``: the margin a candidate must beat that nrmse by)."""
+    while True:
+        smaller = [r for r in eligible if r.n_extra < best.n_extra and r.nrmse - best.nrmse < margin(r.nrmse)]
+        if not smaller:
+            return best
+        pick = min(smaller, key=lambda r: (r.bic, r.n_extra, r.nrmse))
+        pick.reason += f"; taken over {best.effect}, which validation does not prefer by the margin"
+        best = pick

@@ -236,6 +236,7 @@ class FitResult:
     sigma: float = 0.0  # m, the noise std the residuals were scaled by
     resid: np.ndarray | None = field(default=None, repr=False)  # scaled data residuals at theta
     run_rows: tuple[int, ...] = ()  # residual rows per run (to split `resid` by run)
+    held_out_s2: float = 0.0  # mean squared residual / sigma^2 on runs the fit never saw (0: not measured)
 
     @property
     def k(self) -> int:

@@ -537,6 +537,8 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
     if effect == "unmodelled":
         header += "\nThe data-driven output correction of report.json is not part of this machine."
     save_machine(final_cfg, out / "calibrated.yaml", header=header)
+    # the validation runs' error sets the residual variance where it exceeds the fit runs' (uncertainty doc)
+    final_res = dataclasses.replace(final_res, held_out_s2=(st.err_after["rmse_m"] / st.floor) ** 2)
     stderr, interval = uncertainty.intervals(final_res)
     boot = _bootstrap(final_res, st.fit_rd, st.floor, bootstrap) if bootstrap and effect != "unmodelled" else None
     _write_intervals(out / "calibrated_uncertainty.yaml", interval, effect)
@@ -576,6 +578,7 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
                          and k not in ds.known and k not in st.stack and not k.startswith("terms.")},
         stack_profile=st.stack,
         joint_draws=draws_summary,
+        uncertainty_scale=uncertainty.scale_summary(final_res),
         known=list(ds.known),
         indistinguishable=st.indist,
         sensor_noise_declared_m=ds.runs[0].noise_std_m,

@@ -2,8 +2,14 @@
 
 Linearised least squares: with J the data Jacobian of the scaled residuals (residual / sigma) in the
 fit's coordinates theta and P the precision of the Gaussian priors on theta (the same priors the fit
-used), cov(theta) = s^2 (J^T J + P)^-1 where s^2 = RSS / (sigma^2 (n - k)) is the residual variance
-in units of the assumed noise (so a model that does not reach the noise widens its own intervals).
+used), cov(theta) = s^2 (J^T J + P)^-1 where s^2 is the residual variance in units of the assumed
+noise (so a model that does not reach the noise widens its own intervals): the larger of the fit
+runs' RSS / (sigma^2 (n - k)) and the validation runs' mean squared residual / sigma^2
+(``FitResult.held_out_s2``). Why the held-out one: the fit absorbs model error into parameters the
+fit runs pin weakly, so its own residual understates how wrong the model is (measured on the matrix's
+no-effect twin, clean voltage, seed 1: the true parameters leave chi^2/n 1.17 on the fit runs, the
+fit 1.04, but on the validation chirp the truth leaves 2.0x the noise and the fit 8.6x), and every
+interval built on the in-sample s^2 excluded the truth there; the validation runs show that error.
 The interval for each parameter is theta_i +- t_{0.975, n-k} se_i (scipy.stats t-quantile) mapped to
 its value (log parameters stay positive); the standard error of the value is the delta method.
 Open-loop output errors are not white: neighbouring samples share one model error, so the data
@@ -34,10 +40,21 @@ def covariance(res: FitResult) -> np.ndarray:
 
 
 def noise_scale(res: FitResult) -> float:
-    """s^2 x inflation: the residual variance in units of the assumed noise, times the residual's
-    integrated autocorrelation time (what one unit of cost is worth in the covariance)."""
-    s2 = res.rss_m2 / (res.sigma**2 * max(res.n - res.k, 1)) if res.sigma else 1.0
-    return s2 * inflation(res)
+    """s^2 x inflation: the residual variance in units of the assumed noise (the fit runs' or, where
+    larger, the held-out runs'), times the residual's integrated autocorrelation time (what one unit
+    of cost is worth in the covariance)."""
+    return max(_fit_s2(res), res.held_out_s2) * inflation(res)
+
+
+def _fit_s2(res: FitResult) -> float:
+    return res.rss_m2 / (res.sigma**2 * max(res.n - res.k, 1)) if res.sigma else 1.0
+
+
+def scale_summary(res: FitResult) -> dict[str, float]:
+    """report.json ``uncertainty_scale``: the two residual variances (units of sigma^2), the inflation and the
+    scale the covariance used."""
+    return {"fit_s2": _fit_s2(res), "held_out_s2": float(res.held_out_s2), "inflation": inflation(res),
+            "scale": noise_scale(res)}
 
 
 def inflation(res: FitResult, max_lag: int = 2000) -> float:

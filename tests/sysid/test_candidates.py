@@ -70,6 +70,21 @@ def test_rule_needs_both_bic_and_validation_margin():
     assert [r.eligible for r in sel.results] == [False, False, True, True]
 
 
+def test_a_richer_candidate_must_beat_a_smaller_eligible_one_on_validation():
+    """Rule 3: e1 (two parameters) has the lower BIC but validates no better than e0 (one): e0 is
+    taken; where e1 also beats e0's nrmse by the margin (5 % of its excess over the floor, at least
+    the floor), e1 stays."""
+    def fits(n1):
+        return [(Candidate("e0", ("p",), lambda: None), CandidateFit(nrmse=0.0500, bic=50.0)),
+                (Candidate("e1", ("p", "q"), lambda: None), CandidateFit(nrmse=n1, bic=-300.0))]
+
+    tied = select(0.30, 100.0, fits(0.0495), floor_nrmse=0.001)
+    assert tied.effect == "e0" and "fewest parameters" in tied.reason
+    assert [r.accepted for r in tied.results] == [True, False]
+    assert select(0.30, 100.0, fits(0.0470), floor_nrmse=0.001).effect == "e1"  # 0.003 > 0.05 * 0.049
+    assert select(0.30, 100.0, fits(0.0470), floor_nrmse=0.004).effect == "e0"  # 0.003 < the floor
+
+
 def test_nothing_accepted_when_base_is_at_the_noise_floor():
     # improvement 0.004 is smaller than the noise floor itself (0.05)
     sel = select(0.055, 100.0, _fits((0.051, 10.0)), floor_nrmse=0.05)

@@ -49,3 +49,19 @@ def test_a_step_past_a_cliff_is_cut_to_where_the_data_still_allow_it():
     step = _step_within(cliff, np.zeros(2), np.array([1.0, 0.0]), 3.84)
     assert step == 0.25 and step < 0.3 and SHRINK_STEPS == 3
     assert _step_within(lambda t: 1e9 if t[0] > 0 else 0.0, np.zeros(2), np.array([1.0, 0.0]), 3.84) == 0.0
+
+
+def test_held_out_error_widens_the_covariance_only_where_it_exceeds_the_fit_runs():
+    """s^2 is the larger of the fit runs' and the validation runs' residual variance (module doc)."""
+    import dataclasses
+
+    from worm_pipe.sysid.uncertainty import noise_scale, scale_summary
+
+    r = np.random.default_rng(2).normal(size=(20000, 2)).ravel()
+    res = FitResult(None, np.zeros(1), 0.0, float(np.sum(r**2)), r.size, 0, 1, sigma=1.0, resid=r, run_rows=(r.size,))
+    base = noise_scale(res)
+    assert base == pytest.approx(1.0, abs=0.1)
+    assert noise_scale(dataclasses.replace(res, held_out_s2=0.5)) == base  # the fit runs' is larger
+    wide = dataclasses.replace(res, held_out_s2=64.0)
+    assert noise_scale(wide) == pytest.approx(64.0 * inflation(res))
+    assert scale_summary(wide)["held_out_s2"] == 64.0 and scale_summary(wide)["scale"] == noise_scale(wide)
