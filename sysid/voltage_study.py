@@ -11,6 +11,8 @@ corners put back (used), and, where the run records its command (``synth --recor
 voltage rebuilt from it (`worm_pipe.sysid.voltage.from_command`, what identify then uses); and, to
 show what holding the stack's stiffness and damping at nominal leaves, the true machine with those
 two at their nominal values driven by the true stack voltage.
+``--fit-step`` sets the model's integrator step (default the fit's, `worm_pipe.sysid.fit.MAX_DT`): what the
+1 us step itself leaves (README, "What limits the no-effect cells").
 Prints one markdown table of RMS errors (nm).
 Bouc-Wen / no-term machines only (the JAX model has no Prandtl-Ishlinskii term).
 """
@@ -30,7 +32,7 @@ def _rms(ref_x: np.ndarray, x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e**2)))
 
 
-def study(dataset: Path) -> list[tuple[str, dict[str, float]]]:
+def study(dataset: Path, fit_step: float | None = None) -> list[tuple[str, dict[str, float]]]:
     from scipy.signal import butter, sosfiltfilt
 
     from worm_env.config import load_machine
@@ -42,9 +44,9 @@ def study(dataset: Path) -> list[tuple[str, dict[str, float]]]:
 
     ds = load_dataset(dataset)
     truth = load_machine(dataset / "true_machine.yaml")
-    model = Model(truth, [], DT)
+    model = Model(truth, [], DT, max_dt=fit_step)
     held = {k: ds.machine.flat[k] for k in ("actuator.stiffness", "actuator.damping")}
-    model_held = Model(truth.with_values(held), [], DT)
+    model_held = Model(truth.with_values(held), [], DT, max_dt=fit_step)
     rows = []
     for i, r in enumerate(ds.runs):
         ref = simulate_event_driven(truth.flat, drive(DRIVES[i % len(DRIVES)], r.n, 0.0, 150.0), DT, max_dt=MAX_DT)
@@ -75,8 +77,13 @@ def study(dataset: Path) -> list[tuple[str, dict[str, float]]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m worm_pipe.sysid.voltage_study", description=__doc__.split("\n\n")[0])
     ap.add_argument("dataset", type=Path, help="a worm-sysid synth folder")
+    ap.add_argument("--fit-step", type=float, default=None, metavar="S",
+                    help="the model's integrator step in seconds (default: the fit's, 1e-6)")
     args = ap.parse_args(argv)
-    rows = study(args.dataset)
+    if args.fit_step is not None and not 1e-8 <= args.fit_step <= 1e-5:
+        print("voltage_study: error: --fit-step must lie in [1e-8, 1e-5] s", file=sys.stderr)
+        return 2
+    rows = study(args.dataset, args.fit_step)
     labels = list(rows[0][1])
     print("| run | " + " | ".join(labels) + " |")
     print("|---|" + "---|" * len(labels))
