@@ -227,8 +227,9 @@ def _on_true(data: Path, cell: str, drives: dict, oracle: tuple[str, ...]) -> di
 
 
 def held_diagnosis(design_dir: Path, data: Path, designed: dict) -> dict:
-    """The written drive on the calibrated machine with only its held-at-nominal parameters set to the
-    true values: how much of the prediction's miss the parameters identify does not fit explain."""
+    """The written drive on the calibrated machine with only the parameters no Jacobian fitted (held at
+    nominal, or set by the stack's profile) set to the true values: how much of the prediction's miss
+    they explain."""
     import numpy as np
 
     from worm_env.config import load_machine
@@ -236,7 +237,8 @@ def held_diagnosis(design_dir: Path, data: Path, designed: dict) -> dict:
 
     rep = json.loads((design_dir / "identify" / "report.json").read_text())
     cal, true = load_machine(design_dir / "identify" / "calibrated.yaml"), load_machine(data / "true_machine.yaml")
-    held = sorted(k for k in rep.get("held_at_nominal", {}) if k in true.flat and true.flat[k] != cal.flat.get(k))
+    unfitted = {**rep.get("held_at_nominal", {}), **rep.get("stack_profile", {})}  # no Jacobian fitted these
+    held = sorted(k for k in unfitted if k in true.flat and true.flat[k] != cal.flat.get(k))
     machine = cal.with_values({k: true.flat[k] for k in held})
     speed = evaluate_table(machine, np.asarray(designed["table"], float), designed["frequency_hz"])["reward_speed_m_s"]
     return {"held_set_to_true": {k: [cal.flat.get(k), true.flat[k]] for k in held}, "reward_speed_m_s": speed}

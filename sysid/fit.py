@@ -72,13 +72,15 @@ class RunData:
     def n_valid(self) -> int:
         return int(self.mask.sum())
 
-    def drive(self) -> np.ndarray:
-        """The model's input, the voltage over every sub-step (n - 1, n_sub): the samples joined
-        linearly, with the corners between samples put back (:func:`worm_pipe.sysid.voltage.substeps`),
+    def drive(self, n_sub: int) -> np.ndarray:
+        """The model's input, the voltage over every one of ``n_sub`` sub-steps (n - 1, n_sub): the samples
+        joined linearly, with the corners between samples put back (:func:`worm_pipe.sysid.voltage.substeps`),
         or, for a run whose command rebuilt the stack voltage, that voltage (``sub``)."""
         if self.sub is not None:
+            if self.sub.shape[1] != n_sub:
+                raise ValueError(f"run {self.name}: rebuilt voltage of {self.sub.shape[1]} sub-steps, model {n_sub}")
             return self.sub
-        return substeps(self.volt, substeps_for(self.dt, MAX_DT), self.slew * self.dt)
+        return substeps(self.volt, n_sub, self.slew * self.dt)
 
 
 def demean(x, mask):
@@ -91,18 +93,20 @@ class Model:
     """A model structure: base flat values, the free parameters and how theta maps to them."""
 
     def __init__(
-        self, cfg: MachineConfig, specs: Sequence[ParamSpec], dt: float, corr_active: np.ndarray | None = None
+        self, cfg: MachineConfig, specs: Sequence[ParamSpec], dt: float, corr_active: np.ndarray | None = None,
+        max_dt: float | None = None,
     ):
         """``corr_active`` (K, 2) bool: a linear output correction ``x += lib @ C`` whose active
         coefficients (metres per unit of each library column, in units of ``CORR_UNIT``) follow the
-        physical parameters in theta; ``lib`` comes with each :class:`RunData`."""
+        physical parameters in theta; ``lib`` comes with each :class:`RunData`. ``max_dt``: the integrator's
+        step (default ``MAX_DT``; `worm_pipe.sysid.voltage_study --fit-step` measures what it leaves)."""
         self.cfg = cfg
         self.corr_active = None if corr_active is None else np.asarray(corr_active, bool)
         self.n_phys = len(specs)
         self.flat0 = dict(cfg.flat)
         self.specs = list(specs)
         self.names = [s.name for s in self.specs]
-        self.n_sub = substeps_for(dt, MAX_DT)
+        self.n_sub = substeps_for(dt, MAX_DT if max_dt is None else max_dt)  # the integrator's sub-steps per sample
         self.dt = dt
         n_corr = 0 if self.corr_active is None else int(self.corr_active.sum())
         self.lo = np.concatenate([[s.lo for s in self.specs], np.full(n_corr, -np.inf)])
@@ -203,7 +207,7 @@ class Batch:
     n_active: jax.Array  # samples integrated: the longest horizon (traced: a horizon compiles nothing)
 
     @classmethod
-    def of(cls, runs: Sequence[RunData]) -> Batch:
+    def of(cls, runs: Sequence[RunData], n_sub: int) -> Batch:
         n = max(rd.volt.size for rd in runs)
         k = 0 if runs[0].lib is None else runs[0].lib.shape[1]
 
@@ -213,7 +217,7 @@ class Batch:
 
         return cls(
             volt=jnp.asarray(np.stack([pad(rd.volt, True, rd) for rd in runs])),
-            drive=jnp.asarray(np.stack([pad(rd.drive(), True, rd) for rd in runs])),
+            drive=jnp.asarray(np.stack([pad(rd.drive(n_sub), True, rd) for rd in runs])),
             meas=jnp.asarray(np.stack([pad(rd.meas, False, rd) for rd in runs])),
             mask=jnp.asarray(np.stack([pad(rd.mask, False, rd) for rd in runs])),
             lib=jnp.asarray(np.stack([pad(np.zeros((rd.volt.size, 0)) if rd.lib is None else rd.lib, False, rd)
@@ -252,7 +256,7 @@ class Objective:
 
     def __init__(self, model: Model, runs: Sequence[RunData], sigma: float):
         self.model, self.runs, self.sigma = model, list(runs), sigma
-        self.batch = Batch.of(self.runs)
+        self.batch = Batch.of(self.runs, model.n_sub)
         self._key: bytes | None = None
         self._rj: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -373,7 +377,7 @@ def predictions(model: Model, theta, runs: Sequence[RunData]) -> list[np.ndarray
     """Model positions (n, 2) per run, from 0, with the model's output correction if it has one."""
     if not runs:
         return []
-    batch = Batch.of(runs)
+    batch = Batch.of(runs, model.n_sub)
     xs = np.asarray(model._sim(jnp.asarray(theta, jnp.float64), batch.volt, batch.drive, batch.n_active))
     out = []
     for i, rd in enumerate(runs):

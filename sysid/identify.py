@@ -50,7 +50,7 @@ from worm_env.simulate import substeps_for
 from worm_pipe.sysid import metrics, residuals, uncertainty, voltage
 from worm_pipe.sysid.candidates import Candidate, CandidateFit, fit_candidates, select
 from worm_pipe.sysid.dataset import Dataset, load_dataset
-from worm_pipe.sysid.effects import HELD_NAMES, VOCABULARY, base_specs, effect_specs
+from worm_pipe.sysid.effects import HELD_NAMES, PRIORS, VOCABULARY, base_specs, effect_specs
 from worm_pipe.sysid.fit import (
     CORR_UNIT,
     HORIZONS,
@@ -181,8 +181,11 @@ def profile_stack(base: FitResult, fit_rd, sigma) -> tuple[FitResult, dict]:
             pts[u] = _refit_at(best, {name: v0 * math.exp(u)}, fit_rd, sigma)
         u_best = min(pts, key=lambda k: pts[k].cost)
         best = pts[u_best]
+        us = np.array(sorted(pts))
+        curvature = 2.0 * float(np.polyfit(us, [pts[u].cost for u in us], 2)[0])  # d2 cost / d(log value)^2
         out[name] = {"value": float(best.model.flat0[name]), "factor_on_start": float(math.exp(u_best)),
-                     "costs": {f"{math.exp(k):.4g}": float(r.cost) for k, r in sorted(pts.items())}}
+                     "costs": {f"{math.exp(k):.4g}": float(r.cost) for k, r in sorted(pts.items())},
+                     "curvature": curvature}
     return best, out
 
 
@@ -389,6 +392,7 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     _analyse_base(st)
     _candidates_stage(st, progress)
     _unmodelled_stage(st)
+    _reprofile_stage(st)
     st.structure = residual_structure(st.val_rd, st.final_preds, st.eff_floor, st.err_after["rmse_m"])
     return _write(st, Path(out_dir), bootstrap)
 
@@ -488,6 +492,22 @@ def _unmodelled_stage(st: _State) -> None:
     st.rows.append(row)
 
 
+def _reprofile_stage(st: _State) -> None:
+    """The stack's stiffness and damping profiled again, on the accepted named effect's model.
+
+    Why: the first profile runs on the base model, which leaves the effect in its residual and
+    trades the stack against it (measured on a bristle-compliance twin with its command recorded:
+    damping 0.74x the truth from the base model's profile, and a drive designed at the bristle
+    resonance, 687 Hz, then predicted 23.6 mm/s where the true machine gives 16.9; with the stack's
+    two values set true the calibrated machine gives 16.9). The validation error is measured again.
+    """
+    if st.effect in ("none", "unmodelled"):
+        return
+    st.final_res, st.stack = profile_stack(st.final_res, st.fit_rd, st.floor)
+    st.final_preds = predictions(st.final_res.model, st.final_res.theta, st.val_rd)
+    st.err_after = _errors(st.val_rd, st.final_preds)
+
+
 def _evidence(st: _State) -> str:
     """One sentence: what in the residual pointed to the answer (plus what is left and what is not
     identifiable)."""
@@ -540,9 +560,12 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
     # the validation runs' error sets the residual variance where it exceeds the fit runs' (uncertainty doc)
     final_res = dataclasses.replace(final_res, held_out_s2=(st.err_after["rmse_m"] / st.floor) ** 2)
     stderr, interval = uncertainty.intervals(final_res)
+    stack_se = uncertainty.profiled(st.stack, uncertainty.noise_scale(final_res), {n: PRIORS[n] for n in st.stack})
+    stderr.update({n: v["stderr"] for n, v in stack_se.items()})
+    interval.update({n: v["interval"] for n, v in stack_se.items()})
     boot = _bootstrap(final_res, st.fit_rd, st.floor, bootstrap) if bootstrap and effect != "unmodelled" else None
     _write_intervals(out / "calibrated_uncertainty.yaml", interval, effect)
-    draws_summary = _joint_draws_stage(final_res, st, out, effect)
+    draws_summary = _joint_draws_stage(final_res, st, out, effect, stack_se)
     nominal = ds.machine
     plots = _plots(out, st.val_rd, st.base_preds, st.final_preds, None, st.an_base, st.r_base, st.signals, final_res)
     rep = build_report(
@@ -688,12 +711,14 @@ def _write_intervals(path: Path, interval: dict[str, list[float]], effect: str) 
                     + text, encoding="utf-8")
 
 
-def _joint_draws_stage(final_res: FitResult, st: _State, out: Path, effect: str) -> dict:
-    """calibrated_draws.yaml: machines over the joint uncertainty, checked against the fit runs."""
+def _joint_draws_stage(final_res: FitResult, st: _State, out: Path, effect: str, stack_se: dict) -> dict:
+    """calibrated_draws.yaml: machines over the joint uncertainty, checked against the fit runs, with the
+    profiled stack values drawn over their own intervals."""
     if final_res.model.corr_active is not None:  # an output correction is not a machine
         draws, summary = [], {"drawn": 0, "why": "the accepted model is a data-driven correction"}
     else:
         draws, summary = uncertainty.joint_draws(final_res, st.fit_rd, JOINT_DRAWS)
+        draws = uncertainty.with_profiled(draws, stack_se)
     _write_draws(out / "calibrated_draws.yaml", draws, effect)
     return summary
 

@@ -198,6 +198,48 @@ def _excess_cost(res: FitResult, runs, s2i: float):
     return lambda t: 2.0 * (cost(np.asarray(t, float)) - base) / s2i
 
 
+def profiled(stack: dict, scale: float, prior_log_std: dict[str, float], level: float = 0.95) -> dict[str, dict]:
+    """Intervals of the values set by a profile of the cost (``identify.profile_stack``: the stack's
+    stiffness and damping), which the Jacobian never saw: per name its ``value``, ``stderr``, ``interval``
+    and the log-sd ``se_log``.
+
+    Gaussian in log(value): the profile's curvature d2 cost / du^2 over ``scale`` (the same
+    s^2 x inflation as every interval) is the data's precision, plus the precision of the prior the
+    project declares for it (``effects.PRIORS``: how far off nominal such a value plausibly lies); a
+    flat or concave profile leaves the prior alone. Why the prior: on a twin whose profile was flat in
+    the damping, the data alone give no interval at all.
+    """
+    z = float(stats.norm.ppf(0.5 + level / 2.0))
+    out = {}
+    for name, prof in stack.items():
+        precision = max(float(prof.get("curvature", 0.0)), 0.0) / max(scale, 1e-300) + 1.0 / prior_log_std[name] ** 2
+        se = 1.0 / np.sqrt(precision)
+        v = float(prof["value"])
+        out[name] = {"value": v, "stderr": v * se, "se_log": float(se),
+                     "interval": [v * float(np.exp(-z * se)), v * float(np.exp(z * se))]}
+    return out
+
+
+def with_profiled(draws: list[dict[str, float]], prof: dict[str, dict], seed: int = 0,
+                  level: float = 0.95) -> list[dict[str, float]]:
+    """The joint draws, each with the profiled values drawn too: independently (the profile refitted
+    every other parameter at each value, so its curvature is already the marginal), a Latin hypercube
+    through the normal quantile, within the 95 % interval."""
+    from scipy.stats import qmc
+
+    if not draws or not prof:
+        return draws
+    names = sorted(prof)
+    z95 = float(stats.norm.ppf(0.5 + level / 2.0))
+    u = qmc.LatinHypercube(d=len(names), seed=seed + 1).random(len(draws))
+    z = np.clip(stats.norm.ppf(np.clip(u, 1e-9, 1.0 - 1e-9)), -z95, z95)
+    out = []
+    for d, row in zip(draws, z, strict=True):
+        extra = {n: prof[n]["value"] * float(np.exp(prof[n]["se_log"] * zi)) for n, zi in zip(names, row, strict=True)}
+        out.append({**d, **extra})
+    return out
+
+
 def bootstrap_intervals(samples: list[dict[str, float]], level: float = 0.95) -> dict[str, list[float]]:
     """Percentile intervals of refits on resampled runs."""
     out = {}

@@ -65,3 +65,24 @@ def test_held_out_error_widens_the_covariance_only_where_it_exceeds_the_fit_runs
     wide = dataclasses.replace(res, held_out_s2=64.0)
     assert noise_scale(wide) == pytest.approx(64.0 * inflation(res))
     assert scale_summary(wide)["held_out_s2"] == 64.0 and scale_summary(wide)["scale"] == noise_scale(wide)
+
+
+def test_profiled_intervals_combine_the_profile_curvature_with_the_prior():
+    """A sharp profile pins the value (the data's precision dominates); a flat or concave one leaves the
+    prior's width; the draws keep each value within its interval and leave the joint draws' values alone."""
+    from worm_pipe.sysid.uncertainty import profiled, with_profiled
+
+    stack = {"actuator.stiffness": {"value": 5e7, "curvature": 1e6},
+             "actuator.damping": {"value": 35.0, "curvature": -50.0}}
+    out = profiled(stack, scale=100.0, prior_log_std={"actuator.stiffness": 0.3, "actuator.damping": 0.5})
+    k, c = out["actuator.stiffness"], out["actuator.damping"]
+    assert k["se_log"] == pytest.approx(1.0 / np.sqrt(1e6 / 100.0 + 1.0 / 0.09))
+    assert c["se_log"] == pytest.approx(0.5)
+    lo, hi = c["interval"]
+    assert lo == pytest.approx(35.0 * np.exp(-1.96 * 0.5), rel=1e-3) and hi * lo == pytest.approx(35.0**2)
+    draws = with_profiled([{"a": 1.0}] * 8, out)
+    assert all(d["a"] == 1.0 for d in draws)
+    for name, p in out.items():
+        vals = [d[name] for d in draws]
+        assert all(p["interval"][0] <= v <= p["interval"][1] for v in vals) and len(set(vals)) == 8
+    assert with_profiled([], out) == []
