@@ -392,7 +392,6 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     _analyse_base(st)
     _candidates_stage(st, progress)
     _unmodelled_stage(st)
-    _reprofile_stage(st)
     st.structure = residual_structure(st.val_rd, st.final_preds, st.eff_floor, st.err_after["rmse_m"])
     return _write(st, Path(out_dir), bootstrap)
 
@@ -492,22 +491,6 @@ def _unmodelled_stage(st: _State) -> None:
     st.rows.append(row)
 
 
-def _reprofile_stage(st: _State) -> None:
-    """The stack's stiffness and damping profiled again, on the accepted named effect's model.
-
-    Why: the first profile runs on the base model, which leaves the effect in its residual and
-    trades the stack against it (measured on a bristle-compliance twin with its command recorded:
-    damping 0.74x the truth from the base model's profile, and a drive designed at the bristle
-    resonance, 687 Hz, then predicted 23.6 mm/s where the true machine gives 16.9; with the stack's
-    two values set true the calibrated machine gives 16.9). The validation error is measured again.
-    """
-    if st.effect in ("none", "unmodelled"):
-        return
-    st.final_res, st.stack = profile_stack(st.final_res, st.fit_rd, st.floor)
-    st.final_preds = predictions(st.final_res.model, st.final_res.theta, st.val_rd)
-    st.err_after = _errors(st.val_rd, st.final_preds)
-
-
 def _evidence(st: _State) -> str:
     """One sentence: what in the residual pointed to the answer (plus what is left and what is not
     identifiable)."""
@@ -560,7 +543,9 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
     # the validation runs' error sets the residual variance where it exceeds the fit runs' (uncertainty doc)
     final_res = dataclasses.replace(final_res, held_out_s2=(st.err_after["rmse_m"] / st.floor) ** 2)
     stderr, interval = uncertainty.intervals(final_res)
-    stack_se = uncertainty.profiled(st.stack, uncertainty.noise_scale(final_res), {n: PRIORS[n] for n in st.stack})
+    # the profile's curvature is the base model's cost, so its scale is the base model's (fit and held-out)
+    base_scaled = dataclasses.replace(base, held_out_s2=(st.err_base["rmse_m"] / st.floor) ** 2)
+    stack_se = uncertainty.profiled(st.stack, uncertainty.noise_scale(base_scaled), {n: PRIORS[n] for n in st.stack})
     stderr.update({n: v["stderr"] for n, v in stack_se.items()})
     interval.update({n: v["interval"] for n, v in stack_se.items()})
     boot = _bootstrap(final_res, st.fit_rd, st.floor, bootstrap) if bootstrap and effect != "unmodelled" else None
