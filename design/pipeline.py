@@ -64,9 +64,13 @@ class Drive:
         return float(np.mean(self.draws)) if self.draws else self.calibrated["reward_speed_m_s"]
 
     def parameter_interval(self) -> list[float]:
-        """[lo, hi] of the reward speed over the draws (2.5th and 97.5th percentiles)."""
-        vals = np.asarray(self.draws or [self.calibrated["reward_speed_m_s"]])
-        return [float(np.percentile(vals, 2.5)), float(np.percentile(vals, 97.5))]
+        """[lo, hi] of the reward speed over the draws (2.5th and 97.5th percentiles), stretched to hold
+        the calibrated machine's own speed. Why: the calibrated machine is the centre of the uncertainty,
+        and a drive optimised on it sits at a speed maximum there, so every draw can lie below it
+        (measured on a bristle twin: 20.59 mm/s calibrated, the draws' interval [11.85, 19.05])."""
+        cal = float(self.calibrated["reward_speed_m_s"])
+        vals = np.asarray(self.draws or [cal])
+        return [min(float(np.percentile(vals, 2.5)), cal), max(float(np.percentile(vals, 97.5)), cal)]
 
     def interval(self) -> list[float]:
         """The parameter interval widened by the model-form error: +-discrepancy x |prediction|.

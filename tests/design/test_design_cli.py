@@ -125,6 +125,14 @@ def test_interval_adds_the_model_discrepancy_to_the_parameter_interval():
     assert d.summary()["interval_parameters_m_s"] == [lo, hi]
 
 
+def test_parameter_interval_holds_the_calibrated_speed():
+    """A drive optimised on the calibrated machine can beat it on every draw: the interval still holds it."""
+    d = pipeline.Drive("trajopt", np.zeros(256), 700.0, {"reward_speed_m_s": 0.0206, "speed_m_s": 0.02},
+                       [0.012, 0.015, 0.019])
+    lo, hi = d.parameter_interval()
+    assert lo == pytest.approx(np.percentile([0.012, 0.015, 0.019], 2.5)) and hi == 0.0206
+
+
 def test_run_travel_reads_through_missing_samples():
     x = np.full((500, 2), np.nan)  # the middle of the run is all missing: only the ends count
     x[:30], x[-30:] = [3e-4, -2e-4], [3e-4 + 1e-4, -2e-4 + 3e-4]  # offsets cancel
