@@ -541,11 +541,11 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
         header += "\nThe data-driven output correction of report.json is not part of this machine."
     save_machine(final_cfg, out / "calibrated.yaml", header=header)
     # the validation runs' error sets the residual variance where it exceeds the fit runs' (uncertainty doc)
-    final_res = dataclasses.replace(final_res, held_out_s2=(st.err_after["rmse_m"] / st.floor) ** 2)
+    final_res = _with_held_out(final_res, st.err_after, st.floor)
     stderr, interval = uncertainty.intervals(final_res)
     # the profile's curvature is the base model's cost, so its scale is the base model's (fit and held-out)
-    base_scaled = dataclasses.replace(base, held_out_s2=(st.err_base["rmse_m"] / st.floor) ** 2)
-    stack_se = uncertainty.profiled(st.stack, uncertainty.noise_scale(base_scaled), {n: PRIORS[n] for n in st.stack})
+    base_scale = uncertainty.noise_scale(_with_held_out(base, st.err_base, st.floor))
+    stack_se = uncertainty.profiled(st.stack, base_scale, {n: PRIORS[n] for n in st.stack})
     stderr.update({n: v["stderr"] for n, v in stack_se.items()})
     interval.update({n: v["interval"] for n, v in stack_se.items()})
     boot = _bootstrap(final_res, st.fit_rd, st.floor, bootstrap) if bootstrap and effect != "unmodelled" else None
@@ -695,6 +695,11 @@ def _write_intervals(path: Path, interval: dict[str, list[float]], effect: str) 
                            for a, b in [b_]}, sort_keys=False)
     path.write_text(f"# 95 % intervals of the calibrated parameters (effect: {effect}); worm-sysid identify\n"
                     + text, encoding="utf-8")
+
+
+def _with_held_out(res: FitResult, err: dict[str, float], sigma: float) -> FitResult:
+    """``res`` with the validation runs' mean squared residual in units of sigma^2 (``held_out_s2``)."""
+    return dataclasses.replace(res, held_out_s2=(err["rmse_m"] / sigma) ** 2)
 
 
 def _joint_draws_stage(final_res: FitResult, st: _State, out: Path, effect: str, stack_se: dict) -> dict:

@@ -53,8 +53,9 @@ def _fit_s2(res: FitResult) -> float:
 def scale_summary(res: FitResult) -> dict[str, float]:
     """report.json ``uncertainty_scale``: the two residual variances (units of sigma^2), the inflation and the
     scale the covariance used."""
-    return {"fit_s2": _fit_s2(res), "held_out_s2": float(res.held_out_s2), "inflation": inflation(res),
-            "scale": noise_scale(res)}
+    fit_s2, tau = _fit_s2(res), inflation(res)  # the residual's FFT once
+    return {"fit_s2": fit_s2, "held_out_s2": float(res.held_out_s2), "inflation": tau,
+            "scale": max(fit_s2, res.held_out_s2) * tau}
 
 
 def inflation(res: FitResult, max_lag: int = 2000) -> float:
