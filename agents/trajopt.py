@@ -72,6 +72,19 @@ def action_spec(machine: MachineConfig, n_knots: int, freq: float | None,
     return core.make_env_params(**opts).spec
 
 
+def action_of(spec: core.EnvSpec, machine: MachineConfig, table, freq: float) -> np.ndarray:
+    """The action nearest a drive: the table at the knots' phases and the frequency's log position
+    (the inverse of `drives` for a table made from knots; a warm start for any other one)."""
+    v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
+    table = np.asarray(table, float)
+    knots = table[(np.arange(spec.n_knots) * table.size) // spec.n_knots]
+    out = [np.clip(2.0 * (knots - v_min) / (v_max - v_min) - 1.0, -1.0, 1.0)]
+    if spec.freq_action:
+        u = 2.0 * math.log(freq / spec.freq_lo) / math.log(spec.freq_hi / spec.freq_lo) - 1.0
+        out.append([float(np.clip(u, -1.0, 1.0))])
+    return np.concatenate(out)
+
+
 @with_dtype_scope
 def drives(spec: core.EnvSpec, machine: MachineConfig, X, dtype=jnp.float64) -> tuple[np.ndarray, np.ndarray]:
     """(tables, frequencies) of a batch of actions, mapped exactly as the env maps them."""
@@ -117,6 +130,8 @@ def optimise_knots(
     es = cma.CMAEvolutionStrategy(start, sigma0, {"popsize": popsize, "bounds": [-1, 1], "seed": seed + 1,
                                                    "verbose": -9, "tolfun": 0, "tolx": 0})
     best_x, best_f, evals, history = start, -math.inf, 0, []
+    if x0 is not None:  # the start is a candidate too: CMA-ES samples around its mean, never the mean itself
+        best_f, evals = float(score(start[None])[0]), 1
     budget = first_budget
     while True:
         while evals < budget:

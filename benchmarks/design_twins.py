@@ -67,7 +67,17 @@ def score_twin(designed: float | None, sine_true: float | None, optimum_true: fl
     }
     if effect:
         out["vs_nominal_design"] = _ratio(designed, nominal_designed, TARGETS["vs_nominal_design"])
+        out["vs_nominal_design"]["best_known"] = best_known_ratio(designed, sine_true, optimum_true, nominal_designed)
     return out
+
+
+def best_known_ratio(designed, sine_true, optimum_true, nominal_designed) -> dict:
+    """What the 1.5x target allows on this twin: the fastest drive known on the true machine (the
+    designed drive, the true sine, the true optimum) over the nominal design. Below the target, no
+    drive known could meet it, so a miss says more about the twin than about the design. It is a
+    lower bound on the true ceiling: the true optimum comes from a finite search."""
+    known = [v for v in (designed, sine_true, optimum_true) if v is not None]
+    return _ratio(max(known) if known else None, nominal_designed, TARGETS["vs_nominal_design"])
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -80,6 +90,9 @@ def summarise(rows: list[dict]) -> dict:
         res = [r["targets"][key] for r in rows if "targets" in r and key in r["targets"]]
         out[key] = {"met": sum(v["met"] is True for v in res), "measured": sum(v["met"] is not None for v in res),
                     "undefined": sum(v["met"] is None and v.get("why") != "not measured" for v in res)}
+    best = [r["targets"]["vs_nominal_design"].get("best_known") for r in rows
+            if "targets" in r and "vs_nominal_design" in r["targets"]]
+    out["vs_nominal_design"]["attainable"] = sum(b is not None and b["met"] is True for b in best)
     return out
 
 
@@ -132,7 +145,7 @@ def true_references(data: Path, cell: str, budget, seed: int) -> dict:
     pi = _pi_of(cell)
     if pi is None:
         sine = pipeline.tuned_sine(true, band, budget.sine_grid)
-        opt = pipeline.trajectory_optimum(true, band, budget.trajopt_evals, seed)
+        opt = pipeline.trajectory_optimum(true, band, budget.trajopt_evals, seed, [sine], budget.trajopt_starts)
         return {"band": list(band), "sine": _drive_dict(sine), "optimum": _drive_dict(opt)}
     table = shape_table("sine", true.flat["actuator.v_min"], true.flat["actuator.v_max"])
     grid = []
@@ -312,11 +325,11 @@ def table(rows: list[dict]) -> str:
     lines = ["| twin | identified | written | designed on true (mm/s) | oracle (mm/s) | predicted [interval] (mm/s) | "
              "discrepancy | calibrated, held values true (mm/s) | true / predicted - 1 | vs true sine (>= 0.95) | "
              "vs true optimum (>= 0.9) | "
-             "vs nominal design (>= 1.5) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "vs nominal design (>= 1.5) | best known on true vs nominal design |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "targets" not in r:
-            lines.append(f"| {r['cell']} s{r['seed']} | error: {r.get('error')} | | | | | | | | | | |")
+            lines.append(f"| {r['cell']} s{r['seed']} | error: {r.get('error')} | | | | | | | | | | | |")
             continue
         t, d = r["targets"], r["on_true"]["designed"]
         oracle = "failed" if d.get("oracle_error") else _mm(d.get("oracle"))
@@ -327,7 +340,8 @@ def table(rows: list[dict]) -> str:
             f"{_mm(d.get('evaluator'))} | {oracle} | {_mm(r['predicted_m_s'])} [{_mm(lo)}, {_mm(hi)}] | "
             f"{100 * r['discrepancy']:.2f} % | {_mm(r['calibrated_with_true_held']['reward_speed_m_s'])} | "
             f"{100 * pred['relative_error']:+.0f} % {'yes' if pred['met'] else 'NO'} | {_fmt(t['vs_sine_true'])} | "
-            f"{_fmt(t['vs_optimum_true'])} | {_fmt(t.get('vs_nominal_design'))} |")
+            f"{_fmt(t['vs_optimum_true'])} | {_fmt(t.get('vs_nominal_design'))} | "
+            f"{_fmt((t.get('vs_nominal_design') or {}).get('best_known'))} |")
     return "\n".join(lines)
 
 

@@ -11,7 +11,7 @@ best MEAN reward speed over those draws, whichever method found it; the report s
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,7 +24,7 @@ from worm_env.files import load_yaml
 from worm_env.trusted import trusted_band_hz
 from worm_env.waveforms import shape_table
 from worm_pipe.agents.baselines import best_tuned, evaluate_tables
-from worm_pipe.agents.trajopt import optimise_knots
+from worm_pipe.agents.trajopt import action_of, action_spec, optimise_knots
 
 Progress = Callable[[str], None]
 
@@ -39,12 +39,13 @@ class Budget:
 
     draws: int = 16  # machines drawn over the uncertainty
     sine_grid: int = 25  # frequencies of the tuned-sine search
-    trajopt_evals: int = 3200  # CMA-ES evaluations for the optimum
+    trajopt_evals: int = 6400  # CMA-ES evaluations of each start of the optimum
+    trajopt_starts: int = 4  # independent CMA-ES runs (the best one is kept): the landscape has many optima
     ppo_timesteps: int = 60_000  # learner steps (0: no learner)
     bootstrap: int = 0  # identify's bootstrap over runs
 
 
-QUICK = Budget(draws=6, sine_grid=13, trajopt_evals=800, ppo_timesteps=8_192)
+QUICK = Budget(draws=6, sine_grid=13, trajopt_evals=1600, trajopt_starts=4, ppo_timesteps=8_192)
 DEFAULT = Budget()
 
 
@@ -151,9 +152,21 @@ def tuned_sine(cfg: MachineConfig, band: tuple[float, float], n_grid: int) -> Dr
 
 
 def trajectory_optimum(cfg: MachineConfig, band: tuple[float, float], evals: int, seed: int,
-                       x0=None) -> Drive:
-    """CMA-ES over 16 knots and the frequency (log-mapped onto the band) on the calibrated machine."""
-    res = optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed, x0=x0)
+                       x0s: Sequence = (), starts: int = 1) -> Drive:
+    """CMA-ES over 16 knots and the frequency (log-mapped onto the band) on the calibrated machine.
+
+    ``starts`` independent runs (seeds ``seed``, ``seed + 1``, ...), ``evals`` evaluations each, the
+    fastest on the evaluator kept; run i starts from ``x0s[i]`` (an action, or a `Drive` mapped by
+    `worm_pipe.agents.trajopt.action_of`), the flat waveform past the list. Why several: on a compliant
+    twin six seeds of 3200 evaluations from the flat waveform ended at 15.2-24.2 mm/s, one stuck at
+    15.2 whatever the budget (README, "worm-design on twins of every effect"). Why from a drive: a
+    start from the tuned sine gives CMA-ES the sine to beat instead of finding it again.
+    """
+    spec = action_spec(cfg, 16, None, band)
+    x0s = [action_of(spec, cfg, x.table, x.frequency_hz) if isinstance(x, Drive) else x for x in x0s]
+    runs = [optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed + i,
+                           x0=x0s[i] if i < len(x0s) else None) for i in range(max(starts, 1))]
+    res = max(runs, key=lambda r: r.metrics["reward_speed_m_s"])
     return Drive("trajopt", res.table(cfg), float(res.frequency_hz))
 
 
@@ -286,12 +299,14 @@ def design(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], bud
     progress(f"trusted band {band[0]:.0f}-{band[1]:.0f} Hz; {len(machines)} machines over the uncertainty")
     cands = [score(tuned_sine(cfg, band, budget.sine_grid), cfg, machines)]
     progress(_line("tuned sine", cands[-1]))
-    x0 = None
+    x0s = [cands[0]]  # CMA-ES starts from the tuned sine, the learner's drive, then the flat waveform
     if budget.ppo_timesteps > 0:
         drive, x0 = learned(cfg, draws_box(draws) if draws else intervals, band, budget.ppo_timesteps, seed)
         cands.append(score(drive, cfg, machines))
         progress(_line("learner (JAX PPO)", cands[-1]))
-    cands.append(score(trajectory_optimum(cfg, band, budget.trajopt_evals, seed, x0=x0), cfg, machines))
+        x0s.append(x0)
+    cands.append(score(trajectory_optimum(cfg, band, budget.trajopt_evals, seed, x0s, budget.trajopt_starts),
+                       cfg, machines))
     progress(_line("trajectory optimum", cands[-1]))
     for d in cands:
         d.discrepancy = discrepancy

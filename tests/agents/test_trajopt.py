@@ -8,7 +8,7 @@ from worm_env.errors import InputError
 from worm_env.trusted import trusted_band_hz
 from worm_env.waveforms import shape_table
 from worm_pipe.agents.baselines import evaluate_table
-from worm_pipe.agents.trajopt import optimise_knots
+from worm_pipe.agents.trajopt import action_of, action_spec, drives, optimise_knots
 
 
 def test_small_budget_improves_and_stops_by_doubling_rule():
@@ -49,3 +49,17 @@ def test_bounds_or_a_fixed_frequency_outside_the_band_are_refused_unless_a_band_
     res = optimise_knots(m, n_knots=4, freq=None, freq_bounds=(1000.0, 1500.0), band=(100.0, 4000.0), popsize=6,
                          first_budget=6, max_budget=6)  # the explicit opt-out
     assert 1000.0 <= res.frequency_hz <= 1500.0
+
+
+def test_action_of_inverts_the_action_mapping():
+    machine = load_machine("round")
+    band = trusted_band_hz(machine)
+    spec = action_spec(machine, 16, None, band)
+    x = np.random.default_rng(0).uniform(-1, 1, 17)
+    tables, freqs = drives(spec, machine, x[None])
+    np.testing.assert_allclose(action_of(spec, machine, tables[0], freqs[0]), x, atol=1e-9)
+    # a drive not made of knots maps to its samples at the knots' phases, the frequency clipped to the band
+    sine = shape_table("sine", machine.flat["actuator.v_min"], machine.flat["actuator.v_max"])
+    a = action_of(spec, machine, sine, 10 * band[1])
+    assert a[-1] == 1.0  # the frequency, clipped to the band's top
+    assert a[0] == pytest.approx(-1.0) and a[8] == pytest.approx(1.0)  # the sine's trough and crest

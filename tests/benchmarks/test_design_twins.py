@@ -20,6 +20,19 @@ def test_targets_are_met_and_missed_by_the_ratio_rule():
     assert p["relative_error"] == pytest.approx(-0.0015 / 0.0115)
 
 
+def test_the_best_known_drive_on_the_true_machine_bounds_the_nominal_target():
+    # the true optimum (12.5) over the nominal design (10): 1.25x, so no known drive meets 1.5x
+    s = dt.score_twin(designed=0.011, sine_true=0.009, optimum_true=0.0125, nominal_designed=0.010,
+                      predicted=0.011, interval=[0.010, 0.012], effect=True)
+    best = s["vs_nominal_design"]["best_known"]
+    assert best["value"] == pytest.approx(1.25) and best["met"] is False
+    # a designed drive faster than the search's optimum is itself the best known
+    s = dt.score_twin(designed=0.016, sine_true=0.009, optimum_true=0.0125, nominal_designed=0.010,
+                      predicted=0.016, interval=[0.015, 0.017], effect=True)
+    assert s["vs_nominal_design"]["best_known"]["value"] == pytest.approx(1.6)
+    assert s["vs_nominal_design"]["best_known"]["met"] is True
+
+
 def test_a_ratio_over_a_backward_speed_is_undefined_not_a_win():
     s = dt.score_twin(designed=-0.002, sine_true=-0.004, optimum_true=0.001, nominal_designed=0.003,
                       predicted=0.01, interval=[0.009, 0.011], effect=True)
@@ -44,7 +57,7 @@ def test_summary_counts_met_out_of_measured():
     assert summ["twins"] == 4 and summ["done"] == 3
     assert summ["vs_sine_true"] == {"met": 2, "measured": 3, "undefined": 0}
     assert summ["vs_optimum_true"] == {"met": 2, "measured": 2, "undefined": 0}
-    assert summ["vs_nominal_design"] == {"met": 1, "measured": 2, "undefined": 1}
+    assert summ["vs_nominal_design"] == {"met": 1, "measured": 2, "undefined": 1, "attainable": 2}
     assert summ["prediction"] == {"met": 2, "measured": 3, "undefined": 0}
 
 

@@ -1,0 +1,35 @@
+"""design.pipeline: the trajectory optimum keeps the fastest of its independent starts."""
+
+import pytest
+
+from worm_env.config import load_machine
+from worm_env.trusted import trusted_band_hz
+from worm_pipe.agents.baselines import evaluate_table
+from worm_pipe.agents.trajopt import optimise_knots
+from worm_pipe.design import pipeline
+
+
+def test_the_optimum_of_several_starts_is_the_fastest_start():
+    cfg = load_machine("round")
+    band = trusted_band_hz(cfg)
+    single = [optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=64, max_budget=64, seed=s)
+              for s in (3, 4, 5)]
+    speeds = [r.metrics["reward_speed_m_s"] for r in single]
+    best = pipeline.trajectory_optimum(cfg, band, 64, seed=3, starts=3)
+    got = evaluate_table(cfg, best.table, best.frequency_hz)["reward_speed_m_s"]
+    assert got == pytest.approx(max(speeds), rel=1e-9)
+    # the starts differ, so keeping the best is a choice (not the first start by another name)
+    assert len({round(v, 12) for v in speeds}) == 3
+
+
+def test_a_start_from_the_tuned_sine_never_ends_below_the_sine():
+    cfg = load_machine("round")
+    band = trusted_band_hz(cfg)
+    sine = pipeline.tuned_sine(cfg, band, 5)
+    v_sine = evaluate_table(cfg, sine.table, sine.frequency_hz)["reward_speed_m_s"]
+    best = pipeline.trajectory_optimum(cfg, band, 32, seed=0, x0s=[sine], starts=1)
+    got = evaluate_table(cfg, best.table, best.frequency_hz)["reward_speed_m_s"]
+    # the 16-knot polygon of the sine is CMA-ES's first mean; 32 evaluations from the flat waveform reach far less
+    flat = pipeline.trajectory_optimum(cfg, band, 32, seed=0, starts=1)
+    v_flat = evaluate_table(cfg, flat.table, flat.frequency_hz)["reward_speed_m_s"]
+    assert got >= 0.95 * v_sine and got > v_flat
