@@ -129,9 +129,9 @@ def optimise_knots(
     start = np.zeros(dim) if x0 is None else np.asarray(x0, float)
     es = cma.CMAEvolutionStrategy(start, sigma0, {"popsize": popsize, "bounds": [-1, 1], "seed": seed + 1,
                                                    "verbose": -9, "tolfun": 0, "tolx": 0})
-    best_x, best_f, evals, history = start, -math.inf, 0, []
     if x0 is not None:  # the start is a candidate too: CMA-ES samples around its mean, never the mean itself
-        best_f, evals = float(score(start[None])[0]), 1
+        es.inject([start], force=True)  # the first generation holds it (no batch of another shape to compile)
+    best_x, best_f, evals, history = start, -math.inf, 0, []
     budget = first_budget
     while True:
         while evals < budget:

@@ -27,6 +27,7 @@ from worm_pipe.agents.baselines import best_tuned, evaluate_tables
 from worm_pipe.agents.trajopt import action_of, action_spec, optimise_knots
 
 Progress = Callable[[str], None]
+N_KNOTS = 16  # knots of the trajectory optimum's waveform
 
 
 class DesignError(InputError):
@@ -162,10 +163,10 @@ def trajectory_optimum(cfg: MachineConfig, band: tuple[float, float], evals: int
     15.2 whatever the budget (README, "worm-design on twins of every effect"). Why from a drive: a
     start from the tuned sine gives CMA-ES the sine to beat instead of finding it again.
     """
-    spec = action_spec(cfg, 16, None, band)
+    spec = action_spec(cfg, N_KNOTS, None, band)
     x0s = [action_of(spec, cfg, x.table, x.frequency_hz) if isinstance(x, Drive) else x for x in x0s]
-    runs = [optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed + i,
-                           x0=x0s[i] if i < len(x0s) else None) for i in range(max(starts, 1))]
+    runs = [optimise_knots(cfg, N_KNOTS, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals,
+                           seed=seed + i, x0=x0s[i] if i < len(x0s) else None) for i in range(max(starts, 1))]
     res = max(runs, key=lambda r: r.metrics["reward_speed_m_s"])
     return Drive("trajopt", res.table(cfg), float(res.frequency_hz))
 
