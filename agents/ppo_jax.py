@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -191,12 +191,17 @@ def _loss(policy: dict, cfg: PPOConfig, batch):
     return -surrogate.mean() + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
 
 
-def _update(params: core.EnvParams, cfg: PPOConfig, r: Runner, _):
-    """One PPO iteration: a rollout of n_steps in every env, then n_epochs over shuffled minibatches."""
+def _collect(params: core.EnvParams, cfg: PPOConfig, r: Runner) -> tuple[Runner, tuple]:
+    """The env half of an update: a rollout of n_steps in every env and its GAE, flattened to a batch."""
     r, traj = jax.lax.scan(partial(_rollout_step, params, cfg), r, None, cfg.n_steps)
     adv, target = _gae(cfg, traj, value(r.policy, r.obs))
     n = cfg.n_envs * cfg.n_steps
-    flat = jax.tree_util.tree_map(lambda a: a.reshape((n,) + a.shape[2:]), (traj, adv, target))
+    return r, jax.tree_util.tree_map(lambda a: a.reshape((n,) + a.shape[2:]), (traj, adv, target))
+
+
+def _learn(cfg: PPOConfig, r: Runner, flat: tuple) -> tuple[Runner, jax.Array]:
+    """The learner half: n_epochs over shuffled minibatches of the batch -> (runner, mean env reward)."""
+    n = cfg.n_envs * cfg.n_steps
     opt = _optimiser(cfg)
     # the optimiser runs on the policy as one flat vector: one Adam kernel instead of one per layer
     # (measured on the default config: compile 2.8 -> 1.5 s, the epochs 97 -> 46 ms per update)
@@ -217,21 +222,49 @@ def _update(params: core.EnvParams, cfg: PPOConfig, r: Runner, _):
 
     key, k_epochs = jax.random.split(r.key)
     (vec, opt_state), _ = jax.lax.scan(epoch, (vec, r.opt_state), jax.random.split(k_epochs, cfg.n_epochs))
-    policy = unravel(vec)
-    return r._replace(policy=policy, opt_state=opt_state, key=key), traj.env_reward.mean()
+    return r._replace(policy=unravel(vec), opt_state=opt_state, key=key), flat[0].env_reward.mean()
 
 
-@partial(jax.jit, static_argnames=("cfg", "n_updates"))
-def train_updates(params: core.EnvParams, cfg: PPOConfig, r: Runner, n_updates: int):
-    """`n_updates` PPO iterations in one call -> (runner, mean env reward per step of each rollout)."""
-    return jax.lax.scan(partial(_update, params, cfg), r, None, n_updates)
+def compile_update(params: core.EnvParams, cfg: PPOConfig, r: Runner) -> Callable[[Runner], tuple[Runner, jax.Array]]:
+    """One PPO iteration (collect, then learn) for runners shaped and placed like `r`: -> (runner, mean
+    env reward of the rollout).
+
+    The halves are compiled ahead of time, on two threads at once. Why: XLA compiles a program on one
+    thread; the fused update took 2.1-2.2 s to compile on the 2-core machine, the rollout alone 1.1,
+    and two programs compiled side by side took 1.5 s (session 8). Their outputs are placed as their
+    inputs (the envs split over the devices, `shard_envs`), so neither compiles again.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    placed = jax.tree_util.tree_map(lambda a: a.sharding, r)
+    by_env, whole = r.obs.sharding, r.key.sharding
+    collect = jax.jit(lambda p, run: _collect(p, cfg, run), out_shardings=(placed, by_env)).lower(params, r)
+    flat = jax.tree_util.tree_map(lambda o: jax.ShapeDtypeStruct(o.shape, o.dtype, sharding=by_env),
+                                  collect.out_info[1])
+    learn = jax.jit(lambda run, f: _learn(cfg, run, f), out_shardings=(placed, whole)).lower(r, flat)
+    with ThreadPoolExecutor(2) as pool:
+        collect, learn = pool.map(lambda lowered: lowered.compile(), (collect, learn))
+
+    def update(run: Runner) -> tuple[Runner, jax.Array]:
+        return learn(*collect(params, run))
+
+    return update
 
 
 @partial(jax.jit, static_argnames="cfg")
 def _start(params: core.EnvParams, cfg: PPOConfig, policy: dict, key) -> Runner:
-    """Reset every env and the optimiser, as one compiled call (eager splits compile one by one)."""
-    k_env, key = jax.random.split(key)
+    """Reset every env and the optimiser, as one compiled call (eager splits compile one by one).
+
+    Each env starts at a random step of its first episode (its machine at rest all the same), so the
+    envs' episodes stay out of phase. Why: episodes have a fixed length, so envs reset together would
+    all be at the same step in every rollout; with one-step rollouts every batch (and every logged
+    reward) would then hold one phase of the episode only: measured, the logged reward swung 50 <-> 90
+    um/step with the phase on the default env.
+    """
+    k_env, k_phase, key = jax.random.split(key, 3)
     obs, env_state = jax.vmap(core.reset, in_axes=(None, 0))(params, jax.random.split(k_env, cfg.n_envs))
+    phase = jax.random.randint(k_phase, (cfg.n_envs,), 0, params.spec.max_episode_steps, env_state.steps.dtype)
+    env_state = replace(env_state, steps=phase)
     return Runner(policy, _optimiser(cfg).init(ravel_pytree(policy)[0]), env_state, obs, key)
 
 
@@ -288,12 +321,12 @@ def train(
     r = shard_envs(init_runner(params, cfg, jax.random.PRNGKey(seed)), cfg.n_envs)
     result = PPOResult(policy=r.policy)
     done = 0
+    update = compile_update(params, cfg, r)
     while done < n_updates:
-        k = min(chunk_updates, n_updates - done)
-        r, rewards = train_updates(params, cfg, r, k)
-        rewards = np.asarray(rewards)  # blocks until the chunk is computed
-        done += k
-        entry = (done * per_update, time.perf_counter() - t0, float(rewards[-1]))
+        for _ in range(min(chunk_updates, n_updates - done)):
+            r, reward = update(r)
+            done += 1
+        entry = (done * per_update, time.perf_counter() - t0, float(reward))  # blocks until computed
         result.history.append(entry)
         if callback is not None:
             callback(*entry)

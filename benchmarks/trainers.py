@@ -4,7 +4,7 @@
 
 Both train on the same env options (`configs/env/default.yaml` unless `--env-config`), SB3 with
 `configs/train/ppo.yaml` (16 envs x 64 steps, as `worm-train` runs it), the JAX trainer with
-`configs/train/ppo_jax.yaml` (256 envs x 4 steps: the same 1024 transitions per update, a larger
+`configs/train/ppo_jax.yaml` (1024 envs x 1 step: the same 1024 transitions per update, a larger
 step size; its envs split over one XLA device per core, set up before JAX starts as `worm-bench` does).
 Both log the mean env reward per step of their training rollouts
 (stochastic policy); the target is the lower of the two final rewards (mean of the last three

@@ -1,14 +1,19 @@
 # The JAX PPO trainer (worm_pipe.agents.ppo_jax; rl-baselines3-zoo layout, keys = PPOConfig fields).
-# PureJaxRL's shape: many envs, short rollouts (256 x 4 = 1024 transitions per update, as SB3's
+# PureJaxRL's shape: many envs, short rollouts (1024 x 1 = 1024 transitions per update, as SB3's
 # 16 x 64), and a larger step size. Chosen by timesteps to the SB3 PPO's final reward on the default
 # env (seed 0; README "Pure step and the JAX trainer"): 64x16 at 3e-4 needed 63 k steps, 64x16 at
 # 1e-3 43 k, 256x4 at 1e-3 41 k, 256x4 at 2e-3 29 k, 256x4 at 3e-3 33 k, 512x2 at 2e-3 31 k.
+# Then by WALL-CLOCK to 88 um/step on held-out seeds 10-13, envs out of phase (session 8; the shape
+# sets how many sequential physics sub-steps an update runs: 256x4 0.159 s per update, 512x2 0.117,
+# 1024x1 0.100, 2048x1 0.203 for twice the transitions): 256x4 at 2e-3 9.79-13.27 s (mean 11.05),
+# 1024x1 at 2e-3 6.79-9.25 (8.19), 1024x1 at 3e-3 6.23-8.04 (7.01). gamma 0.5 makes a one-step
+# rollout's bootstrapped advantage a fair estimate.
 WormPipe-v0:
-  n_envs: 256
-  n_steps: 4
+  n_envs: 1024
+  n_steps: 1
   n_epochs: 10
   batch_size: 256
-  learning_rate: 0.002
+  learning_rate: 0.003
   gamma: 0.5
   gae_lambda: 0.9
   clip_range: 0.2

@@ -79,10 +79,16 @@ params = core.make_env_params(cycles_per_step=1, samples_per_cycle=16)
 r0 = P.init_runner(params, cfg, jax.random.PRNGKey(0))
 r1 = P.shard_envs(r0, cfg.n_envs)
 assert len(r1.obs.sharding.device_set) == 2
-out0, rew0 = P.train_updates(params, cfg, r0, 2)
-out1, rew1 = P.train_updates(params, cfg, r1, 2)
+def two(r):
+    update, rewards = P.compile_update(params, cfg, r), []
+    for _ in range(2):
+        r, rew = update(r)
+        rewards.append(float(rew))
+    return r, rewards
+out0, rew0 = two(r0)
+out1, rew1 = two(r1)
 assert len(out1.obs.sharding.device_set) == 2  # the envs stay split over the devices
-np.testing.assert_allclose(np.asarray(rew1), np.asarray(rew0), rtol=1e-4)
+np.testing.assert_allclose(rew1, rew0, rtol=1e-4)
 print("ok")
 """
 
@@ -109,3 +115,22 @@ def test_policy_round_trips_through_npz(tmp_path):
     obs = jnp.linspace(-1, 1, 19)
     np.testing.assert_array_equal(policy_mean(back, obs), policy_mean(policy, obs))
     assert len(back["vf"]) == 3 and back["log_std"].shape == (16,)
+
+
+def test_envs_start_out_of_phase_and_stay_so():
+    """Fixed-length episodes reset together would put every env at the same step of every rollout."""
+    import jax
+
+    from worm_env import core
+    from worm_pipe.agents.ppo_jax import compile_update, init_runner
+
+    params = core.make_env_params(**ENV, dtype="float32", max_episode_steps=8)
+    cfg = PPOConfig(n_envs=64, n_steps=1, batch_size=64, n_epochs=1)
+    r = init_runner(params, cfg, jax.random.PRNGKey(0))
+    steps = np.asarray(r.env_state.steps)
+    assert steps.min() >= 0 and steps.max() < 8 and len(np.unique(steps)) >= 6
+    assert np.allclose(np.asarray(r.env_state.sim.pos), 0.0)  # all at rest alike
+    update = compile_update(params, cfg, r)
+    for _ in range(8):  # a whole episode length later: every env reset once
+        r, _ = update(r)
+    np.testing.assert_array_equal(np.asarray(r.env_state.steps), steps)
