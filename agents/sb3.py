@@ -142,8 +142,9 @@ def check_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparams")
         if key not in _META and key not in params:
             raise TrainConfigError(f"{where}: {key}: not a hyperparameter of {algo.upper()} (nor an rl_zoo3 key)")
     for key in ("n_envs", "n_timesteps"):
-        if key in hp and (isinstance(hp[key], bool) or not isinstance(hp[key], int) or hp[key] < 1):
-            raise TrainConfigError(f"{where}: {key}: expected a positive whole number, got {hp[key]!r}")
+        v = hp.get(key, 1)  # rl_zoo3 writes `n_timesteps: !!float 1e6`: a whole float is the number meant
+        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v != int(v) or v < 1:
+            raise TrainConfigError(f"{where}: {key}: expected a positive whole number, got {v!r}")
     for key in _SCHEDULED:
         if key in hp:
             _schedule(where, key, hp[key])

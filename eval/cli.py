@@ -46,8 +46,9 @@ class UsageError(InputError):
 def build_parser() -> Parser:
     ap = Parser(prog="worm-eval", description=__doc__.split("\n")[0])
     ap.add_argument("--policy", required=True, help="run folder written by worm-train")
-    ap.add_argument("--episodes", type=positive(int), default=5)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--episodes", type=positive(int), default=5, help="episodes of the policy (default 5)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="base seed of the episodes' resets and the reference optimum (default 0)")
     ap.add_argument("--results", default=None, help="write the results JSON to this file")
     ap.add_argument("--plot", default=None, help="write paths and voltage, learned vs sine (PNG)")
     ap.add_argument("--export-waveform", default=None, help="write one period of the learned drive (t,voltage)")

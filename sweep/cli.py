@@ -79,10 +79,13 @@ def prepare_out(out: Path, resolved: dict, resume: bool, overwrite: bool) -> Non
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file")
     if out.exists() and any(out.iterdir()):
+        if not saved.exists():  # someone else's folder: neither flag may touch it
+            flag = "--overwrite" if overwrite else "--out"
+            raise UsageError(f"{flag}: {out} is not empty and holds no sweep ({saved.name} is missing); "
+                             "choose a new or empty folder")
         if not overwrite:
-            raise UsageError(f"--out: {out} is not empty; --resume continues the sweep there, --overwrite starts over")
-        if not saved.exists():
-            raise UsageError(f"--overwrite: {out} holds no sweep ({saved.name} is missing); refusing to delete it")
+            raise UsageError(f"--out: {out} is not empty: it holds a sweep; --resume continues the sweep there, "
+                             "--overwrite starts over")
 
 
 def start_out(out: Path, resolved: dict, resume: bool, overwrite: bool) -> None:

@@ -96,7 +96,8 @@ def check_fittable(ds: Dataset) -> float:
     """Refuse data that cannot identify anything, instead of reporting numbers; the noise floor."""
     dts = [r.dt for r in ds.runs]
     if max(dts) > 1.01 * min(dts):
-        raise InputError(f"{ds.path}: runs have different sample steps ({min(dts):g} to {max(dts):g} s)")
+        raise InputError(f"{ds.path}: runs have different sample steps ({min(dts):g} to {max(dts):g} s); "
+                         "record every run of a dataset at one rate (docs/formats.md)")
     for r in ds.runs:
         if r.n < MIN_SAMPLES:
             raise InputError(
@@ -513,6 +514,12 @@ def _evidence(st: _State) -> str:
         )
     else:
         evidence = f"no candidate lowers BIC and validation nrmse beyond the noise floor; {an_base.summary()}"
+    if st.err_nominal and st.err_nominal["rmse_m"] < st.err_base["rmse_m"]:
+        evidence += (
+            f"; WARNING: the base fit predicts the validation runs worse than the nominal machine it "
+            f"started from ({st.err_base['rmse_m']:.3g} against {st.err_nominal['rmse_m']:.3g} m RMS): "
+            "the fit runs do not pin its parameters, so compare the two before trusting the fit"
+        )
     structure = st.structure
     if effect != "none" and structure["holds"]:
         evidence += (
@@ -616,8 +623,10 @@ def _voltage_note(st: _State) -> str:
             + (f" (amplifier gain {st.commands[used[0]].gain:.4f}, offset {st.commands[used[0]].offset_v:.3f} V)"
                if used else "") + ", estimated from the recorded channel in the others.")
     for n, cf in sorted(refused.items()):
+        quiet = cf.noise_v <= 1e-9 * max(cf.residual_v, 1e-300)
+        ratio = "where the channel shows no noise" if quiet else f"{cf.residual_v / cf.noise_v:.1f}x the channel noise"
         text += (f" {n}: its command was not used (the record differs from the rebuilt voltage by "
-                 f"{cf.residual_v:.3g} V RMS, {cf.residual_v / max(cf.noise_v, 1e-12):.1f}x the channel noise).")
+                 f"{cf.residual_v:.3g} V RMS, {ratio}).")
     return text
 
 

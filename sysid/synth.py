@@ -32,6 +32,7 @@ drive voltage coupling into the position sensors (``x_meas = x + kappa_b * V``, 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import numpy as np
@@ -102,6 +103,8 @@ def effects_of(effect: str) -> tuple[str, ...]:
     for e in parts:
         if e not in EFFECTS:
             raise InputError(f"--effect {effect!r}: unknown {e!r}; expected one of {', '.join(EFFECTS)} (or a+b)")
+    if len(set(parts)) < len(parts) or (len(parts) > 1 and "none" in parts):
+        raise InputError(f"--effect {effect!r}: each effect once, and 'none' alone")
     return parts
 
 
@@ -204,8 +207,12 @@ def synth_dataset(
     """Write ``n_runs`` runs and ``true_machine.yaml`` into ``out``; returns the CSV paths."""
     if n_runs < 1 or n_samples < 10:
         raise InputError(f"need at least 1 run of 10 samples, got {n_runs} runs of {n_samples}")
-    if not 0.0 <= off_nominal < 1.0 or voltage_noise < 0 or not 0 <= adc_bits <= 24:
-        raise InputError("--off-nominal must be in [0, 1), --voltage-noise >= 0, --adc-bits in 0..24")
+    if not 0.0 <= off_nominal < 1.0 or not voltage_noise >= 0 or not math.isfinite(voltage_noise) \
+            or not 0 <= adc_bits <= 24:
+        raise InputError("--off-nominal must be in [0, 1), --voltage-noise a finite number >= 0, --adc-bits in 0..24")
+    if amp_bandwidth_hz is not None and not (math.isfinite(amp_bandwidth_hz) and amp_bandwidth_hz > 0):
+        raise InputError(f"--amp-bandwidth must be a finite number of Hz > 0 (leave it out for none), "
+                         f"got {amp_bandwidth_hz:g}")
     if hysteresis not in HYSTERESIS_LAWS or integrator not in INTEGRATORS:
         raise InputError(f"--hysteresis in {HYSTERESIS_LAWS}, --integrator in {INTEGRATORS}")
     parts = effects_of(effect)

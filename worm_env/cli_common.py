@@ -22,11 +22,13 @@ import json
 import os
 import signal
 import sys
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
 from worm_env.errors import EXIT_USAGE, InputError, one_line
+from worm_env.files import default_file_mode
 
 EXIT_INTERRUPTED = 130
 
@@ -155,9 +157,20 @@ def _check_parent(p: Path, option: str) -> None:
         if parent.exists():
             if not parent.is_dir():
                 raise InputError(f"{option}: {parent} is a file, so {p} cannot be created")
-            if not os.access(parent, os.W_OK):
+            if not os.access(parent, os.W_OK) or not _can_create_in(parent):
                 raise InputError(f"{option}: {parent} is not writable")
             return
+
+
+def _can_create_in(folder: Path) -> bool:
+    """Whether a file can really be made there (os.access says yes to root, even on /proc)."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".write-check.")
+    except OSError:
+        return False
+    os.close(fd)
+    Path(tmp).unlink(missing_ok=True)
+    return True
 
 
 def check_out_folder(out: str | Path, option: str, *, marker: str, resume: bool = False,
@@ -209,6 +222,7 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> None:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=dpi)
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
     finally:
         Path(tmp).unlink(missing_ok=True)

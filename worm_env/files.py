@@ -10,6 +10,8 @@ their arguments before JAX starts).
 
 from __future__ import annotations
 
+import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +20,14 @@ import yaml
 from worm_env.errors import InputError
 
 MAX_TEXT_BYTES = 200 * 2**20  # a config, a waveform or a measured run larger than this is not one
+
+
+def default_file_mode() -> int:
+    """The mode `open()` gives a new file under the current umask (mkstemp's files are 0600 whatever
+    it is, which hides a lab's shared results from colleagues)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
 
 
 def exists(path: str | Path) -> bool:
@@ -75,6 +85,12 @@ class UniqueKeyLoader(yaml.SafeLoader):
 
 
 UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, UniqueKeyLoader.construct_mapping)
+# YAML 1.1 (PyYAML) reads 1e-3 and 5.0e7 (no dot, or no exponent sign) as strings; YAML 1.2 and every
+# user mean numbers. The second float pattern below takes what the first misses; ints are untouched.
+UniqueKeyLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
 
 
 def parse_yaml(text: str, source: str = "<yaml>", error: type[InputError] = InputError) -> Any:

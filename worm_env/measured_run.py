@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from worm_env.files import default_file_mode
+
 FIRST_COLUMNS = ("t", "voltage", "x1", "x2")
 FORMATS = {"t": "{:.9e}", "voltage": "{:.6f}", "x1": "{:.10e}", "x2": "{:.10e}"}
 DEFAULT_FORMAT = "{:.6e}"
@@ -28,6 +30,7 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.chmod(tmp, default_file_mode())
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)
         os.replace(tmp, path)

@@ -89,8 +89,13 @@ def check_args(args) -> None:
         raise UsageError("--eps applies to --integrator regularised only; the stick integrator has no eps")
     if args.noise > 1e-3:
         raise UsageError(f"--noise is in metres; {args.noise:g} m is larger than the machine (wrong units?)")
+    if args.duty is not None and args.waveform == "sine":
+        raise UsageError("--duty shapes sawtooth, trapezoid and square; a sine has none")
     if args.trace is not None:
         stem = Path(args.trace)
+        if stem.suffix not in ("", ".csv"):
+            raise UsageError(f"--trace: {stem} would be written as {stem.with_suffix('.csv').name} + "
+                             f"{stem.with_suffix('.json').name}; give FILE or FILE.csv")
         for suffix in (".csv", ".json"):
             check_output_file(stem.with_suffix(suffix), "--trace", args.overwrite)
     check_output_file(args.plot, "--plot", args.overwrite)

@@ -1,5 +1,6 @@
 # WormPipe-v0 options for training on the default machine (keys are gym.make keywords;
-# see the WormPipeEnv docstring). Rigid bristles, nominal parameters, no randomisation.
+# see the WormPipeEnv docstring). The `round` preset (compliant bristles derived from their geometry),
+# nominal parameters, no randomisation.
 machine: round
 action_mode: waveform
 n_knots: 16

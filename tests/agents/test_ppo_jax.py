@@ -54,7 +54,7 @@ def test_shipped_config_poses_the_sb3_problem():
 
 
 @pytest.mark.parametrize("line, words", [
-    ("n_envs: 256\n  gamma: 1e-3", "gamma must be a number"),  # YAML 1.1 reads 1e-3 as a string
+    ("n_envs: 256\n  gamma: \"0.5\"", "gamma must be a number"),  # quoted: a string
     ("n_envs: 25.5", "whole number"),
     ("n_env: 256", "unknown key"),
     ("net_arch: [64, -1]", "net_arch"),

@@ -65,11 +65,22 @@ def test_project_files_are_in_the_zoo_layout(algo):
     ("learning_rate", -1.0, ">= 0"), ("policy_kwargs", "__import__('os').system('true')", "cannot read"),
     ("policy_kwargs", "[1, 2]", "expected a mapping"), ("normalize", "dict(norm_obz=True)", "norm_obz"),
     ("n_envs", 0, "positive whole"), ("learnin_rate", 0.1, "not a hyperparameter"),
-    ("noise_type", "ornstein", "only 'normal'"),
+    ("noise_type", "ornstein", "only 'normal'"), ("n_timesteps", 4.5e4 + 0.5, "positive whole"),
+    ("n_timesteps", float("nan"), "positive whole"),
 ])
 def test_bad_hyperparameters_name_the_key(key, value, needle):
     with pytest.raises(TrainConfigError, match=needle):
         check_hyperparams("sac", {key: value})
+
+
+def test_zoo_float_timesteps_are_accepted(tmp_path):
+    """rl_zoo3's own files write `n_timesteps: !!float 1e6`."""
+    from worm_pipe.agents.sb3 import load_hyperparams
+
+    path = tmp_path / "sac.yaml"
+    path.write_text("WormPipe-v0:\n  policy: MlpPolicy\n  n_timesteps: !!float 4e4\n  learning_rate: 1e-3\n")
+    hp = load_hyperparams("sac", path)
+    assert hp["n_timesteps"] == 40000 and hp["learning_rate"] == 1e-3
 
 
 def test_kwargs_strings_accept_the_zoo_forms():

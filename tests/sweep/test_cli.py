@@ -84,7 +84,16 @@ def _drive_file_scores_as_its_row(out, best) -> None:
 def test_refuses_a_dir_with_a_sweep_without_resume(sweep_2x2, capsys):
     spec, out = sweep_2x2
     assert main([str(spec), "--out", str(out)]) == 2
-    assert "is not empty; --resume continues" in capsys.readouterr().err
+    assert "it holds a sweep; --resume continues" in capsys.readouterr().err
+
+
+def test_a_folder_without_a_sweep_is_refused_without_a_resume_hint(tmp_path, write_spec, capsys):
+    out = tmp_path / "data"
+    out.mkdir()
+    (out / "run01.csv").write_text("t,voltage\n")
+    assert main([str(write_spec(SMALL)), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "holds no sweep" in err and "--resume" not in err and (out / "run01.csv").exists()
 
 
 def test_resume_with_another_spec_is_refused(sweep_2x2, tmp_path, capsys):

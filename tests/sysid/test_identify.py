@@ -321,3 +321,18 @@ def test_a_command_column_with_an_empty_cell_is_refused(small, tmp_path, capsys)
     code = main(["identify", str(d), "--out", str(tmp_path / "o"), "--no-progress"])
     err = capsys.readouterr().err
     assert code == 2 and "column 'command' must hold a number" in err and err.count("\n") == 1
+
+
+def test_a_fit_worse_than_its_nominal_start_is_flagged():
+    """On held-out runs a base fit can predict worse than the nominal machine it started from (seen on
+    worm-sim traces of the nominal machine): the report must say so."""
+    from types import SimpleNamespace
+
+    from worm_pipe.sysid.identify import _evidence
+
+    st = SimpleNamespace(sel=SimpleNamespace(accepted=None), an_base=SimpleNamespace(summary=lambda: "flat"),
+                         err_base={"rmse_m": 1.6e-7, "nrmse": 0.01}, effect="none", structure={"holds": False},
+                         indist=[], err_nominal={"rmse_m": 5.2e-8, "nrmse": 0.003}, base_bic=0.0)
+    assert "WARNING: the base fit predicts the validation runs worse than the nominal" in _evidence(st)
+    st.err_nominal = {"rmse_m": 3e-7, "nrmse": 0.02}
+    assert "WARNING" not in _evidence(st)

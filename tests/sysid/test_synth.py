@@ -124,3 +124,19 @@ def test_synth_json_prints_one_object(tmp_path, capsys):
                  "--no-progress", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert len(out["runs"]) == 1 and out["true_machine"].endswith("true_machine.yaml")
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--voltage-noise", "nan"], "finite number"),
+    (["--amp-bandwidth", "0"], "amp-bandwidth"),
+    (["--effect", "none+none"], "each effect once"),
+    (["--effect", "viscous_friction+none"], "'none' alone"),
+])
+def test_invalid_synth_arguments_are_one_line_and_exit_2(tmp_path, capsys, args, needle):
+    argv = ["synth", "--out", str(tmp_path / "d"), "--runs", "1", "--samples", "100", *args]
+    if "--effect" not in args:
+        argv += ["--effect", "none"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+    assert not (tmp_path / "d").exists()  # refused before anything is written

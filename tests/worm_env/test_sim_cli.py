@@ -78,6 +78,8 @@ def test_trace_is_a_measured_run(capsys, tmp_path):
         (["--waveform", "triangle"], "neither a shape"),
         (["--waveform", "missing.csv"], "no such file"),
         (["--waveform", "sawtooth", "--duty", "1.5"], "duty must lie in"),
+        (["--waveform", "sine", "--duty", "0.5"], "a sine has none"),
+        (["--trace", "run.txt"], "give FILE or FILE.csv"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(capsys, argv, message):

@@ -1,0 +1,37 @@
+"""User files read as users mean them; outputs refused before any work when they cannot be written."""
+
+import os
+import stat
+import sys
+
+import pytest
+
+from worm_env.cli_common import check_out_folder, check_output_file
+from worm_env.errors import InputError
+from worm_env.files import parse_yaml
+from worm_env.measured_run import atomic_write_text
+
+
+def test_exponent_numbers_are_numbers_and_quoted_ones_strings():
+    got = parse_yaml('a: 1e-3\nb: 5.0e7\nc: 5.0e+7\nd: 12\ne: -2E-4\nf: "1e-3"\ng: 1e3x\nh: .5e2')
+    assert got == {"a": 1e-3, "b": 5.0e7, "c": 5.0e7, "d": 12, "e": -2e-4, "f": "1e-3", "g": "1e3x", "h": 50.0}
+    assert isinstance(got["d"], int)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux's")
+def test_a_folder_where_nothing_can_be_created_is_refused_before_work():
+    """os.access says yes to root on /proc; the check must really try."""
+    with pytest.raises(InputError, match="not writable"):
+        check_out_folder("/proc/worm_out", "--out", marker="report.json")
+    with pytest.raises(InputError, match="not writable"):
+        check_output_file("/proc/trace.csv", "--trace")
+
+
+def test_written_files_follow_the_umask(tmp_path):
+    old = os.umask(0o022)
+    try:
+        path = atomic_write_text(tmp_path / "a.txt", "x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    assert not list(tmp_path.glob(".a.txt.*"))  # no temporary file left
