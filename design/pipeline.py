@@ -287,6 +287,27 @@ def machines_over(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float
     return out
 
 
+def speed_drivers(drive: Drive, machines: list[MachineConfig], top: int = 3) -> list[dict]:
+    """The parameters the drive's speed over the draws follows most: Spearman's rank correlation of
+    each parameter that varies over the machines with the drive's reward speed on them
+    (`scipy.stats.spearmanr`), strongest first. Why: a wide predicted interval is only actionable when
+    the user knows which value to measure better (a bristle twin's interval of 12-27 mm/s followed
+    the stack damping, which its runs did not pin). Empty with fewer than 5 machines."""
+    from scipy.stats import spearmanr
+
+    if len(machines) < 5 or len(drive.draws) != len(machines):
+        return []
+    out = []
+    for name in sorted(machines[0].flat):
+        vals = np.array([m.flat.get(name, np.nan) for m in machines], float)
+        if not np.all(np.isfinite(vals)) or np.ptp(vals) <= 1e-12 * max(np.abs(vals).max(), 1e-300):
+            continue
+        rho, p = spearmanr(vals, drive.draws)
+        if np.isfinite(rho):
+            out.append({"parameter": name, "spearman_rho": float(rho), "p_value": float(p)})
+    return sorted(out, key=lambda d: -abs(d["spearman_rho"]))[:top]
+
+
 def _line(label: str, d: Drive) -> str:
     return (f"{label}: {d.frequency_hz:.0f} Hz, {1e3 * d.calibrated['reward_speed_m_s']:.2f} mm/s calibrated, "
             f"{1e3 * d.robust_reward_speed:.2f} mm/s over the uncertainty")

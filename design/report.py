@@ -11,6 +11,7 @@ import numpy as np
 from worm_env.config import MachineConfig
 from worm_env.measured_run import atomic_write_text
 from worm_env.waveforms import save_waveform_csv
+from worm_pipe.design.pipeline import speed_drivers
 
 PLOT_CYCLES = 12
 
@@ -31,6 +32,7 @@ def drive_json(cfg: MachineConfig, result: dict, rep: dict, out: Path, seconds: 
         "machine": str(out / "identify" / "calibrated.yaml"),
         "effect": rep["effect"],
         "uncertainty_draws": len(result["machines"]),
+        "uncertainty_drivers": speed_drivers(best, result["machines"]),
         "uncertainty_sampling": result.get("sampling", "box"),
         "seconds": seconds,
     }
@@ -107,9 +109,23 @@ def _markdown(summary: Mapping, result: dict, figs: list[tuple[str, str]]) -> st
                      "written.")
     lines.append("The candidate with the best mean reward speed over the uncertainty is written to drive.csv.")
     lines.append("")
+    lines += _drivers_lines(summary.get("uncertainty_drivers", []))
     for title, name in figs:
         lines += [f"## {title}", "", f"![{title}]({name})", ""]
     return "\n".join(lines)
+
+
+def _drivers_lines(drivers: list[dict]) -> list[str]:
+    """What the written drive's predicted speed follows over the draws, and what to measure next."""
+    if not drivers:
+        return []
+    first = drivers[0]
+    ranked = "; ".join(f"`{d['parameter']}` (Spearman rho {d['spearman_rho']:+.2f}, p {d['p_value']:.2g})"
+                       for d in drivers)
+    return ["## What the prediction depends on", "",
+            f"Over the machines drawn, the written drive's reward speed follows {ranked}. A run that pins "
+            f"`{first['parameter']}` better would narrow the predicted interval most (with few draws a rank "
+            "correlation is rough: read the p-values).", ""]
 
 
 def write(out: Path, cfg: MachineConfig, intervals: Mapping, result: dict, rep: dict, seconds: float) -> dict:

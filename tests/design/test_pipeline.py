@@ -33,3 +33,19 @@ def test_a_start_from_the_tuned_sine_never_ends_below_the_sine():
     flat = pipeline.trajectory_optimum(cfg, band, 32, seed=0, starts=1)
     v_flat = evaluate_table(cfg, flat.table, flat.frequency_hz)["reward_speed_m_s"]
     assert got >= 0.95 * v_sine and got > v_flat
+
+
+def test_speed_drivers_rank_the_parameter_the_speed_follows():
+    import numpy as np
+
+    cfg = load_machine("round")
+    rng = np.random.default_rng(0)
+    damping = np.linspace(20.0, 50.0, 8)
+    machines = [cfg.with_values({"actuator.damping": c, "m1": 0.006 * (1 + 0.05 * rng.uniform(-1, 1))})
+                for c in damping]
+    drive = pipeline.Drive("trajopt", np.zeros(8), 500.0, draws=list(0.03 - 4e-4 * damping))  # speed falls with it
+    got = pipeline.speed_drivers(drive, machines)
+    assert got[0]["parameter"] == "actuator.damping" and got[0]["spearman_rho"] == pytest.approx(-1.0)
+    assert {d["parameter"] for d in got} == {"actuator.damping", "m1"}  # only what varies
+    few = pipeline.Drive("trajopt", np.zeros(8), 500.0, draws=drive.draws[:4])
+    assert pipeline.speed_drivers(few, machines[:4]) == []  # too few draws to rank anything
