@@ -34,10 +34,7 @@ MISSES: dict[str, str] = {
     "bic_margin is -964 (the unmodelled correction has the lower fit-data BIC and fails the validation margin) "
     "and the base error is 14x the position noise (was 12x): the two sines' input error (the true machine leaves "
     "28 nm on them) is absorbed by the friction levels and the Stribeck velocity",
-    "incline_friction_known": "matrix (3eb55f6, five columns): named tether_drag (its constant pull absorbs the "
-    "incline's constant force; error down 12x, 2.07e-6 -> 1.7e-7 m); named right at seed 0 on the clean, 12-bit "
-    "and both command columns",
-}
+}  # incline_friction_known was here until the parsimony rule of candidates.select; it passes since (session 8)
 
 CASES = [  # (synth effect, extra synth options, effect identify must name)
     ("none", {}, "none"),
