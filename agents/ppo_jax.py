@@ -230,8 +230,9 @@ def compile_update(params: core.EnvParams, cfg: PPOConfig, r: Runner) -> Callabl
     env reward of the rollout).
 
     The halves are compiled ahead of time, on two threads at once. Why: XLA compiles a program on one
-    thread; the fused update took 2.1-2.2 s to compile on the 2-core machine, the rollout alone 1.1,
-    and two programs compiled side by side took 1.5 s (session 8). Their outputs are placed as their
+    thread; the fused update took 2.1-2.2 s to compile on the 2-core machine, the halves alone 1.1 and
+    1.0 s, side by side 1.5 and 1.8 s (the cores are shared): the first log at 3.2 s instead of 3.5
+    (session 8). Their outputs are placed as their
     inputs (the envs split over the devices, `shard_envs`), so neither compiles again.
     """
     from concurrent.futures import ThreadPoolExecutor
