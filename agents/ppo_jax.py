@@ -78,7 +78,7 @@ def load_config(path: str | Path | None = None) -> PPOConfig:
                 raise InputError(f"{path}: net_arch must be a list of positive whole numbers, got {v!r}")
             out[key] = tuple(v)
         elif isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
-            raise InputError(f"{path}: {key} must be a number, got {v!r} (write 1.0e-3, not 1e-3)")
+            raise InputError(f"{path}: {key} must be a number, got {v!r}")
         elif isinstance(names[key].default, int) and (v != int(v) or v < 1):
             raise InputError(f"{path}: {key} must be a whole number >= 1, got {v!r}")
         else:

@@ -28,7 +28,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from worm_env.errors import EXIT_USAGE, InputError, one_line
-from worm_env.files import default_file_mode
+from worm_env.files import atomic_path
 
 EXIT_INTERRUPTED = 130
 
@@ -157,13 +157,13 @@ def _check_parent(p: Path, option: str) -> None:
         if parent.exists():
             if not parent.is_dir():
                 raise InputError(f"{option}: {parent} is a file, so {p} cannot be created")
-            if not os.access(parent, os.W_OK) or not _can_create_in(parent):
+            if not _can_create_in(parent):
                 raise InputError(f"{option}: {parent} is not writable")
             return
 
 
 def _can_create_in(folder: Path) -> bool:
-    """Whether a file can really be made there (os.access says yes to root, even on /proc)."""
+    """Whether a file can really be made there (os.access would say yes to root, even on /proc)."""
     try:
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".write-check.")
     except OSError:
@@ -214,15 +214,5 @@ def clear_folder(p: Path) -> None:
 
 def save_figure(fig, path: str | Path, dpi: int = 110) -> None:
     """Save a figure atomically (a temporary file beside `path`, then a rename)."""
-    import tempfile
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=dpi)
-        os.chmod(tmp, default_file_mode())
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)

@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import os
 import re
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -22,12 +25,23 @@ from worm_env.errors import InputError
 MAX_TEXT_BYTES = 200 * 2**20  # a config, a waveform or a measured run larger than this is not one
 
 
-def default_file_mode() -> int:
-    """The mode `open()` gives a new file under the current umask (mkstemp's files are 0600 whatever
-    it is, which hides a lab's shared results from colleagues)."""
+@contextmanager
+def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
+    """A temporary file beside `path` to write; renamed onto `path` when the block ends without an
+    error, removed otherwise (never a half-written file). It gets the mode `open()` would give under
+    the umask: mkstemp's 0600 would hide a lab's shared results from colleagues."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    os.close(fd)
     mask = os.umask(0)
     os.umask(mask)
-    return 0o666 & ~mask
+    try:
+        os.chmod(tmp, 0o666 & ~mask)
+        yield Path(tmp)
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
 
 
 def exists(path: str | Path) -> bool:

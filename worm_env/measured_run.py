@@ -10,14 +10,12 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
-from worm_env.files import default_file_mode
+from worm_env.files import atomic_path
 
 FIRST_COLUMNS = ("t", "voltage", "x1", "x2")
 FORMATS = {"t": "{:.9e}", "voltage": "{:.6f}", "x1": "{:.10e}", "x2": "{:.10e}"}
@@ -26,18 +24,9 @@ DEFAULT_FORMAT = "{:.6e}"
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """Write `text` to `path` via a temporary file and a rename (never a half-written file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, default_file_mode())
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8", newline="")
+    return Path(path)
 
 
 def _cell(fmt: str, value: float) -> str:
