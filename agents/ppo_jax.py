@@ -31,6 +31,7 @@ from jax.flatten_util import ravel_pytree
 from worm_env import core
 from worm_env.errors import InputError
 from worm_env.registration import ENV_ID
+from worm_pipe.agents.schedules import LinearSchedule, parse_schedule
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ class PPOConfig:
     n_steps: int = 64
     n_epochs: int = 10
     batch_size: int = 256
-    learning_rate: float = 3e-4
+    learning_rate: float | LinearSchedule = 3e-4  # rl_zoo3's lin_<v>: linearly to 0 over the run
     gamma: float = 0.5
     gae_lambda: float = 0.9
     clip_range: float = 0.2
@@ -77,6 +78,8 @@ def load_config(path: str | Path | None = None) -> PPOConfig:
             if not (isinstance(v, list) and v and all(isinstance(n, int) and n > 0 for n in v)):
                 raise InputError(f"{path}: net_arch must be a list of positive whole numbers, got {v!r}")
             out[key] = tuple(v)
+        elif key == "learning_rate":
+            out[key] = parse_schedule(str(path), key, v)
         elif isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
             raise InputError(f"{path}: {key} must be a number, got {v!r}")
         elif isinstance(names[key].default, int) and (v != int(v) or v < 1):
@@ -153,8 +156,16 @@ class Transition(NamedTuple):
     env_reward: jax.Array  # the env's reward (um per step)
 
 
-def _optimiser(cfg: PPOConfig):
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate, eps=1e-5))
+def _optimiser(cfg: PPOConfig, n_updates: int = 1):
+    """Adam with clipping; its step size from a schedule over the run's `n_updates` PPO iterations
+    (either way a schedule, so the optimiser state has one structure whatever the run's length)."""
+    lr = cfg.learning_rate
+    if isinstance(lr, LinearSchedule):
+        steps = n_updates * cfg.n_epochs * cfg.n_minibatches  # Adam steps in the run
+        schedule = optax.linear_schedule(lr.initial_value, 0.0, steps)
+    else:
+        schedule = optax.constant_schedule(lr)
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(schedule, eps=1e-5))
 
 
 def _rollout_step(params: core.EnvParams, cfg: PPOConfig, r: Runner, _):
@@ -199,10 +210,10 @@ def _collect(params: core.EnvParams, cfg: PPOConfig, r: Runner) -> tuple[Runner,
     return r, jax.tree_util.tree_map(lambda a: a.reshape((n,) + a.shape[2:]), (traj, adv, target))
 
 
-def _learn(cfg: PPOConfig, r: Runner, flat: tuple) -> tuple[Runner, jax.Array]:
+def _learn(cfg: PPOConfig, n_updates: int, r: Runner, flat: tuple) -> tuple[Runner, jax.Array]:
     """The learner half: n_epochs over shuffled minibatches of the batch -> (runner, mean env reward)."""
     n = cfg.n_envs * cfg.n_steps
-    opt = _optimiser(cfg)
+    opt = _optimiser(cfg, n_updates)
     # the optimiser runs on the policy as one flat vector: one Adam kernel instead of one per layer
     # (measured on the default config: compile 2.8 -> 1.5 s, the epochs 97 -> 46 ms per update)
     vec, unravel = ravel_pytree(r.policy)
@@ -225,9 +236,10 @@ def _learn(cfg: PPOConfig, r: Runner, flat: tuple) -> tuple[Runner, jax.Array]:
     return r._replace(policy=unravel(vec), opt_state=opt_state, key=key), flat[0].env_reward.mean()
 
 
-def compile_update(params: core.EnvParams, cfg: PPOConfig, r: Runner) -> Callable[[Runner], tuple[Runner, jax.Array]]:
+def compile_update(params: core.EnvParams, cfg: PPOConfig, r: Runner,
+                   n_updates: int = 1) -> Callable[[Runner], tuple[Runner, jax.Array]]:
     """One PPO iteration (collect, then learn) for runners shaped and placed like `r`: -> (runner, mean
-    env reward of the rollout).
+    env reward of the rollout). `n_updates`: the run's length, for a scheduled learning rate.
 
     The halves are compiled ahead of time, on two threads at once. Why: XLA compiles a program on one
     thread; the fused update took 2.1-2.2 s to compile on the 2-core machine, the halves alone 1.1 and
@@ -242,7 +254,7 @@ def compile_update(params: core.EnvParams, cfg: PPOConfig, r: Runner) -> Callabl
     collect = jax.jit(lambda p, run: _collect(p, cfg, run), out_shardings=(placed, by_env)).lower(params, r)
     flat = jax.tree_util.tree_map(lambda o: jax.ShapeDtypeStruct(o.shape, o.dtype, sharding=by_env),
                                   collect.out_info[1])
-    learn = jax.jit(lambda run, f: _learn(cfg, run, f), out_shardings=(placed, whole)).lower(r, flat)
+    learn = jax.jit(lambda run, f: _learn(cfg, n_updates, run, f), out_shardings=(placed, whole)).lower(r, flat)
     with ThreadPoolExecutor(2) as pool:
         collect, learn = pool.map(lambda lowered: lowered.compile(), (collect, learn))
 
@@ -322,7 +334,7 @@ def train(
     r = shard_envs(init_runner(params, cfg, jax.random.PRNGKey(seed)), cfg.n_envs)
     result = PPOResult(policy=r.policy)
     done = 0
-    update = compile_update(params, cfg, r)
+    update = compile_update(params, cfg, r, n_updates)
     while done < n_updates:
         for _ in range(min(chunk_updates, n_updates - done)):
             r, reward = update(r)

@@ -22,6 +22,7 @@ from worm_env.errors import InputError
 from worm_env.files import load_yaml
 from worm_env.registration import ENV_ID
 from worm_env.resources import config_dir
+from worm_pipe.agents.schedules import parse_schedule
 
 ALGOS = ("ppo", "sac", "td3")
 OFF_POLICY = ("sac", "td3")  # these keep a replay buffer (saved beside the model, restored on --resume)
@@ -36,19 +37,6 @@ class TrainConfigError(InputError):
     """A train config that cannot be used."""
 
 
-class LinearSchedule:
-    """rl_zoo3's `lin_<v>`: v * progress_remaining (v at the start, 0 at the end); picklable."""
-
-    def __init__(self, initial_value: float) -> None:
-        self.initial_value = float(initial_value)
-
-    def __call__(self, progress_remaining: float) -> float:
-        return progress_remaining * self.initial_value
-
-    def __repr__(self) -> str:
-        return f"lin_{self.initial_value:g}"
-
-
 def load_hyperparams(algo: str, path: str | Path | None = None) -> dict[str, Any]:
     """The zoo-style block for WormPipe-v0 of `configs/train/<algo>.yaml` (or `path`), as written."""
     if algo not in ALGOS:
@@ -60,23 +48,6 @@ def load_hyperparams(algo: str, path: str | Path | None = None) -> dict[str, Any
     hp = dict(raw[ENV_ID])
     check_hyperparams(algo, hp, str(path))
     return hp
-
-
-def _schedule(where: str, key: str, value: Any):
-    if isinstance(value, bool):
-        raise TrainConfigError(f"{where}: {key}: expected a number or lin_<number>, got {value!r}")
-    if isinstance(value, int | float):
-        if not np.isfinite(value) or value < 0:
-            raise TrainConfigError(f"{where}: {key}: expected a finite number >= 0, got {value!r}")
-        return float(value)
-    if isinstance(value, str) and value.startswith("lin_"):
-        try:
-            v = float(value[4:])
-        except ValueError:
-            v = float("nan")
-        if np.isfinite(v) and v >= 0:
-            return LinearSchedule(v)
-    raise TrainConfigError(f"{where}: {key}: expected a number or lin_<number> (rl_zoo3 schedule), got {value!r}")
 
 
 def _literal(node: ast.AST):
@@ -147,7 +118,7 @@ def check_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparams")
             raise TrainConfigError(f"{where}: {key}: expected a positive whole number, got {v!r}")
     for key in _SCHEDULED:
         if key in hp:
-            _schedule(where, key, hp[key])
+            parse_schedule(where, key, hp[key], TrainConfigError)
     for key in _STRING_KWARGS:
         if isinstance(hp.get(key), str):
             parse_kwargs_string(where, key, hp[key])
@@ -165,7 +136,7 @@ def constructor_kwargs(hp: dict[str, Any], action_dim: int) -> dict[str, Any]:
     kwargs = {k: v for k, v in hp.items() if k not in _META}
     for key in _SCHEDULED:
         if key in kwargs:
-            kwargs[key] = _schedule("hyperparams", key, kwargs[key])
+            kwargs[key] = parse_schedule("hyperparams", key, kwargs[key], TrainConfigError)
     for key in _STRING_KWARGS:
         if isinstance(kwargs.get(key), str):
             kwargs[key] = parse_kwargs_string("hyperparams", key, kwargs[key])

@@ -5,9 +5,9 @@
 Both train on the same env options (`configs/env/default.yaml` unless `--env-config`), SB3 with
 `configs/train/ppo.yaml` (16 envs x 64 steps, as `worm-train` runs it), the JAX trainer with
 `configs/train/ppo_jax.yaml` (1024 envs x 1 step: the same 1024 transitions per update, a larger
-step size; its envs split over one XLA device per core, set up before JAX starts as `worm-bench` does).
-Both log the mean env reward per step of their training rollouts
-(stochastic policy); the target is the lower of the two final rewards (mean of the last three
+step size falling linearly to 0 over the run, rl_zoo3's `lin_`; its envs split over one XLA device
+per core, set up before JAX starts as `worm-bench` does). Both log the mean env reward per step of
+their training rollouts (stochastic policy); the target is the lower of the two final rewards (mean of the last three
 logs), and each trainer's time is when its running mean of three logs first reaches it, compile
 and set-up included. Timing is never asserted by a test; the README quotes this command's output.
 """

@@ -58,6 +58,8 @@ def test_shipped_config_poses_the_sb3_problem():
     ("n_envs: 25.5", "whole number"),
     ("n_env: 256", "unknown key"),
     ("net_arch: [64, -1]", "net_arch"),
+    ("learning_rate: lin_fast", "lin_<number>"),
+    ("learning_rate: -0.1", ">= 0"),
 ])
 def test_bad_config_is_one_input_error(tmp_path, line, words):
     from worm_env.errors import InputError
@@ -134,3 +136,30 @@ def test_envs_start_out_of_phase_and_stay_so():
     for _ in range(8):  # a whole episode length later: every env reset once
         r, _ = update(r)
     np.testing.assert_array_equal(np.asarray(r.env_state.steps), steps)
+
+
+def test_lin_learning_rate_falls_to_zero_over_the_run(tmp_path):
+    """rl_zoo3's `lin_<v>`: the policy moves on the run's first update and not once the run is over."""
+    import jax
+    from jax.flatten_util import ravel_pytree
+
+    from worm_env import core
+    from worm_pipe.agents.ppo_jax import compile_update, init_runner, load_config
+    from worm_pipe.agents.schedules import LinearSchedule
+
+    path = tmp_path / "ppo_jax.yaml"
+    path.write_text("WormPipe-v0:\n  n_envs: 16\n  n_steps: 2\n  batch_size: 16\n  n_epochs: 2\n"
+                    "  learning_rate: lin_0.01\n")
+    cfg = load_config(path)
+    assert cfg.learning_rate == LinearSchedule(0.01)
+    params = core.make_env_params(**ENV, dtype="float32", max_episode_steps=8)
+    r = init_runner(params, cfg, jax.random.PRNGKey(0))
+    update = compile_update(params, cfg, r, n_updates=2)
+    flat = lambda run: np.asarray(ravel_pytree(run.policy)[0])  # noqa: E731
+    moved = []
+    for _ in range(3):  # two updates of the run, then one past its end
+        before = flat(r)
+        r, _ = update(r)
+        moved.append(float(np.abs(flat(r) - before).max()))
+    assert moved[0] > 1e-5 and moved[1] > 0.0
+    assert moved[2] == 0.0  # the step size reached 0 at the end of the run

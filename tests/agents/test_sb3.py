@@ -10,7 +10,6 @@ import pytest
 
 from worm_pipe.agents.sb3 import (
     ALGOS,
-    LinearSchedule,
     TrainConfigError,
     check_hyperparams,
     constructor_kwargs,
@@ -18,6 +17,7 @@ from worm_pipe.agents.sb3 import (
     load_model,
     parse_kwargs_string,
 )
+from worm_pipe.agents.schedules import LinearSchedule
 
 ZOO_FILE = """WormPipe-v0:
   policy: MlpPolicy
