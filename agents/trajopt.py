@@ -25,10 +25,14 @@ from worm_env.errors import InputError
 from worm_env.metrics import MICRO, reward_um
 from worm_env.precision import with_dtype_scope
 from worm_env.trusted import check_band, in_band, trusted_band_hz
-from worm_pipe.agents.baselines import evaluate_table, table_rates
+from worm_pipe.agents.baselines import EVAL_DT, SETTLE_S, WINDOW_S, evaluate_table, table_rates
 
-SEARCH_S = 0.02  # s settle and s window during the search (the evaluation uses 0.05 s each: 0.3 % apart)
-SEARCH_DT = 5e-6
+# The search scores a candidate as the evaluator does (its settle, window and sample step; float32
+# instead of float64). Why: a shorter search window (20 ms + 20 ms) was 0.3 % off on the default
+# machine but not on a machine whose speed changes as it travels: on a tether twin's calibrated
+# machine (drag growing with distance) CMA-ES started from the tuned sine (7.13 mm/s) returned a
+# drive the evaluator scored at 5.50 mm/s; searching with the evaluator's windows it returned 8.84
+# (session 9, README "worm-design on twins of every effect"). It costs about 1.7x the time.
 
 
 def _bounds_in_band(machine: MachineConfig, freq, freq_bounds, band) -> tuple[float, float]:
@@ -94,6 +98,15 @@ def drives(spec: core.EnvSpec, machine: MachineConfig, X, dtype=jnp.float64) -> 
     return np.asarray(tables, float), np.asarray(freqs, float)
 
 
+def search_score(spec: core.EnvSpec, machine: MachineConfig, p, X: np.ndarray,
+                 regress_weight: float = 1.0) -> np.ndarray:
+    """Reward speed (m/s) of a batch of actions as the search sees it: the evaluator's windows and step
+    in float32 (`p`: the machine's float32 parameters, made once per search)."""
+    tables, fr = drives(spec, machine, X, jnp.float32)
+    adv, reg = table_rates(p, tables, fr, settle_s=SETTLE_S, window_s=WINDOW_S, dt=EVAL_DT)
+    return reward_um(adv, reg, regress_weight) / MICRO
+
+
 def optimise_knots(
     machine: MachineConfig,
     n_knots: int = 16,
@@ -117,14 +130,9 @@ def optimise_knots(
     """
     t0 = time.perf_counter()
     freq_bounds = _bounds_in_band(machine, freq, freq_bounds, band)
-    p = machine.to_params(jnp.float32)
     spec = action_spec(machine, n_knots, freq, freq_bounds)
     dim = spec.act_dim
-
-    def score(X: np.ndarray) -> np.ndarray:
-        tables, fr = drives(spec, machine, X, jnp.float32)
-        adv, reg = table_rates(p, tables, fr, settle_s=SEARCH_S, window_s=SEARCH_S, dt=SEARCH_DT)
-        return reward_um(adv, reg, regress_weight) / MICRO
+    score = partial(search_score, spec, machine, machine.to_params(jnp.float32), regress_weight=regress_weight)
 
     start = np.zeros(dim) if x0 is None else np.asarray(x0, float)
     es = cma.CMAEvolutionStrategy(start, sigma0, {"popsize": popsize, "bounds": [-1, 1], "seed": seed + 1,

@@ -22,6 +22,24 @@ def test_small_budget_improves_and_stops_by_doubling_rule():
     assert np.all(np.abs(res.knots) <= 1.0)
 
 
+def test_search_scores_what_the_evaluator_scores_on_a_travelling_machine():
+    """On a machine whose speed falls as it travels (tether drag growing with distance) a shorter search
+    window ranks drives by their early speed (measured on a tether twin: CMA-ES from the tuned sine,
+    7.13 mm/s, returned a drive the evaluator scored at 5.50). The search scores what is evaluated."""
+    import jax.numpy as jnp
+
+    from worm_pipe.agents.trajopt import search_score
+
+    m = load_machine("seed").with_values({"terms.tether_drag.force": 0.02, "terms.tether_drag.per_metre": 40.0})
+    spec = action_spec(m, 8, None, trusted_band_hz(m))
+    X = np.random.default_rng(0).uniform(-1, 1, (6, spec.act_dim))
+    searched = search_score(spec, m, m.to_params(jnp.float32), X)
+    tables, freqs = drives(spec, m, X)
+    evaluated = np.array([evaluate_table(m, t, f)["reward_speed_m_s"] for t, f in zip(tables, freqs, strict=True)])
+    assert np.ptp(evaluated) > 1e-3  # the drives differ, so the ranking is a question
+    np.testing.assert_allclose(searched, evaluated, rtol=2e-3, atol=2e-5)
+
+
 def test_frequency_search_stays_in_bounds():
     m = load_machine("round")
     res = optimise_knots(m, n_knots=4, freq=None, freq_bounds=(300.0, 500.0), popsize=6,
