@@ -25,7 +25,7 @@ from worm_env.errors import InputError
 from worm_env.metrics import MICRO, reward_um
 from worm_env.precision import with_dtype_scope
 from worm_env.trusted import check_band, in_band, trusted_band_hz
-from worm_pipe.agents.baselines import EVAL_DT, SETTLE_S, WINDOW_S, evaluate_table, table_rates
+from worm_pipe.agents.baselines import evaluate_table, table_rates
 
 # The search scores a candidate as the evaluator does (its settle, window and sample step; float32
 # instead of float64). Why: a shorter search window (20 ms + 20 ms) was 0.3 % off on the default
@@ -100,10 +100,11 @@ def drives(spec: core.EnvSpec, machine: MachineConfig, X, dtype=jnp.float64) -> 
 
 def search_score(spec: core.EnvSpec, machine: MachineConfig, p, X: np.ndarray,
                  regress_weight: float = 1.0) -> np.ndarray:
-    """Reward speed (m/s) of a batch of actions as the search sees it: the evaluator's windows and step
-    in float32 (`p`: the machine's float32 parameters, made once per search)."""
+    """Reward speed (m/s) of a batch of actions as the search sees it: `table_rates` with the evaluator's
+    own defaults (settle, window, step), in float32 (`p`: the machine's float32 parameters, made once
+    per search)."""
     tables, fr = drives(spec, machine, X, jnp.float32)
-    adv, reg = table_rates(p, tables, fr, settle_s=SETTLE_S, window_s=WINDOW_S, dt=EVAL_DT)
+    adv, reg = table_rates(p, tables, fr)
     return reward_um(adv, reg, regress_weight) / MICRO
 
 
