@@ -46,7 +46,10 @@ class Budget:
     bootstrap: int = 0  # identify's bootstrap over runs
 
 
-QUICK = Budget(draws=6, sine_grid=13, trajopt_evals=1600, trajopt_starts=4, ppo_timesteps=8_192)
+# the learner runs the tuned JAX PPO (configs/train/ppo_jax.yaml, 1024 envs x 1 step): on a bristle twin's
+# calibrated machine 8192 steps took 22 s (8.75 mm/s), 16 384 37 s (10.57), 32 768 63 s (15.68); with the
+# dataclass's 16 x 64 shape 8192 steps took 117 s for -1.08 mm/s (session 10, README)
+QUICK = Budget(draws=6, sine_grid=13, trajopt_evals=1600, trajopt_starts=4, ppo_timesteps=16_384)
 DEFAULT = Budget()
 
 
@@ -173,7 +176,9 @@ def trajectory_optimum(cfg: MachineConfig, band: tuple[float, float], evals: int
 
 def learned(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], band: tuple[float, float],
             timesteps: int, seed: int) -> tuple[Drive, np.ndarray]:
-    """The JAX PPO on WormPipe-v0 (calibrated machine randomised over the intervals, frequency in the band).
+    """The JAX PPO on WormPipe-v0 (calibrated machine randomised over the intervals, frequency in the band),
+    with the trainer's tuned config (`ppo_jax.load_config`: its 1024 envs run side by side, where the
+    dataclass's SB3 shape, 16 x 64, steps 64 times in sequence at a width of 16).
 
     Returns the policy's deterministic drive after an episode (its last action) and that action.
     """
@@ -187,7 +192,7 @@ def learned(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], ba
              if cfg.flat[k] > 0 and lo > 0}
     opts = {"machine": cfg, "freq_action": True, "freq_bounds": band, "dtype": "float32",
             "randomise": {"scale": scale} if scale else None}
-    result = ppo_jax.train(opts, ppo_jax.PPOConfig(), total_timesteps=timesteps, seed=seed)
+    result = ppo_jax.train(opts, ppo_jax.load_config(), total_timesteps=timesteps, seed=seed)
     params = core.make_env_params(**opts)
     obs, state = core.reset_to(params, None)
     action = None
