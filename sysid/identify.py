@@ -48,7 +48,7 @@ from worm_env.config import TERMS, save_machine
 from worm_env.errors import InputError
 from worm_env.simulate import substeps_for
 from worm_pipe.sysid import metrics, residuals, uncertainty, voltage
-from worm_pipe.sysid.candidates import Candidate, CandidateFit, fit_candidates, select
+from worm_pipe.sysid.candidates import Candidate, CandidateFit, Selection, fit_candidates, select
 from worm_pipe.sysid.dataset import Dataset, load_dataset
 from worm_pipe.sysid.effects import HELD_NAMES, PRIORS, VOCABULARY, base_specs, effect_specs
 from worm_pipe.sysid.fit import (
@@ -74,7 +74,6 @@ JOINT_DRAWS = 16  # parameter sets in calibrated_draws.yaml (worm-design scores 
 INDISTINGUISHABLE_TOL = 1e-4  # fraction of an effect's sensitivity outside the base span (structural
 # degeneracies such as incline vs friction levels sit near 1e-6; local near-collinearity near 1e-3)
 UNMODELLED_FACTOR = 2.0  # best named model rmse above this x noise floor = structure left
-STRUCTURE_R2 = 0.1  # binned-dependence R^2 above which a residual counts as structured
 LIBRARY = ("voltage", "voltage^2", "voltage_rate", "time")
 CANDIDATE_WORKERS = 2  # candidates fitted at once (threads): the 2-core machine of the speed target
 STACK_STEP = math.log(1.1)  # profile step of the stack's stiffness and damping (log units, 10 %)
@@ -378,6 +377,7 @@ class _State:
     input_floor: float = 0.0  # m: what the voltage estimate's own uncertainty moves the predictions
     eff_floor: float = 0.0  # m: sqrt(position floor^2 + input floor^2), the selection's floor
     stack: dict = dataclasses.field(default_factory=dict)  # the stack stiffness/damping profile
+    timing: dict = dataclasses.field(default_factory=dict)  # s, later stages' fits (report.json timing_s)
 
 
 def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True, bootstrap: int = 0) -> dict:
@@ -393,7 +393,8 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     _analyse_base(st)
     _candidates_stage(st, progress)
     _unmodelled_stage(st)
-    st.structure = residual_structure(st.val_rd, st.final_preds, st.eff_floor, st.err_after["rmse_m"])
+    st.structure = residual_structure(st.val_rd, st.final_preds, st.eff_floor, st.err_after["rmse_m"],
+                                      _second_effect_stage(st, progress))
     return _write(st, Path(out_dir), bootstrap)
 
 
@@ -492,6 +493,28 @@ def _unmodelled_stage(st: _State) -> None:
     st.rows.append(row)
 
 
+def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
+    """The pair rule's fit: every other candidate that was eligible on its own, added to the accepted
+    model, through the same :func:`worm_pipe.sysid.candidates.select` rule with the accepted model as
+    the reference (None when no named effect was accepted).
+
+    Why nested fits: statistics of the accepted model's residual cannot tell a second effect from the
+    base model's own floor (measured on the two-seed matrix: RMS over twice the floor and not white on
+    35 of 42 single-effect cells); whether a second term pays on the validation runs, by the margin the
+    first one had to pay, asks the question directly.
+    """
+    acc = st.sel.accepted
+    if acc is None or st.effect == "unmodelled":
+        return None
+    first = acc.fit.extra["result"]
+    others = [r.effect for r in st.sel.results if r.eligible and not r.accepted]
+    cands = [Candidate(e, TERMS[e], lambda e=e: candidate_fit(e, first, st.fit_rd, st.val_rd, st.floor))
+             for e in others]
+    fitted = fit_candidates(cands, progress=progress, desc="second effect", workers=CANDIDATE_WORKERS)
+    st.timing.update({f"second.{c.effect}": f.extra["seconds"] for c, f in fitted})
+    return select(acc.nrmse, acc.bic, fitted, floor_nrmse=st.floor_nrmse)
+
+
 def _evidence(st: _State) -> str:
     """One sentence: what in the residual pointed to the answer (plus what is left and what is not
     identifiable)."""
@@ -524,8 +547,9 @@ def _evidence(st: _State) -> str:
     if effect != "none" and structure["holds"]:
         evidence += (
             f"; the residual still holds structure ({structure['rms_over_floor']:.1f}x the noise floor, "
-            f"depends most on {structure['strongest']}, binned R^2 {structure['r2']:.2f}"
-            f"{'' if structure['white'] else ', not white'}): another effect may be present"
+            f"depends most on {structure['strongest']}, binned R^2 {structure['r2']:.2f}): "
+            f"another effect may be present ({structure['second_effect']} added to {effect} passes the "
+            "same selection rule)"
         )
     for d in st.indist:
         evidence += (
@@ -602,6 +626,7 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
         filled_voltage_samples={r.name: r.filled_voltage for r in ds.runs},
         selection=st.sel.reason,
         timing_s={"base_fit": st.t_base, **{f"candidate.{c.effect}": f.extra["seconds"] for c, f in st.fitted},
+                  **st.timing,
                   "total": time.perf_counter() - st.t_start},
         evaluations={"base_fit": base.nfev, **{c.effect: f.extra["nfev"] for c, f in st.fitted}},
     )
@@ -652,21 +677,24 @@ def input_floor(base: FitResult, val_rd: list[RunData], vest: dict, seed: int = 
     return float(np.sqrt(np.mean(np.square(np.concatenate(diffs))))) if diffs else 0.0
 
 
-def residual_structure(val_rd, preds, floor: float, rmse: float) -> dict:
+def residual_structure(val_rd, preds, floor: float, rmse: float, second: Selection | None) -> dict:
     """Does the accepted model's validation residual still hold structure? (documented rule)
 
-    Yes when its RMS exceeds ``UNMODELLED_FACTOR`` x the noise floor AND it is not noise-like: the
-    Ljung-Box test rejects whiteness or a binned dependence on some signal explains at least
-    ``STRUCTURE_R2`` of its variance. With two effects in the data and one named, this is what says
-    the naming is incomplete.
+    Yes when a second effect of the vocabulary, added to the accepted one, passes the selection rule
+    against it (`second`, from :func:`_second_effect_stage`; `second_effect` names it). With two
+    effects in the data and one named, this is what says the naming is incomplete. The residual's
+    statistics are reported beside it (RMS over the noise floor, the strongest binned dependence and
+    its R^2, Ljung-Box whiteness) but no longer decide: they flagged the base model's own floor too.
     """
     r, sig = _analysis_signals(val_rd, preds)
     an = residuals.analyse(r, sig, 1.0 / val_rd[0].dt)
     top = an.strongest
-    r2 = float(top.r2) if top else 0.0
-    holds = rmse > UNMODELLED_FACTOR * floor and (not an.whiteness.white or r2 >= STRUCTURE_R2)
-    return {"holds": bool(holds), "rms_over_floor": float(rmse / floor), "strongest": top.signal if top else None,
-            "r2": r2, "white": bool(an.whiteness.white)}
+    second_effect = second.effect if second is not None else "none"
+    return {"holds": second_effect != "none", "second_effect": second_effect,
+            "second_candidates": second.rows() if second is not None else [],
+            "second_reason": second.reason if second is not None else "no named effect accepted",
+            "rms_over_floor": float(rmse / floor), "strongest": top.signal if top else None,
+            "r2": float(top.r2) if top else 0.0, "white": bool(an.whiteness.white)}
 
 
 def _bootstrap(res: FitResult, fit_rd, sigma: float, n: int) -> dict[str, list[float]]:

@@ -104,9 +104,12 @@ def intervals(res: FitResult, level: float = 0.95) -> tuple[dict[str, float], di
     se_v = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jv, cov, jv), 0.0))
     stderr, interval = {}, {}
     for i, name in enumerate(m.names):
+        # within the fit's bounds on theta: where the data barely pin a log parameter its interval
+        # would run past them (at 6 x 6000 samples exp() of it overflowed to inf); a bound reached
+        # says the runs do not pin it, and values past it are not machines the fit admits
         lo_t, hi_t = th.copy(), th.copy()
-        lo_t[i] -= tq * se_th[i]
-        hi_t[i] += tq * se_th[i]
+        lo_t[i] = max(th[i] - tq * se_th[i], m.specs[i].lo)
+        hi_t[i] = min(th[i] + tq * se_th[i], m.specs[i].hi)
         a, b = m.values(lo_t)[name], m.values(hi_t)[name]
         if m.specs[i].kind == "ratio":  # the kinetic level moves with its static level too
             a, b = v0[name] - tq * se_v[i], v0[name] + tq * se_v[i]

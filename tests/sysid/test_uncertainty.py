@@ -86,3 +86,34 @@ def test_profiled_intervals_combine_the_profile_curvature_with_the_prior():
         vals = [d[name] for d in draws]
         assert all(p["interval"][0] <= v <= p["interval"][1] for v in vals) and len(set(vals)) == 8
     assert with_profiled([], out) == []
+
+
+def test_an_interval_the_runs_do_not_close_ends_at_the_fit_bounds():
+    """A log parameter the runs do not see (only its prior holds it) with a large held-out variance: its
+    t-interval in theta runs past the fit's bounds and exp() of it overflowed to inf (found on the 6 x 6000
+    matrix, where report.json refused it); it ends at the bounds. A parameter the runs pin keeps its interval."""
+    import dataclasses
+
+    from worm_pipe.sysid.effects import base_specs
+    from worm_pipe.sysid.fit import Model
+    from worm_pipe.sysid.synth import DT, nominal_machine
+    from worm_pipe.sysid.uncertainty import intervals
+
+    cfg = nominal_machine().without_terms()
+    model = Model(cfg, base_specs(cfg, ("m1", "m2")), DT)
+    names = [s.name for s in model.specs]
+    weak, pinned = names.index("bristles.static_fwd"), names.index("actuator.gain")
+    n = 4000
+    jac = np.random.default_rng(3).normal(size=(n, len(names)))
+    jac[:, weak] *= 1e-2  # the runs barely see it: its prior (sd 2 in theta) holds it
+    jac[:, pinned] *= 1e3
+    resid = np.random.default_rng(4).normal(size=n)
+    res = FitResult(model, model.theta_of({}), 0.0, float(np.sum(resid**2)) * 1e-16, n, 0, 1, jac=jac,
+                    sigma=1e-8, resid=resid, run_rows=(n,))
+    res = dataclasses.replace(res, held_out_s2=1e6)  # validation error 1000x the noise: sd 1000x the prior's
+    _, interval = intervals(res)
+    assert all(np.isfinite(v).all() for v in interval.values()), interval
+    spec = model.specs[weak]
+    assert interval[spec.name] == pytest.approx([spec.ref * np.exp(spec.lo), spec.ref * np.exp(spec.hi)])
+    lo, hi = interval["actuator.gain"]
+    assert lo < res.values["actuator.gain"] < hi and hi / lo < 1.2
