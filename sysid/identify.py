@@ -494,20 +494,22 @@ def _unmodelled_stage(st: _State) -> None:
 
 
 def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
-    """The pair rule's fit: every other candidate that was eligible on its own, added to the accepted
-    model, through the same :func:`worm_pipe.sysid.candidates.select` rule with the accepted model as
-    the reference (None when no named effect was accepted).
+    """The pair rule's fit: every other effect of the vocabulary, added to the accepted model, through
+    the same :func:`worm_pipe.sysid.candidates.select` rule with the accepted model as the reference
+    (None when no named effect was accepted).
 
     Why nested fits: statistics of the accepted model's residual cannot tell a second effect from the
     base model's own floor (measured on the two-seed matrix: RMS over twice the floor and not white on
     35 of 42 single-effect cells); whether a second term pays on the validation runs, by the margin the
-    first one had to pay, asks the question directly.
+    first one had to pay, asks the question directly. Every other effect, not only those eligible on
+    their own: beside a dominant effect the second may not pay against the base model (measured: viscous
+    friction and tether drag at once, the tether alone was not eligible).
     """
     acc = st.sel.accepted
     if acc is None or st.effect == "unmodelled":
         return None
     first = acc.fit.extra["result"]
-    others = [r.effect for r in st.sel.results if r.eligible and not r.accepted]
+    others = [e for e in VOCABULARY if e != st.effect]
     cands = [Candidate(e, TERMS[e], lambda e=e: candidate_fit(e, first, st.fit_rd, st.val_rd, st.floor))
              for e in others]
     fitted = fit_candidates(cands, progress=progress, desc="second effect", workers=CANDIDATE_WORKERS)

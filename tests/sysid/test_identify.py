@@ -165,13 +165,15 @@ PAIR_RECORD_ONLY = ("CI of 2026-12-18 (stack profile, 338aa76): the dominant eff
 def test_pair_names_the_dominant_effect_and_flags_the_rest(tmp_path, record_command):
     """Viscous friction and tether drag at once: the named effect is the one whose single-effect
     candidate lowers the validation error most, and the residual-structure rule
-    (`worm_pipe.sysid.identify.residual_structure`) says something is left. With the command recorded
-    (measured: viscous named, the residual 87x the floor, R^2 0.99 on time) the rule flags it."""
+    (`worm_pipe.sysid.identify.residual_structure`: a second effect added to it passes the selection
+    rule) says something is left and names the other one."""
     rep, _ = _identify(tmp_path, "viscous_friction+tether_drag", record_command=record_command)
     rows = {c["effect"]: c for c in rep["candidates"]}
     dominant = min(("viscous_friction", "tether_drag"), key=lambda e: rows[e]["nrmse"])
     assert rep["effect"] == dominant, rep["evidence"]
     assert rep["residual_structure"]["holds"], rep["residual_structure"]
+    other = ({"viscous_friction", "tether_drag"} - {dominant}).pop()
+    assert rep["residual_structure"]["second_effect"] == other, rep["residual_structure"]
     assert "still holds structure" in rep["evidence"]
 
 
