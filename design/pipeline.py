@@ -156,14 +156,13 @@ def tuned_sine(cfg: MachineConfig, band: tuple[float, float], n_grid: int) -> Dr
 
 
 def trajectory_optimum(cfg: MachineConfig, band: tuple[float, float], evals: int, seed: int,
-                       x0s: Sequence = (), starts: int = 1, machines: Sequence[MachineConfig] = ()) -> Drive:
+                       x0s: Sequence = (), starts: int = 1) -> Drive:
     """CMA-ES over 16 knots and the frequency (log-mapped onto the band) on the calibrated machine.
 
     ``starts`` independent runs (seeds ``seed``, ``seed + 1``, ...), ``evals`` evaluations each, the
-    fastest on the evaluator kept, or with ``machines`` the fastest in the mean over them (the rule
-    `design` picks the written drive by: measured on the tether twin, the start fastest on the
-    calibrated machine, 8.84 mm/s, did 6.87 over the draws, below the sine's 7.01); run i starts
-    from ``x0s[i]`` (an action, or a `Drive` mapped by
+    fastest on the evaluator kept (keeping the start of best mean over the draws instead was tried:
+    worse on the true machines of two twins of seven, README); run i starts from ``x0s[i]`` (an
+    action, or a `Drive` mapped by
     `worm_pipe.agents.trajopt.action_of`), the flat waveform past the list. Why several: on a compliant
     twin six seeds of 3200 evaluations from the flat waveform ended at 15.2-24.2 mm/s, one stuck at
     15.2 whatever the budget (README, "worm-design on twins of every effect"). Why from a drive: a
@@ -173,11 +172,8 @@ def trajectory_optimum(cfg: MachineConfig, band: tuple[float, float], evals: int
     x0s = [action_of(spec, cfg, x.table, x.frequency_hz) if isinstance(x, Drive) else x for x in x0s]
     runs = [optimise_knots(cfg, N_KNOTS, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals,
                            seed=seed + i, x0=x0s[i] if i < len(x0s) else None) for i in range(max(starts, 1))]
-    if not machines:
-        res = max(runs, key=lambda r: r.metrics["reward_speed_m_s"])
-        return Drive("trajopt", res.table(cfg), float(res.frequency_hz))
-    drives = [score(Drive("trajopt", r.table(cfg), float(r.frequency_hz)), cfg, list(machines)) for r in runs]
-    return max(drives, key=lambda d: d.robust_reward_speed)
+    res = max(runs, key=lambda r: r.metrics["reward_speed_m_s"])
+    return Drive("trajopt", res.table(cfg), float(res.frequency_hz))
 
 
 def learned(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], band: tuple[float, float],
@@ -338,8 +334,8 @@ def design(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], bud
         cands.append(score(drive, cfg, machines))
         progress(_line("learner (JAX PPO)", cands[-1]))
         x0s.append(x0)
-    cands.append(score(trajectory_optimum(cfg, band, budget.trajopt_evals, seed, x0s, budget.trajopt_starts,
-                                          machines), cfg, machines))
+    cands.append(score(trajectory_optimum(cfg, band, budget.trajopt_evals, seed, x0s, budget.trajopt_starts),
+                       cfg, machines))
     progress(_line("trajectory optimum", cands[-1]))
     for d in cands:
         d.discrepancy = discrepancy

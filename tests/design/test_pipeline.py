@@ -22,27 +22,6 @@ def test_the_optimum_of_several_starts_is_the_fastest_start():
     assert len({round(v, 12) for v in speeds}) == 3
 
 
-def test_with_machines_the_optimum_keeps_the_start_fastest_over_them():
-    """With draws, the kept start is the one of best mean speed over them (the rule the written drive is
-    picked by), here not the start fastest on the calibrated machine: on bristles 5x stiffer the starts rank
-    otherwise."""
-    import numpy as np
-
-    cfg = load_machine("round")
-    band = trusted_band_hz(cfg)
-    kb = "terms.bristle_compliance.stiffness"
-    stiff = cfg.with_values({kb: 5.0 * cfg.flat[kb]})
-    single = [optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=64, max_budget=64, seed=s)
-              for s in (3, 4, 5)]
-    on_cfg = [r.metrics["reward_speed_m_s"] for r in single]
-    on_stiff = [evaluate_table(stiff, r.table(cfg), r.frequency_hz)["reward_speed_m_s"] for r in single]
-    assert np.argmax(on_cfg) != np.argmax(on_stiff)  # the case discriminates the two rules
-    best = pipeline.trajectory_optimum(cfg, band, 64, seed=3, starts=3, machines=[stiff])
-    assert best.robust_reward_speed == pytest.approx(max(on_stiff), rel=1e-9)
-    got = evaluate_table(stiff, best.table, best.frequency_hz)["reward_speed_m_s"]
-    assert got == pytest.approx(max(on_stiff), rel=1e-9)
-
-
 def test_a_start_from_the_tuned_sine_never_ends_below_the_sine():
     cfg = load_machine("round")
     band = trusted_band_hz(cfg)

@@ -151,10 +151,10 @@ def test_outside_the_vocabulary_is_unmodelled(tmp_path):
     assert any(k.startswith("correction.") and "voltage" in k for k in rep["params_after"])
 
 
-PAIR_RECORD_ONLY = ("CI of 2026-12-18 (stack profile, 338aa76): the dominant effect is named, but the accepted model's "
-                    "residual is 1.6x the noise floor (binned R^2 0.96 on time), under the rule's 2x gate, so the rule "
-                    "does not flag the second effect; on the two-seed matrix the same rule flags 35 of 42 "
-                    "single-effect cells, so it separates poorly either way (README)")
+PAIR_RECORD_ONLY = ("measured 2026-12-18/19: the dominant effect is named, but the accepted model's residual is 1.6x "
+                    "the noise floor (binned R^2 0.96 on time): no second term can lower the validation nrmse by the "
+                    "selection's margin (at least the floor) from there, so the pair rule (a second effect through "
+                    "select, session 10) does not flag it (README)")
 
 
 @pytest.mark.slow
