@@ -444,13 +444,15 @@ def _analyse_base(st: _State) -> None:
     st.an_base = residuals.analyse(st.r_base, st.signals, 1.0 / st.fit_rd[0].dt)
 
 
+def _fit_effects(st: _State, on: FitResult, effects, progress: bool, desc: str) -> list:
+    """Each effect added to the model `on` and fitted (`candidate_fit`), CANDIDATE_WORKERS at a time."""
+    cands = [Candidate(e, TERMS[e], lambda e=e: candidate_fit(e, on, st.fit_rd, st.val_rd, st.floor))
+             for e in effects]
+    return fit_candidates(cands, progress=progress, desc=desc, workers=CANDIDATE_WORKERS)
+
+
 def _candidates_stage(st: _State, progress: bool) -> None:
-    base = st.base
-    cands = [
-        Candidate(e, TERMS[e], lambda e=e, **kw: candidate_fit(e, base, st.fit_rd, st.val_rd, st.floor))
-        for e in VOCABULARY
-    ]
-    st.fitted = fit_candidates(cands, progress=progress, workers=CANDIDATE_WORKERS)
+    st.fitted = _fit_effects(st, st.base, VOCABULARY, progress, "candidates")
     meas_val, _ = pooled(st.val_rd, st.base_preds)
     st.floor_nrmse = st.eff_floor / float(np.std(meas_val))
     st.sel = sel = select(st.err_base["nrmse"], st.base_bic, st.fitted, floor_nrmse=st.floor_nrmse)
@@ -461,7 +463,7 @@ def _candidates_stage(st: _State, progress: bool) -> None:
         st.final_res, st.final_preds = acc.fit.extra["result"], acc.fit.predictions
         st.err_after = acc.fit.extra["errors"]
     else:
-        st.final_res, st.final_preds, st.err_after = base, st.base_preds, st.err_base
+        st.final_res, st.final_preds, st.err_after = st.base, st.base_preds, st.err_base
     st.rows = sel.rows()
     st.effect = sel.effect
 
@@ -508,11 +510,8 @@ def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
     acc = st.sel.accepted
     if acc is None or st.effect == "unmodelled":
         return None
-    first = acc.fit.extra["result"]
     others = [e for e in VOCABULARY if e != st.effect]
-    cands = [Candidate(e, TERMS[e], lambda e=e: candidate_fit(e, first, st.fit_rd, st.val_rd, st.floor))
-             for e in others]
-    fitted = fit_candidates(cands, progress=progress, desc="second effect", workers=CANDIDATE_WORKERS)
+    fitted = _fit_effects(st, acc.fit.extra["result"], others, progress, "second effect")
     st.timing.update({f"second.{c.effect}": f.extra["seconds"] for c, f in fitted})
     return select(acc.nrmse, acc.bic, fitted, floor_nrmse=st.floor_nrmse)
 
