@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -37,13 +38,16 @@ from worm_env.physics import initial_state, make_params, rollout
 from worm_env.physics.actuator import effective_actuator
 from worm_env.simulate import substeps_for
 from worm_pipe.sysid.dataset import Run
-from worm_pipe.sysid.effects import ParamSpec
+from worm_pipe.sysid.effects import HELD_NAMES, ParamSpec
 from worm_pipe.sysid.voltage import substeps
 
 # s, integrator step of the fit: twice worm_env.simulate.DEFAULT_MAX_DT, for speed. At 100 kHz samples that
 # is 10 sub-steps; the lab twin (worm_pipe.sysid.synth) is simulated with the same step.
 MAX_DT = 1e-6
 CORR_UNIT = 1e-9  # m: scale of the output correction's coefficients in theta
+COMPILED_MODELS = 32  # model structures whose compiled residual/Jacobian and simulator are kept (_compiled)
+_COMPILED: dict = {}  # structure key -> (residual + Jacobian, simulator); filled on first use, oldest dropped
+_COMPILED_LOCK = threading.Lock()  # the candidates build models in threads
 
 
 @dataclass
@@ -114,16 +118,19 @@ class Model:
         pri = [(i, s.prior) for i, s in enumerate(self.specs) if s.prior]
         self.prior_idx = np.array([i for i, _ in pri], dtype=int)
         self.prior_std = np.array([p for _, p in pri], dtype=float)
-        # one jitted residual + Jacobian for a batch of runs (vmap over runs: the rollout's sequential
-        # loop is paid once for all of them); JAX compiles it once per batch shape
-        batched = jax.vmap(self._res, in_axes=(None, 0, 0, 0, 0, None, 0, None))
-        self._resjac = jax.jit(jax.jacfwd(batched, has_aux=True))
-        self._sim = jax.jit(jax.vmap(self._simulate, in_axes=(None, 0, 0, None)))
+        # the held values (the stack's stiffness and damping) are an argument, not constants: the stack
+        # search refits the same structure at dozens of them, and each compile costs ~1.2 s where an
+        # evaluation on a short horizon costs 0.02 s
+        self.held_names = tuple(n for n in HELD_NAMES if n in self.flat0 and n not in self.names)
+        self.held = np.array([self.flat0[n] for n in self.held_names], float)
+        self._resjac, self._sim = _compiled(self)
 
     # ---- theta <-> values
-    def flat(self, theta) -> dict:
-        """Dotted names -> values (jnp when theta is traced)."""
+    def flat(self, theta, held=None) -> dict:
+        """Dotted names -> values (jnp when theta is traced); ``held`` overrides the held values."""
         flat = dict(self.flat0)
+        if held is not None:
+            flat.update(zip(self.held_names, (held[i] for i in range(len(self.held_names))), strict=True))
         for i, s in enumerate(self.specs):
             if s.kind == "log":
                 flat[s.name] = s.ref * jnp.exp(theta[i])
@@ -157,11 +164,11 @@ class Model:
         return self.cfg.with_values(self.values(theta))
 
     # ---- simulation
-    def _simulate(self, theta, volt, drive, n_active):
+    def _simulate(self, theta, held, volt, drive, n_active):
         # the voltage of a measured run is the voltage AT the stack: the amplifier's slew limit and
         # range are already in it and are never applied to it again. `drive` (n - 1, n_sub): the
         # voltage over each sub-step (RunData.drive), `volt` (n,) the samples (the initial state)
-        p = dataclasses.replace(make_params(self.flat(theta), self.cfg.kind, jnp.float64),
+        p = dataclasses.replace(make_params(self.flat(theta, held), self.cfg.kind, jnp.float64),
                                 slew=jnp.asarray(jnp.inf), v_min=jnp.asarray(-jnp.inf), v_max=jnp.asarray(jnp.inf))
         s0 = initial_state(p, volt[0])
         _, tr = rollout(p, s0, drive, self.dt, n_sub=self.n_sub, integrator="stick", n_active=n_active)
@@ -179,8 +186,8 @@ class Model:
         c = c.at[np.nonzero(self.corr_active)].set(theta[self.n_phys :] * CORR_UNIT)
         return jnp.asarray(lib) @ c
 
-    def _res(self, theta, volt, drive, meas, mask, sigma, lib, n_active):
-        x = self._simulate(theta, volt, drive, n_active) + self.correction(theta, lib)
+    def _res(self, theta, held, volt, drive, meas, mask, sigma, lib, n_active):
+        x = self._simulate(theta, held, volt, drive, n_active) + self.correction(theta, lib)
         r = (demean(meas, mask) - demean(x, mask)) * mask / sigma
         r = r.ravel()
         return r, r
@@ -188,10 +195,31 @@ class Model:
     def res_jac(self, theta, batch: Batch, sigma: float) -> tuple[np.ndarray, np.ndarray]:
         """Scaled residuals (R, 2n) and their Jacobian (R, 2n, k) of a padded batch of runs."""
         j, r = self._resjac(
-            jnp.asarray(theta, jnp.float64), batch.volt, batch.drive, batch.meas, batch.mask,
+            jnp.asarray(theta, jnp.float64), jnp.asarray(self.held), batch.volt, batch.drive, batch.meas, batch.mask,
             jnp.asarray(sigma, jnp.float64), batch.lib, batch.n_active,
         )
         return np.asarray(r), np.asarray(j)
+
+
+def _compiled(model: Model):
+    """The jitted, batched residual + Jacobian and simulator of ``model``'s structure, shared by every
+    model that differs from it only in the held values (they are traced). One jit per structure: the
+    vmap over runs pays the rollout's sequential loop once for all of them; JAX compiles once per batch
+    shape. The functions close over the first model of that structure, which agrees with the others
+    everywhere but in the held values, passed in."""
+    key = (model.cfg.kind, model.dt, model.n_sub, tuple(model.specs), model.held_names,
+           tuple(sorted((k, v) for k, v in model.flat0.items() if k not in model.held_names)),
+           None if model.corr_active is None else (model.corr_active.shape, model.corr_active.tobytes()))
+    with _COMPILED_LOCK:
+        fns = _COMPILED.pop(key, None)
+        if fns is None:
+            batched = jax.vmap(model._res, in_axes=(None, None, 0, 0, 0, 0, None, 0, None))
+            fns = (jax.jit(jax.jacfwd(batched, has_aux=True)),
+                   jax.jit(jax.vmap(model._simulate, in_axes=(None, None, 0, 0, None))))
+            while len(_COMPILED) >= COMPILED_MODELS:
+                _COMPILED.pop(next(iter(_COMPILED)))
+        _COMPILED[key] = fns  # most recently used last
+    return fns
 
 
 @dataclass
@@ -378,7 +406,8 @@ def predictions(model: Model, theta, runs: Sequence[RunData]) -> list[np.ndarray
     if not runs:
         return []
     batch = Batch.of(runs, model.n_sub)
-    xs = np.asarray(model._sim(jnp.asarray(theta, jnp.float64), batch.volt, batch.drive, batch.n_active))
+    xs = np.asarray(model._sim(jnp.asarray(theta, jnp.float64), jnp.asarray(model.held), batch.volt, batch.drive,
+                               batch.n_active))
     out = []
     for i, rd in enumerate(runs):
         x = xs[i, : rd.volt.size]

@@ -76,8 +76,12 @@ INDISTINGUISHABLE_TOL = 1e-4  # fraction of an effect's sensitivity outside the 
 UNMODELLED_FACTOR = 2.0  # best named model rmse above this x noise floor = structure left
 LIBRARY = ("voltage", "voltage^2", "voltage_rate", "time")
 CANDIDATE_WORKERS = 2  # candidates fitted at once (threads): the 2-core machine of the speed target
-STACK_STEP = math.log(1.1)  # profile step of the stack's stiffness and damping (log units, 10 %)
-STACK_NFEV = 10  # evaluations of each warm refit of the profile
+STACK_STEP = math.log(1.1)  # first search step of the stack's stiffness and damping (log units, 10 %)
+STACK_NFEV = 8  # evaluations of each warm refit of the stack search
+STACK_HORIZONS = (600, 1200)  # samples: the stack search's horizons (halving the step at each)
+STACK_MOVES = 4  # compass moves at most per horizon
+STACK_FULL_NFEV = 40  # evaluations of the whole-run refit at the values found
+STACK_FULL_MOVES = 3  # compass moves at most on the whole runs, from the better of the search and the base fit
 
 
 def split_runs(names: list[str]) -> tuple[list[str], list[str]]:
@@ -153,39 +157,86 @@ def fit_base(cfg, known, fit_rd, sigma) -> FitResult:
     return fit(model, fit_rd, sigma, starts)
 
 
-def _refit_at(res: FitResult, values: dict[str, float], fit_rd, sigma) -> FitResult:
+def _refit_at(res: FitResult, values: dict[str, float], fit_rd, sigma, max_nfev: int = STACK_NFEV) -> FitResult:
     """The fit ``res`` refitted (warm, few evaluations) with held parameters set to ``values``."""
     model = Model(res.model.cfg.with_values(values), res.model.specs, res.model.dt)
-    return fit(model, fit_rd, sigma, [Start(res.theta)], max_nfev=STACK_NFEV)
+    return fit(model, fit_rd, sigma, [Start(res.theta)], max_nfev=max_nfev)
+
+
+def _stack_at(res: FitResult, u: tuple[float, float], ref: dict[str, float], runs, sigma) -> FitResult:
+    """``res`` refitted with the stack at log factors ``u`` on ``ref`` (stiffness, damping)."""
+    return _refit_at(res, {n: ref[n] * math.exp(x) for n, x in zip(HELD_NAMES, u, strict=True)}, runs, sigma)
+
+
+def _pattern_search(center: FitResult, u0: tuple[float, float], step: float, ref, runs, sigma,
+                    moves: int = STACK_MOVES):
+    """Compass search on the stack's log factors: the four neighbours at +-``step``, move to the best
+    while it beats the centre (at most ``moves`` moves). Returns the centre, its u and every cost tried."""
+    u, costs = u0, {u0: center}
+    for _ in range(moves):
+        for d in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step)):
+            v = (round(u[0] + d[0], 9), round(u[1] + d[1], 9))
+            if v not in costs:
+                costs[v] = _stack_at(costs[u], v, ref, runs, sigma)
+        best = min(costs, key=lambda k: costs[k].cost)
+        if best == u:
+            break
+        u = best
+    return costs[u], u, costs
+
+
+def _curvature(costs: dict, u: tuple[float, float], step: float, axis: int) -> float:
+    """d2 cost / du^2 along one axis through the centre and its two neighbours (0 where one is missing)."""
+    pts = []
+    for s in (-step, 0.0, step):
+        v = list(u)
+        v[axis] = round(v[axis] + s, 9)
+        if tuple(v) not in costs:
+            return 0.0
+        pts.append(costs[tuple(v)].cost)
+    return (pts[0] + pts[2] - 2.0 * pts[1]) / (step * step)
 
 
 def profile_stack(base: FitResult, fit_rd, sigma) -> tuple[FitResult, dict]:
-    """Actuator stiffness, then damping, by a profile of the base fit's cost (one at a time).
+    """Actuator stiffness and damping by a search of the refitted cost over growing horizons.
 
-    Why not in the gradient fit: the positions show them only through the stack's ringing, and the
-    stick-slip Jacobian does not see them (a freed stage stopped at nominal), but the cost of the
-    base model refitted at a fixed value is smooth on a 10 % scale (measured on the no-effect twin,
-    README). Refits at +-``STACK_STEP`` around the current value, then at the parabola's vertex
-    (within +-2 steps; a concave profile steps 2 steps toward its lower side); the lowest cost wins,
-    so the profile never ends worse than the base fit. Returns the fit and, per parameter, the
-    value taken and the factor on nominal.
+    Why not in the gradient fit: the positions show them only through the stack's ringing, and over a
+    long run the stick-slip events it shifts make the output error a needle in them (measured on a
+    6 x 6000 no-effect twin with the command: 1 % in stiffness moves the cost 10-20x, the true values
+    leave the noise, 5 % off leaves 24x on validation). On short horizons, with the friction refitted
+    at each point, the cost is smooth on a few-% scale and lowest near the truth. So: a compass
+    search on (log stiffness, log damping) at each horizon of ``STACK_HORIZONS`` (samples; the first
+    ``STACK_STEP``, halved at each longer horizon), every point the base model refitted warm
+    (``STACK_NFEV`` evaluations) on that horizon; then the whole runs refitted at the values found
+    (``search_cost``). From the better of that and the base fit, a last compass on the whole runs at
+    the last step (at most ``STACK_FULL_MOVES`` moves) moves only where the fit's own cost falls, so the
+    search never ends worse than the base fit. Per parameter: the value, its factor on the start, the
+    costs tried on the last short horizon, that horizon's curvature (d2 cost / d(log value)^2; fewer
+    samples than the fit, so the interval it gives is on the wide side) and its step.
     """
-    best, out = base, {}
-    for name in HELD_NAMES:
-        v0, h = best.model.flat0[name], STACK_STEP
-        pts = {0.0: best, **{u: _refit_at(best, {name: v0 * math.exp(u)}, fit_rd, sigma) for u in (-h, h)}}
-        cm, c0, cp = (pts[u].cost for u in (-h, 0.0, h))
-        curv, slope = (cp + cm - 2.0 * c0) / (2.0 * h * h), (cp - cm) / (2.0 * h)
-        u = float(np.clip(-slope / (2.0 * curv), -2 * h, 2 * h)) if curv > 0 else 2 * h * math.copysign(1.0, cm - cp)
-        if all(abs(u - k) > 1e-3 for k in pts):
-            pts[u] = _refit_at(best, {name: v0 * math.exp(u)}, fit_rd, sigma)
-        u_best = min(pts, key=lambda k: pts[k].cost)
-        best = pts[u_best]
-        us = np.array(sorted(pts))
-        curvature = 2.0 * float(np.polyfit(us, [pts[u].cost for u in us], 2)[0])  # d2 cost / d(log value)^2
-        out[name] = {"value": float(best.model.flat0[name]), "factor_on_start": float(math.exp(u_best)),
-                     "costs": {f"{math.exp(k):.4g}": float(r.cost) for k, r in sorted(pts.items())},
-                     "curvature": curvature}
+    ref = {n: float(base.model.flat0[n]) for n in HELD_NAMES}
+    n = min(rd.volt.size for rd in fit_rd)
+    horizons = [h for h in STACK_HORIZONS if h < n] or [n]
+    u, step, center, costs = (0.0, 0.0), STACK_STEP, base, {}
+    for i, h in enumerate(horizons):
+        runs = [truncate(rd, h) for rd in fit_rd] if h < n else list(fit_rd)
+        center = _stack_at(center, u, ref, runs, sigma)
+        step = STACK_STEP / 2**i
+        center, u, costs = _pattern_search(center, u, step, ref, runs, sigma)
+    values = {nm: ref[nm] * math.exp(x) for nm, x in zip(HELD_NAMES, u, strict=True)}
+    full = _refit_at(center, values, fit_rd, sigma, max_nfev=STACK_FULL_NFEV)
+    start, u_start = (full, u) if full.cost < base.cost else (base, (0.0, 0.0))
+    # a last compass on the whole runs from the better of the two: it only lowers the fit's own cost
+    best, u_best, _ = _pattern_search(start, u_start, step, ref, fit_rd, sigma, moves=STACK_FULL_MOVES)
+    out = {}
+    for axis, name in enumerate(HELD_NAMES):
+        value = float(best.model.flat0[name])
+        out[name] = {"value": value, "factor_on_start": value / ref[name],
+                     "costs": {f"{math.exp(k[axis]):.4g}": float(r.cost) for k, r in sorted(costs.items())
+                               if k[1 - axis] == u[1 - axis]},
+                     "curvature": _curvature(costs, u, step, axis), "step": float(step), "horizon": int(horizons[-1]),
+                     "search_cost": float(full.cost), "base_cost": float(base.cost), "full_cost": float(best.cost),
+                     "full_moves": int(round(abs(u_best[axis] - u_start[axis]) / step))}
     return best, out
 
 
@@ -376,7 +427,9 @@ class _State:
     structure: dict = dataclasses.field(default_factory=dict)
     input_floor: float = 0.0  # m: what the voltage estimate's own uncertainty moves the predictions
     eff_floor: float = 0.0  # m: sqrt(position floor^2 + input floor^2), the selection's floor
-    stack: dict = dataclasses.field(default_factory=dict)  # the stack stiffness/damping profile
+    stack: dict = dataclasses.field(default_factory=dict)  # the stack stiffness/damping search
+    stack_on: str = "base"  # the model the stack search of `stack` ran on: the base model or the accepted effect's
+    stack_base: dict = dataclasses.field(default_factory=dict)  # the base model's search, where `stack` is the effect's
     timing: dict = dataclasses.field(default_factory=dict)  # s, later stages' fits (report.json timing_s)
 
 
@@ -392,6 +445,7 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     st.eff_floor = float(np.hypot(st.floor, st.input_floor))
     _analyse_base(st)
     _candidates_stage(st, progress)
+    _stack_effect_stage(st)
     _unmodelled_stage(st)
     st.structure = residual_structure(st.val_rd, st.final_preds, st.eff_floor, st.err_after["rmse_m"],
                                       _second_effect_stage(st, progress))
@@ -468,6 +522,36 @@ def _candidates_stage(st: _State, progress: bool) -> None:
     st.effect = sel.effect
 
 
+def _stack_effect_stage(st: _State) -> None:
+    """The stack search again, on the accepted effect's model (kept where the fit runs' cost falls).
+
+    Why: the base model's search sets the stack to what the base model needs, and where an effect is
+    present the stack absorbs it (a compliant-bristle twin: stiffness 1.33-1.54x nominal, true 1.11x);
+    the candidates are fitted with the stack held there. Searched again with the effect in the model,
+    on the 6 x 6000 bristle twins the validation error fell 66x -> 13x the noise (command recorded) and
+    176x -> 89x (record only), every bristle and friction value within 5 % of the truth. The accepted
+    model's numbers (its row, error_after, the pair rule's reference) are then those of the searched one.
+    """
+    acc = st.sel.accepted
+    if acc is None:
+        return
+    t0 = time.perf_counter()
+    res0 = acc.fit.extra["result"]
+    best, prof = profile_stack(res0, st.fit_rd, st.floor)
+    st.timing["stack_search.effect"] = time.perf_counter() - t0
+    st.stack_base, st.stack, st.stack_on = st.stack, prof, st.effect
+    if best is res0:
+        return
+    preds = predictions(best.model, best.theta, st.val_rd)
+    err = _errors(st.val_rd, preds)
+    acc.nrmse = acc.fit.nrmse = err["nrmse"]
+    acc.bic = acc.fit.bic = _bic(best)
+    acc.fit.params, acc.fit.predictions = best.values, preds
+    acc.fit.extra.update(result=best, errors=err)
+    st.final_res, st.final_preds, st.err_after = best, preds, err
+    st.rows = st.sel.rows()
+
+
 def _unmodelled_stage(st: _State) -> None:
     """When every named model leaves structure above the noise: a sparse data-driven correction,
     through the same :func:`worm_pipe.sysid.candidates.select` rule, against the best model so far (the
@@ -492,6 +576,8 @@ def _unmodelled_stage(st: _State) -> None:
             r["accepted"] = False
         row["accepted"] = True
         st.final_res, st.final_preds, st.correction, st.err_after = res_c, preds_c, named_c, err_corr
+        if st.stack_on != "base":  # the correction is fitted on the base model: its stack is the base search's
+            st.stack, st.stack_on = st.stack_base, "base"
     st.rows.append(row)
 
 
@@ -575,9 +661,10 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
     # the validation runs' error sets the residual variance where it exceeds the fit runs' (uncertainty doc)
     final_res = _with_held_out(final_res, st.err_after, st.floor)
     stderr, interval = uncertainty.intervals(final_res)
-    # the profile's curvature is the base model's cost, so its scale is the base model's (fit and held-out)
-    base_scale = uncertainty.noise_scale(_with_held_out(base, st.err_base, st.floor))
-    stack_se = uncertainty.profiled(st.stack, base_scale, {n: PRIORS[n] for n in st.stack})
+    # the search's curvature is the cost of the model it ran on, so its scale is that model's (fit and held-out)
+    stack_scale = uncertainty.noise_scale(final_res if st.stack_on != "base" else
+                                          _with_held_out(base, st.err_base, st.floor))
+    stack_se = uncertainty.profiled(st.stack, stack_scale, {n: PRIORS[n] for n in st.stack})
     stderr.update({n: v["stderr"] for n, v in stack_se.items()})
     interval.update({n: v["interval"] for n, v in stack_se.items()})
     boot = _bootstrap(final_res, st.fit_rd, st.floor, bootstrap) if bootstrap and effect != "unmodelled" else None
@@ -617,7 +704,7 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
         params_base_fit=base.values,
         held_at_nominal={k: v for k, v in nominal.flat.items() if k not in base.model.names
                          and k not in ds.known and k not in st.stack and not k.startswith("terms.")},
-        stack_profile=st.stack,
+        stack_profile={n: {**v, "model": st.stack_on} for n, v in st.stack.items()},
         joint_draws=draws_summary,
         uncertainty_scale=uncertainty.scale_summary(final_res),
         known=list(ds.known),

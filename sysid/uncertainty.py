@@ -211,13 +211,17 @@ def profiled(stack: dict, scale: float, prior_log_std: dict[str, float], level: 
     s^2 x inflation as every interval) is the data's precision, plus the precision of the prior the
     project declares for it (``effects.PRIORS``: how far off nominal such a value plausibly lies); a
     flat or concave profile leaves the prior alone. Why the prior: on a twin whose profile was flat in
-    the damping, the data alone give no interval at all.
+    the damping, the data alone give no interval at all. A search that resolves its minimum to a
+    ``step`` (log units, the last compass step) gives an interval no narrower than +-step: on a long
+    run the cost is a needle in these values, and its curvature says how sharp the needle is, not
+    where it lies within the search's last step.
     """
     z = float(stats.norm.ppf(0.5 + level / 2.0))
     out = {}
     for name, prof in stack.items():
         precision = max(float(prof.get("curvature", 0.0)), 0.0) / max(scale, 1e-300) + 1.0 / prior_log_std[name] ** 2
-        se = 1.0 / np.sqrt(precision)
+        # the search resolves its minimum only to its last step: the interval is never narrower than +-step
+        se = max(1.0 / np.sqrt(precision), float(prof.get("step", 0.0)) / z)
         v = float(prof["value"])
         out[name] = {"value": v, "stderr": v * se, "se_log": float(se),
                      "interval": [v * float(np.exp(-z * se)), v * float(np.exp(z * se))]}

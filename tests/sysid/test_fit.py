@@ -63,6 +63,29 @@ def test_parameters_are_traced_not_compiled_in(model):
     assert model._resjac._cache_size() == 1  # a short horizon: the same shape, the rollout stops early
 
 
+def test_held_values_are_traced_and_honoured(model):
+    """A model that differs only in the stack's held stiffness and damping (the stack search builds
+    dozens) shares the compiled residual and simulator, and still simulates its own values: its
+    residual equals that of the same model compiled on its own."""
+    from worm_pipe.sysid import fit as fit_mod
+
+    runs = _runs()
+    th = model.theta_of({})
+    stiffer = Model(model.cfg.with_values({"actuator.stiffness": 6e7, "actuator.damping": 20.0}), model.specs, DT)
+    assert stiffer._resjac is model._resjac and stiffer._sim is model._sim
+    r_shared = Objective(stiffer, runs, 1e-8).fun(th)
+    assert not np.allclose(r_shared, Objective(model, runs, 1e-8).fun(th))  # the held values are used
+    saved = dict(fit_mod._COMPILED)
+    fit_mod._COMPILED.clear()
+    try:
+        alone = Model(stiffer.cfg, stiffer.specs, DT)
+        assert alone._resjac is not model._resjac
+        np.testing.assert_allclose(r_shared, Objective(alone, runs, 1e-8).fun(th), rtol=1e-12, atol=1e-12)
+    finally:
+        fit_mod._COMPILED.clear()
+        fit_mod._COMPILED.update(saved)
+
+
 def test_short_horizon_equals_the_cut_run(model):
     """The horizon's samples are integrated as in a run cut there; nothing past it counts."""
     rd = _runs()[0]

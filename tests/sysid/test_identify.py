@@ -284,29 +284,62 @@ class _Fit:
         self.theta = np.zeros(0)
 
 
-@pytest.mark.parametrize("k_factor,expected", [(1.08, 1.08), (0.93, 0.93), (1.6, 1.21)])
-def test_stack_profile_takes_the_cost_minimum_within_two_steps(monkeypatch, k_factor, expected):
-    """A cost quadratic in log stiffness (minimum at k_factor x the start) and flat in damping: the
-    profile lands on the minimum (a parabola through three points is exact), clipped to two 10 %
-    steps; the damping stays where it is; it never ends at a higher cost than its start."""
+def _search(monkeypatch, cost, full_penalty=0.0, samples=6000):
+    """profile_stack on a stand-in cost of the stack's values (every refit returns that cost; the whole-run
+    refit adds ``full_penalty``); returns the result, the report and the horizons refitted on."""
+    from types import SimpleNamespace
+
     from worm_pipe.sysid import identify as ident
 
-    k0, c0 = 5e7, 35.0
+    horizons = []
 
-    def cost(flat):
-        return 1000.0 + 5e4 * math.log(flat["actuator.stiffness"] / (k_factor * k0)) ** 2
-
-    def refit(res, values, fit_rd, sigma):
+    def refit(res, values, fit_rd, sigma, max_nfev=ident.STACK_NFEV):
         flat = {**res.model.flat0, **values}
-        return _Fit(flat, cost(flat))
+        horizons.append(fit_rd[0].h)
+        return _Fit(flat, cost(flat) + (full_penalty if fit_rd[0].h == samples else 0.0))
 
     monkeypatch.setattr(ident, "_refit_at", refit)
-    start_flat = {"actuator.stiffness": k0, "actuator.damping": c0}
-    best, out = ident.profile_stack(_Fit(start_flat, cost(start_flat)), [], 1e-8)
-    assert best.model.flat0["actuator.stiffness"] / k0 == pytest.approx(expected, rel=1e-6)
-    assert best.model.flat0["actuator.damping"] == c0
-    assert best.cost <= cost(start_flat)
-    assert out["actuator.stiffness"]["factor_on_start"] == pytest.approx(expected, rel=1e-6)
+    monkeypatch.setattr(ident, "truncate", lambda rd, h: SimpleNamespace(volt=rd.volt, h=h))
+    start = {"actuator.stiffness": 5e7, "actuator.damping": 35.0}
+    runs = [SimpleNamespace(volt=np.zeros(samples), h=samples)]
+    best, out = ident.profile_stack(_Fit(start, cost(start)), runs, 1e-8)
+    return best, out, horizons
+
+
+@pytest.mark.parametrize("kf,cf", [(1.08, 0.93), (1.3, 1.25), (0.8, 1.0)])
+def test_stack_search_finds_the_minimum_of_a_smooth_cost(monkeypatch, kf, cf):
+    """A cost quadratic in log stiffness and log damping (minimum at kf, cf x the start): the compass
+    search lands within half its last step of both (log 1.1 / 4: 2.4 %), on the short horizons first,
+    then on the whole runs; the report carries the factor and a positive curvature."""
+    from worm_pipe.sysid import identify as ident
+
+    def cost(flat):
+        return 1000.0 + 5e4 * (math.log(flat["actuator.stiffness"] / (kf * 5e7)) ** 2
+                               + math.log(flat["actuator.damping"] / (cf * 35.0)) ** 2)
+
+    best, out, horizons = _search(monkeypatch, cost)
+    tol = ident.STACK_STEP / 4 + 1e-9
+    assert abs(math.log(best.model.flat0["actuator.stiffness"] / (kf * 5e7))) <= tol
+    assert abs(math.log(best.model.flat0["actuator.damping"] / (cf * 35.0))) <= tol
+    assert out["actuator.stiffness"]["factor_on_start"] == pytest.approx(best.model.flat0["actuator.stiffness"] / 5e7)
+    assert all(out[n]["curvature"] > 0 for n in out)
+    first_full = horizons.index(6000)
+    assert set(horizons[:first_full]) == set(ident.STACK_HORIZONS) and set(horizons[first_full:]) == {6000}
+    assert 1 <= len(horizons) - first_full <= 1 + 4 * ident.STACK_FULL_MOVES
+
+
+def test_stack_search_never_ends_worse_than_the_base_fit(monkeypatch):
+    """The short horizons point away from the start but the whole runs cost more anywhere but at the
+    start: the base fit stays."""
+    def cost(flat):
+        return 1000.0 + 5e4 * math.log(flat["actuator.stiffness"] / 6e7) ** 2
+
+    best, out, horizons = _search(monkeypatch, cost, full_penalty=1e6)
+    assert horizons.count(6000) == 1 + 4  # the search's refit, then the compass's four neighbours of the base
+    assert best.model.flat0["actuator.stiffness"] == 5e7 and best.model.flat0["actuator.damping"] == 35.0
+    assert out["actuator.stiffness"]["factor_on_start"] == 1.0
+    k = out["actuator.stiffness"]
+    assert k["search_cost"] > k["base_cost"] == k["full_cost"] and k["full_moves"] == 0
 
 
 def test_a_command_column_with_an_empty_cell_is_refused(small, tmp_path, capsys):

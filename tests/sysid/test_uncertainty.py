@@ -88,6 +88,21 @@ def test_profiled_intervals_combine_the_profile_curvature_with_the_prior():
     assert with_profiled([], out) == []
 
 
+def test_a_searched_value_is_never_narrower_than_the_search_step():
+    """A needle-sharp curvature with a 4.8 % last step: the 95 % interval spans +-step in log (the search
+    does not know where in its last step the minimum lies); a wide one is left as the curvature gives it."""
+    from worm_pipe.sysid.uncertainty import profiled
+
+    step = float(np.log(1.1) / 2)
+    sharp = profiled({"actuator.stiffness": {"value": 5e7, "curvature": 1e9, "step": step}}, scale=1.0,
+                     prior_log_std={"actuator.stiffness": 0.3})["actuator.stiffness"]
+    lo, hi = sharp["interval"]
+    assert np.log(hi / 5e7) == pytest.approx(step) and np.log(5e7 / lo) == pytest.approx(step)
+    wide = profiled({"actuator.stiffness": {"value": 5e7, "curvature": 1.0, "step": step}}, scale=1.0,
+                    prior_log_std={"actuator.stiffness": 0.3})["actuator.stiffness"]
+    assert wide["se_log"] == pytest.approx(1.0 / np.sqrt(1.0 + 1.0 / 0.09))
+
+
 def test_an_interval_the_runs_do_not_close_ends_at_the_fit_bounds():
     """A log parameter the runs do not see (only its prior holds it) with a large held-out variance: its
     t-interval in theta runs past the fit's bounds and exp() of it overflowed to inf (found on the 6 x 6000
