@@ -318,13 +318,19 @@ class PPOResult:
 
 def train(
     env_options: dict,
-    cfg: PPOConfig = PPOConfig(),
+    cfg: PPOConfig | None = None,
     total_timesteps: int = 100_000,
     seed: int = 0,
     chunk_updates: int = 4,
     callback: Callable[[int, float, float], None] | None = None,
 ) -> PPOResult:
-    """Train for `total_timesteps` env steps; the history is logged every `chunk_updates` iterations."""
+    """Train for `total_timesteps` env steps; the history is logged every `chunk_updates` iterations.
+
+    `cfg` defaults to the tuned `configs/train/ppo_jax.yaml` (`load_config()`), not to the dataclass's
+    SB3-shaped defaults (16 envs x 64 steps at 3e-4): `worm-design` once left it out and got a learner
+    3x slower that drove its machine backward (README, session 10).
+    """
+    cfg = load_config() if cfg is None else cfg
     params = core.make_env_params(**env_options)
     if params.spec.dtype != "float32":
         raise core.EnvOptionError("the JAX PPO trainer runs float32 envs (dtype='float32')")

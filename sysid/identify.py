@@ -9,7 +9,9 @@ Steps (each documented where it is done):
    differences, robust), pooled as an RMS; it weights the loss and sets the selection margin.
 4. Base model (docs/formats.md, report.json): nominal machine without terms; fitted as in :mod:`worm_pipe.sysid.fit`
    (parameters of :func:`worm_pipe.sysid.effects.base_specs`; starts: nominal, staged, then friction levels
-   x0.6 / x1.6 unless the first start already reaches the noise).
+   x0.6 / x1.6 unless the first start already reaches the noise); then the stack's stiffness and
+   damping by a search over growing horizons (:func:`profile_stack`), again on the accepted effect's
+   model after step 6 (:func:`_stack_effect_stage`).
 5. Residual analysis of the base model on the validation runs (:mod:`worm_pipe.sysid.residuals`).
 6. Candidates: every vocabulary effect added to the base model (``CANDIDATE_WORKERS`` fitted at once,
    in threads), all parameters refitted from two starts: the base fit with the effect at its null

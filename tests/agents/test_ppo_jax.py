@@ -163,3 +163,18 @@ def test_lin_learning_rate_falls_to_zero_over_the_run(tmp_path):
         moved.append(float(np.abs(flat(r) - before).max()))
     assert moved[0] > 1e-5 and moved[1] > 0.0
     assert moved[2] == 0.0  # the step size reached 0 at the end of the run
+
+
+def test_train_without_a_config_reads_the_tuned_file(monkeypatch):
+    """Leaving `cfg` out means the tuned configs/train/ppo_jax.yaml, not the dataclass's SB3 shape."""
+    from worm_pipe.agents import ppo_jax
+
+    class Read(Exception):
+        pass
+
+    def load_config(path=None):
+        raise Read
+
+    monkeypatch.setattr(ppo_jax, "load_config", load_config)
+    with pytest.raises(Read):
+        ppo_jax.train(ENV, total_timesteps=1024)

@@ -151,17 +151,8 @@ def test_outside_the_vocabulary_is_unmodelled(tmp_path):
     assert any(k.startswith("correction.") and "voltage" in k for k in rep["params_after"])
 
 
-PAIR_RECORD_ONLY = ("measured 2026-12-18/19: the dominant effect is named, but the accepted model's residual is 1.6x "
-                    "the noise floor (binned R^2 0.96 on time): no second term can lower the validation nrmse by the "
-                    "selection's margin (at least the floor) from there, so the pair rule (a second effect through "
-                    "select, session 10) does not flag it (README)")
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("record_command", [
-    pytest.param(False, id="record", marks=pytest.mark.xfail(strict=False, reason=PAIR_RECORD_ONLY)),
-    pytest.param(True, id="command"),
-])
+@pytest.mark.parametrize("record_command", [pytest.param(False, id="record"), pytest.param(True, id="command")])
 def test_pair_names_the_dominant_effect_and_flags_the_rest(tmp_path, record_command):
     """Viscous friction and tether drag at once: the named effect is the one whose single-effect
     candidate lowers the validation error most, and the residual-structure rule
