@@ -383,13 +383,23 @@ def fit(
         used += 1
         if best is None or sol.cost < best.cost:
             best = sol
-        if 2.0 * best.cost < n_data + enough_sigmas * math.sqrt(2.0 * n_data):
+        if _within_noise(best.cost, n_data, enough_sigmas):
             break
     r, j = obj._eval(best.x)
     nd = obj.data_rows()
     rss = float(np.sum(r[:nd] ** 2)) * sigma**2
     return FitResult(model, best.x, float(best.cost), rss, n_data, nfev, used, jac=j[:nd], sigma=sigma,
                      resid=r[:nd], run_rows=tuple(rd.meas.size for rd in runs))
+
+
+def _within_noise(cost: float, n_data: int, enough_sigmas: float = 3.0) -> bool:
+    """The scaled residual's sum of squares within ``enough_sigmas`` sd of its chi-square mean (n_data)."""
+    return 2.0 * cost < n_data + enough_sigmas * math.sqrt(2.0 * n_data)
+
+
+def at_noise(res: FitResult, enough_sigmas: float = 3.0) -> bool:
+    """Whether a fit leaves only what the noise alone would (the rule that stops :func:`fit`'s starts)."""
+    return _within_noise(res.cost, res.n, enough_sigmas)
 
 
 def _solve(obj: Objective, th0: np.ndarray, model: Model, max_nfev: int):

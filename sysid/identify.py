@@ -63,6 +63,7 @@ from worm_pipe.sysid.fit import (
     Objective,
     RunData,
     Start,
+    at_noise,
     demean,
     fit,
     pooled,
@@ -242,7 +243,16 @@ def profile_stack(base: FitResult, fit_rd, sigma) -> tuple[FitResult, dict]:
     return best, out
 
 
-def _effect_model(base: FitResult, effect: str, fit_rd, sigma) -> tuple[Model, list[Start]]:
+def _effect_model(base: FitResult, effect: str, fit_rd, sigma, stack0: dict[str, float] | None = None):
+    """The candidate's model and its two starts: (model, warm start, cold model, cold start).
+
+    1: warm, the base fit with the effect at its null value (never worse than the base model);
+    2: cold, staged from the nominal base values (the base fit may be distorted by the missing effect),
+       the stack at ``stack0`` (its nominal values; the base's stack search absorbs the effect too:
+       on a 6 x 6000 compliant-bristle record the candidate from the searched stack, 1.40x / 0.83x,
+       stayed at the base's error, 0.119 nrmse, and from the nominal stack reached 0.0054), and the
+       grid point of lowest cost over the first stage's horizon.
+    """
     especs, null, grid = effect_specs(effect)
     flat = dict(base.model.flat0)
     for s in especs:  # the key's presence switches the term on; theta sets its value in the fit
@@ -250,16 +260,14 @@ def _effect_model(base: FitResult, effect: str, fit_rd, sigma) -> tuple[Model, l
         flat[s.name] = s.ref * math.exp(th) if s.kind == "log" else s.ref * th
     cfg = base.model.cfg.replace_flat(flat)
     model = Model(cfg, [*base.model.specs, *especs], base.model.dt)
-    # 1: warm, the base fit with the effect at its null value (never worse than the base model);
-    # 2: staged from the nominal base values (the base fit may be distorted by the missing effect)
-    #    and the grid point of lowest cost over the first stage's horizon
+    cold = Model(cfg.with_values(stack0), model.specs, model.dt) if stack0 else model
     warm = Start(np.concatenate([base.theta, [null[s.name] for s in especs]]))
     nominal = base.model.theta_of({})
     cands = [np.concatenate([nominal, [g[s.name] for s in especs]]) for g in grid]
     short = [truncate(rd, max(int(HORIZONS[0] * rd.volt.size), MIN_HORIZON)) for rd in fit_rd]
-    obj = Objective(model, short, sigma)
+    obj = Objective(cold, short, sigma)
     costs = [float(np.sum(obj.fun(c) ** 2)) for c in cands]
-    return model, [warm, Start(cands[int(np.argmin(costs))], staged=True)]
+    return model, warm, cold, Start(cands[int(np.argmin(costs))], staged=True)
 
 
 def span_residual(jac: np.ndarray, k_base: int) -> np.ndarray:
@@ -270,10 +278,17 @@ def span_residual(jac: np.ndarray, k_base: int) -> np.ndarray:
     return out
 
 
-def candidate_fit(effect, base: FitResult, fit_rd, val_rd, sigma) -> CandidateFit:
+def candidate_fit(effect, base: FitResult, fit_rd, val_rd, sigma,
+                  stack0: dict[str, float] | None = None) -> CandidateFit:
+    """The effect added to ``base`` and fitted from the warm and the cold start (:func:`_effect_model`;
+    the cold one is skipped where the warm one reaches the noise); the lower cost is kept."""
     t0 = time.perf_counter()
-    model, starts = _effect_model(base, effect, fit_rd, sigma)
-    res = fit(model, fit_rd, sigma, starts)
+    model, warm, cold, cold_start = _effect_model(base, effect, fit_rd, sigma, stack0)
+    res = fit(model, fit_rd, sigma, [warm])
+    if not at_noise(res):
+        res_c = fit(cold, fit_rd, sigma, [cold_start])
+        res = dataclasses.replace(min(res, res_c, key=lambda r: r.cost), nfev=res.nfev + res_c.nfev, starts=2)
+    model = res.model
     preds = predictions(model, res.theta, val_rd)
     err = _errors(val_rd, preds)
     outside = span_residual(res.jac, base.k)
@@ -502,7 +517,8 @@ def _analyse_base(st: _State) -> None:
 
 def _fit_effects(st: _State, on: FitResult, effects, progress: bool, desc: str) -> list:
     """Each effect added to the model `on` and fitted (`candidate_fit`), CANDIDATE_WORKERS at a time."""
-    cands = [Candidate(e, TERMS[e], lambda e=e: candidate_fit(e, on, st.fit_rd, st.val_rd, st.floor))
+    stack0 = {n: float(st.ds.machine.flat[n]) for n in HELD_NAMES}  # the cold starts' stack: nominal
+    cands = [Candidate(e, TERMS[e], lambda e=e: candidate_fit(e, on, st.fit_rd, st.val_rd, st.floor, stack0))
              for e in effects]
     return fit_candidates(cands, progress=progress, desc=desc, workers=CANDIDATE_WORKERS)
 
