@@ -359,3 +359,29 @@ def test_a_fit_worse_than_its_nominal_start_is_flagged():
     assert "WARNING: the base fit predicts the validation runs worse than the nominal" in _evidence(st)
     st.err_nominal = {"rmse_m": 3e-7, "nrmse": 0.02}
     assert "WARNING" not in _evidence(st)
+
+
+def test_the_cold_start_of_a_candidate_runs_at_the_nominal_stack():
+    """The base's stack search may have moved the stack to absorb the effect: the candidate's warm start
+    keeps that stack, its cold (staged, nominal) start runs at the nominal stack, in a model of the same
+    structure (one compile for both)."""
+    from worm_pipe.sysid.effects import HELD_NAMES, base_specs
+    from worm_pipe.sysid.fit import FitResult, Model, RunData
+    from worm_pipe.sysid.identify import _effect_model
+    from worm_pipe.sysid.synth import DT, nominal_machine
+
+    cfg = nominal_machine().without_terms()
+    k0, c0 = (cfg.flat[n] for n in HELD_NAMES)
+    searched = cfg.with_values({"actuator.stiffness": 1.4 * k0, "actuator.damping": 0.8 * c0})
+    model = Model(searched, base_specs(searched, ("m1", "m2")), DT)
+    base = FitResult(model, model.theta_of({}) + 0.1, 0.0, 0.0, 1, 0, 1)
+    t = np.arange(600) * DT
+    volt = 75.0 - 75.0 * np.cos(2 * np.pi * 300.0 * t)
+    runs = [RunData("r", volt, np.zeros((600, 2)), np.ones((600, 2)), DT, slew=2.5e5)]
+    nominal_stack = dict(zip(HELD_NAMES, (k0, c0), strict=True))
+    m, warm, cold, cold_start = _effect_model(base, "bristle_compliance", runs, 1e-8, nominal_stack)
+    assert (m.flat0[HELD_NAMES[0]], m.flat0[HELD_NAMES[1]]) == (1.4 * k0, 0.8 * c0)
+    assert (cold.flat0[HELD_NAMES[0]], cold.flat0[HELD_NAMES[1]]) == (k0, c0)
+    assert cold.names == m.names and cold._resjac is m._resjac
+    assert not warm.staged and np.allclose(warm.theta[: base.k], base.theta)
+    assert cold_start.staged and np.allclose(cold_start.theta[: base.k], model.theta_of({}))  # nominal
