@@ -122,7 +122,7 @@ class Model:
         # search refits the same structure at dozens of them, and each compile costs ~1.2 s where an
         # evaluation on a short horizon costs 0.02 s
         self.held_names = tuple(n for n in HELD_NAMES if n in self.flat0 and n not in self.names)
-        self.held = np.array([self.flat0[n] for n in self.held_names], float)
+        self.held = jnp.asarray([self.flat0[n] for n in self.held_names], jnp.float64)  # on device once
         self._resjac, self._sim = _compiled(self)
 
     # ---- theta <-> values
@@ -130,7 +130,7 @@ class Model:
         """Dotted names -> values (jnp when theta is traced); ``held`` overrides the held values."""
         flat = dict(self.flat0)
         if held is not None:
-            flat.update(zip(self.held_names, (held[i] for i in range(len(self.held_names))), strict=True))
+            flat.update(zip(self.held_names, held, strict=True))
         for i, s in enumerate(self.specs):
             if s.kind == "log":
                 flat[s.name] = s.ref * jnp.exp(theta[i])
@@ -195,7 +195,7 @@ class Model:
     def res_jac(self, theta, batch: Batch, sigma: float) -> tuple[np.ndarray, np.ndarray]:
         """Scaled residuals (R, 2n) and their Jacobian (R, 2n, k) of a padded batch of runs."""
         j, r = self._resjac(
-            jnp.asarray(theta, jnp.float64), jnp.asarray(self.held), batch.volt, batch.drive, batch.meas, batch.mask,
+            jnp.asarray(theta, jnp.float64), self.held, batch.volt, batch.drive, batch.meas, batch.mask,
             jnp.asarray(sigma, jnp.float64), batch.lib, batch.n_active,
         )
         return np.asarray(r), np.asarray(j)
@@ -383,7 +383,7 @@ def fit(
         used += 1
         if best is None or sol.cost < best.cost:
             best = sol
-        if _within_noise(best.cost, n_data, enough_sigmas):
+        if at_noise(best.cost, n_data, enough_sigmas):
             break
     r, j = obj._eval(best.x)
     nd = obj.data_rows()
@@ -392,14 +392,10 @@ def fit(
                      resid=r[:nd], run_rows=tuple(rd.meas.size for rd in runs))
 
 
-def _within_noise(cost: float, n_data: int, enough_sigmas: float = 3.0) -> bool:
-    """The scaled residual's sum of squares within ``enough_sigmas`` sd of its chi-square mean (n_data)."""
+def at_noise(cost: float, n_data: int, enough_sigmas: float = 3.0) -> bool:
+    """Whether a fit leaves only what the noise alone would (the rule that stops :func:`fit`'s starts):
+    the scaled residual's sum of squares within ``enough_sigmas`` sd of its chi-square mean (n_data)."""
     return 2.0 * cost < n_data + enough_sigmas * math.sqrt(2.0 * n_data)
-
-
-def at_noise(res: FitResult, enough_sigmas: float = 3.0) -> bool:
-    """Whether a fit leaves only what the noise alone would (the rule that stops :func:`fit`'s starts)."""
-    return _within_noise(res.cost, res.n, enough_sigmas)
 
 
 def _solve(obj: Objective, th0: np.ndarray, model: Model, max_nfev: int):
@@ -416,7 +412,7 @@ def predictions(model: Model, theta, runs: Sequence[RunData]) -> list[np.ndarray
     if not runs:
         return []
     batch = Batch.of(runs, model.n_sub)
-    xs = np.asarray(model._sim(jnp.asarray(theta, jnp.float64), jnp.asarray(model.held), batch.volt, batch.drive,
+    xs = np.asarray(model._sim(jnp.asarray(theta, jnp.float64), model.held, batch.volt, batch.drive,
                                batch.n_active))
     out = []
     for i, rd in enumerate(runs):

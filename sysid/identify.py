@@ -285,7 +285,7 @@ def candidate_fit(effect, base: FitResult, fit_rd, val_rd, sigma,
     t0 = time.perf_counter()
     model, warm, cold, cold_start = _effect_model(base, effect, fit_rd, sigma, stack0)
     res = fit(model, fit_rd, sigma, [warm])
-    if not at_noise(res):
+    if not at_noise(res.cost, res.n):
         res_c = fit(cold, fit_rd, sigma, [cold_start])
         res = dataclasses.replace(min(res, res_c, key=lambda r: r.cost), nfev=res.nfev + res_c.nfev, starts=2)
     model = res.model
