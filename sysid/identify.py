@@ -417,7 +417,7 @@ class _State:
     val_names: list[str]
     fit_rd: list[RunData]
     val_rd: list[RunData]
-    vest: dict
+    vest: dict[str, voltage.Estimate]
     t_start: float
     commands: dict = dataclasses.field(default_factory=dict)  # run -> voltage.CommandFit (runs with a command)
     err_nominal: dict = dataclasses.field(default_factory=dict)
@@ -480,11 +480,11 @@ def _load(dataset_dir) -> _State:
     for r in ds.runs:
         cf = commands.get(r.name)
         if cf is not None and cf.adequate:  # the stack voltage rebuilt from the command: no estimate needed
-            vest[r.name] = (cf.volt, cf.noise_v, 0.0)
+            vest[r.name] = voltage.Estimate(cf.volt, cf.noise_v, 0.0, None)
             rd[r.name] = dataclasses.replace(RunData.from_run(r, cf.volt), sub=cf.sub)
         else:
             vest[r.name] = voltage.estimate(r.voltage, r.sensor.get("voltage_noise_std_v"), r.dt)
-            rd[r.name] = RunData.from_run(r, vest[r.name][0])
+            rd[r.name] = RunData.from_run(r, vest[r.name].volt)
     return _State(ds, floor, fit_names, val_names, [rd[n] for n in fit_names], [rd[n] for n in val_names],
                   vest, t_start, commands=commands)
 
@@ -706,11 +706,13 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
         params_stderr=stderr,
         params_interval=interval,
         confidence=_confidence(st.rows, effect, st.err_base, st.base_bic),
-        voltage_noise_std_v=float(np.sqrt(np.mean([v[1] ** 2 for v in st.vest.values()]))),
+        voltage_noise_std_v=float(np.sqrt(np.mean([v.noise_v ** 2 for v in st.vest.values()]))),
         voltage_noise_declared=all("voltage_noise_std_v" in r.sensor for r in ds.runs),
-        voltage_estimate={"method": "corner-aware: l1 trend filter (lam by SURE) near corners, zero-phase "
-                          f"{voltage.LOWPASS_HZ:g} Hz low-pass elsewhere (worm_pipe.sysid.voltage)",
-                          "lam_v": {n: v[2] for n, v in st.vest.items()},
+        voltage_estimate={"method": "synchronous average over the record's repeats where it repeats "
+                          "(period_samples), then corner-aware: l1 trend filter (lam by SURE) near corners, "
+                          f"zero-phase {voltage.LOWPASS_HZ:g} Hz low-pass elsewhere (worm_pipe.sysid.voltage)",
+                          "lam_v": {n: v.lam for n, v in st.vest.items()},
+                          "period_samples": {n: v.period_samples for n, v in st.vest.items()},
                           "source": {n: "command" if n in st.commands and st.commands[n].adequate else "record"
                                      for n in st.vest},
                           "command": {n: cf.summary() for n, cf in st.commands.items()}},
@@ -773,10 +775,10 @@ def input_floor(base: FitResult, val_rd: list[RunData], vest: dict, seed: int = 
     rng = np.random.default_rng(seed)
     diffs = []
     for rd in val_rd:
-        _, s, _ = vest[rd.name]
+        s = vest[rd.name].noise_v
         if s < voltage.CLEAN_V or rd.sub is not None:  # clean, or rebuilt from the command: no channel noise in it
             continue
-        v2 = voltage.estimate(rd.volt + rng.normal(0.0, s, rd.volt.size), s, rd.dt)[0]
+        v2 = voltage.estimate(rd.volt + rng.normal(0.0, s, rd.volt.size), s, rd.dt).volt
         a, b = predictions(base.model, base.theta, [rd, dataclasses.replace(rd, volt=v2)])
         m = rd.mask > 0
         diffs.append((np.asarray(demean(a, rd.mask)) - np.asarray(demean(b, rd.mask)))[m])

@@ -20,6 +20,7 @@ zero-phase low-pass (see :func:`estimate`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy import sparse
@@ -66,23 +67,113 @@ def trend_filter(y: np.ndarray, lam: float, rho: float | None = None, iters: int
     return x, int(np.count_nonzero(z))
 
 
-def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> tuple[np.ndarray, float, float]:
-    """(stack voltage estimate, noise std used, lam chosen); the record itself when it is clean.
+class Estimate(NamedTuple):
+    """The stack voltage estimated from a record, and how."""
 
-    Corner-aware: the trend filter's output is used within ``CORNER_WIDTH`` samples of its corners
-    (second difference above ``CORNER_V``), a zero-phase low-pass (``LOWPASS_HZ``, 4th-order
-    Butterworth, forward and backward) elsewhere, blended smoothly. On smooth stretches the low-pass
-    leaves an error that is itself smooth (a sine at 500 Hz passes unchanged), whereas the trend
-    filter's many small kinks there are broadband; at corners the trend filter keeps the corner the
-    low-pass would round off. Measured on the lab twin (README, "The measured-data loop").
+    volt: np.ndarray  # (n,) the estimate at the samples
+    noise_v: float  # the channel noise std used (declared or estimated), V
+    lam: float  # the trend filter's lam (0: the record used as it is)
+    period_samples: int | None  # the record repeats every this many samples (averaged over them); None: not
+
+
+def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> Estimate:
+    """The stack voltage from its record; the record itself when it is clean.
+
+    A record that repeats (a periodic drive: :func:`period_samples`) is first averaged over its
+    repeats, sample by sample (synchronous averaging: the noise falls by the square root of the
+    repeats and no corner is rounded, since each sample is averaged only with the samples at the same
+    phase); a stretch the repeats do not explain (a start from rest) keeps the estimate of the record
+    alone. Then :func:`smooth`, at the noise left.
+    """
+    v = np.asarray(v, float)
+    s = noise_std(v) if sigma is None else float(sigma)
+    if s < CLEAN_V or v.size < 40:
+        return Estimate(v.copy(), s, 0.0, None)
+    p = period_samples(v, s)
+    folded = None if p is None else synchronous_average(v, s, p)
+    if folded is None:
+        est, lam = smooth(v, s, dt)
+        return Estimate(est, s, lam, None)
+    avg, repeats, transient = folded
+    est, lam = smooth(avg, s / np.sqrt(repeats), dt)
+    if transient.any():
+        from scipy.ndimage import uniform_filter1d
+
+        w = uniform_filter1d(transient.astype(float), CORNER_WIDTH)
+        est = w * smooth(v, s, dt)[0] + (1.0 - w) * est
+    return Estimate(est, s, lam, p)
+
+
+PERIOD_TOL = 1.1  # a period explains the record when the robust residual scale is <= this x the noise left
+MIN_REPEATS = 3  # repeats a period must show within the record
+MIN_PERIOD = 20  # samples: shorter periods are not searched (a 5 kHz drive at 100 kHz)
+TRANSIENT_X = 2.0  # a stretch whose local residual RMS exceeds this x the noise is not periodic
+
+
+def _fold(v: np.ndarray, p: int, use: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(mean at each of the p phases, count of samples averaged there), over ``use`` (default all)."""
+    idx = np.arange(v.size) % p
+    w = np.ones(v.size) if use is None else use.astype(float)
+    count = np.bincount(idx, w, p)
+    return np.bincount(idx, w * v, p) / np.maximum(count, 1.0), count
+
+
+def period_samples(v: np.ndarray, sigma: float) -> int | None:
+    """The smallest whole number of samples after which ``v`` repeats to within its noise; None if none.
+
+    A candidate period p passes when the record minus its average over repeats of p samples has a
+    robust scale (1.4826 x the median absolute residual, blind to a short start-up stretch) no larger
+    than ``PERIOD_TOL`` x the noise such an average leaves, sigma sqrt(1 - p/n). Periods from
+    ``MIN_PERIOD`` to n / ``MIN_REPEATS`` samples are tried in order; a drive whose period is not
+    a whole number of samples passes at the first whole number of its periods that is (a 150 Hz
+    trapezoid at 100 kHz: 2000 samples, three periods).
+    """
+    v = np.asarray(v, float)
+    n = v.size
+    idx = np.arange(n)
+    for p in range(MIN_PERIOD, n // MIN_REPEATS + 1):
+        mean, _ = _fold(v, p)
+        scale = 1.4826 * float(np.median(np.abs(v - mean[idx % p])))
+        if scale <= PERIOD_TOL * sigma * np.sqrt(1.0 - p / n):
+            return p
+    return None
+
+
+def synchronous_average(v: np.ndarray, sigma: float, p: int) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """(the average over repeats of p samples, at every sample; the fewest repeats averaged; transient mask).
+
+    Samples whose neighbourhood (``CORNER_WIDTH``) the median over repeats does not explain (local
+    residual RMS above ``TRANSIENT_X`` x sigma, a start from rest) are marked, widened by
+    ``CORNER_WIDTH`` and left out of the average. None when fewer than ``MIN_REPEATS`` - 1 repeats remain at some phase.
+    """
+    from scipy.ndimage import maximum_filter1d, uniform_filter1d
+
+    idx = np.arange(v.size) % p
+    reps = v.size // p
+    median = np.median(v[: reps * p].reshape(reps, p), axis=0)  # blind to a stretch in one repeat
+    local = np.sqrt(np.maximum(uniform_filter1d((v - median[idx]) ** 2, CORNER_WIDTH), 0.0))
+    transient = maximum_filter1d((local > TRANSIENT_X * sigma).astype(np.uint8), 2 * CORNER_WIDTH + 1) > 0
+    mean, count = _fold(v, p, ~transient)
+    if count.min() < MIN_REPEATS - 1:
+        return None
+    return mean[idx], float(count.min()), transient
+
+
+def smooth(v: np.ndarray, s: float, dt: float = 1e-5) -> tuple[np.ndarray, float]:
+    """(the record denoised at noise std ``s``, lam chosen); corner-aware.
+
+    The trend filter's output is used within ``CORNER_WIDTH`` samples of its corners (second
+    difference above ``CORNER_V``), a zero-phase low-pass (``LOWPASS_HZ``, 4th-order Butterworth,
+    forward and backward) elsewhere, blended smoothly. On smooth stretches the low-pass leaves an
+    error that is itself smooth (a sine at 500 Hz passes unchanged), whereas the trend filter's many
+    small kinks there are broadband; at corners the trend filter keeps the corner the low-pass would
+    round off. Measured on the lab twin (README, "The measured-data loop").
     """
     from scipy.ndimage import maximum_filter1d, uniform_filter1d
     from scipy.signal import butter, sosfiltfilt
 
-    v = np.asarray(v, float)
-    s = noise_std(v) if sigma is None else float(sigma)
-    if s < CLEAN_V or v.size < 40:
-        return v.copy(), s, 0.0
+    if s < CLEAN_V:
+        return v.copy(), 0.0
     best = None
     for f in LAM_FACTORS:
         lam = f * s * 10.0
@@ -96,8 +187,7 @@ def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> tup
     corner = np.concatenate([[0.0], np.abs(np.diff(tf, 2)), [0.0]]) > CORNER_V
     near = maximum_filter1d(corner.astype(float), 2 * CORNER_WIDTH + 1)
     w = uniform_filter1d(near, CORNER_WIDTH)
-    return w * tf + (1.0 - w) * lp, s, lam
-
+    return w * tf + (1.0 - w) * lp, lam
 
 
 STRAIGHT = 0.25  # a corner's neighbouring segments bend by less than this share of its slope change

@@ -29,7 +29,7 @@ def test_estimate_beats_the_record_and_keeps_corners():
     sine, tri = _drive()
     for v in (sine, tri):
         rec = v + rng.normal(0.0, 0.045, v.size)
-        est, s, lam = voltage.estimate(rec)
+        est, s, lam, _ = voltage.estimate(rec)
         err = np.sqrt(np.mean((est - v) ** 2))
         assert err < 0.5 * 0.045, err  # at least 2x less error than the record
         assert s == pytest.approx(0.045, rel=0.1) and lam > 0
@@ -43,10 +43,61 @@ def test_estimate_beats_the_record_and_keeps_corners():
 
 def test_clean_record_is_used_as_is_and_declared_noise_wins():
     sine, _ = _drive()
-    est, s, lam = voltage.estimate(np.round(sine, 6))
+    est, s, lam, _ = voltage.estimate(np.round(sine, 6))
     assert lam == 0.0 and np.array_equal(est, np.round(sine, 6))
     rec = sine + np.random.default_rng(2).normal(0.0, 0.045, sine.size)
     assert voltage.estimate(rec, sigma=0.02)[1] == 0.02
+
+
+def _oracle_record(spec, n=6000, sigma=0.045, seed=3):
+    """(true stack voltage, its noisy record) of the independent oracle's amplifier told a synth drive."""
+    from worm_env.config import load_machine
+    from worm_pipe.sysid.oracle import stack_voltage
+    from worm_pipe.sysid.synth import DT, drive
+
+    tau, v = stack_voltage(load_machine("round").flat, drive(spec, n, 0.0, 150.0), DT, 10)
+    truth = np.interp(np.arange(n) * DT, tau, v)
+    return truth, truth + np.random.default_rng(seed).normal(0.0, sigma, n)
+
+
+def _rms(a, b):
+    return float(np.sqrt(np.mean((a - b) ** 2)))
+
+
+def test_a_repeating_record_is_averaged_over_its_repeats():
+    """The oracle's slew-limited sawtooth (250 Hz: 400 samples a period, 14 repeats) and trapezoid
+    (150 Hz: three periods in 2000 samples): the period is found, and averaging over the repeats brings
+    the estimate closer to the true voltage than the record's own estimate, at the corners most
+    (measured: sawtooth 5.6 against 14.6 mV RMS, 15 against 98 mV at the corners; trapezoid 9.4
+    against 14.4 mV). The sawtooth starts from rest, which its repeats do not share: those samples are
+    marked and left out of the average."""
+    from worm_pipe.sysid.synth import DRIVES
+
+    for spec, period, ratio in ((DRIVES[4], 400, 0.5), (DRIVES[3], 2000, 0.8)):
+        truth, rec = _oracle_record(spec)
+        s = voltage.noise_std(rec)
+        assert voltage.period_samples(rec, s) == period, spec[0]
+        est, plain = voltage.estimate(rec), voltage.smooth(rec, s)[0]
+        assert est.period_samples == period
+        assert _rms(est.volt, truth) < ratio * _rms(plain, truth), spec[0]
+        corners = np.nonzero(np.abs(np.diff(truth, 2)) > 0.3)[0] + 1
+        assert np.abs(est.volt - truth)[corners].max() < ratio * np.abs(plain - truth)[corners].max(), spec[0]
+    truth, rec = _oracle_record(DRIVES[4])
+    _, repeats, transient = voltage.synchronous_average(rec, voltage.noise_std(rec), 400)
+    assert transient[0] and not transient[150:].any() and repeats >= 13
+    est = voltage.estimate(rec).volt
+    assert _rms(est[:60], truth[:60]) < 0.05  # the start is the record's estimate, not the average (44 V off there)
+
+
+def test_a_record_that_does_not_repeat_is_not_averaged():
+    """The chirp has no period: the estimate is the record's own, unchanged by the search."""
+    from worm_pipe.sysid.synth import DRIVES
+
+    truth, rec = _oracle_record(DRIVES[2])
+    s = voltage.noise_std(rec)
+    assert voltage.period_samples(rec, s) is None
+    est = voltage.estimate(rec)
+    assert est.period_samples is None and np.array_equal(est.volt, voltage.smooth(rec, s)[0])
 
 
 SLEW = 2.5  # V per 10 us sample: the default amplifier (0.375 A / 1.5 uF)
