@@ -243,6 +243,32 @@ def profile_stack(base: FitResult, fit_rd, sigma) -> tuple[FitResult, dict]:
     return best, out
 
 
+def held_out_check(start: FitResult, searched: FitResult, prof: dict, val_rd) -> tuple[FitResult, dict]:
+    """The stack search's result, kept only where it predicts the validation runs no worse than its start.
+
+    Why: the fit runs' cost can fall along the stack's values for a reason the held-out runs do not
+    share (model error that a softer or stiffer stack absorbs). Measured on the 3 x 2000
+    bristle-compliance twin with the command recorded: the search on the accepted model lowered the
+    fit cost 4059 -> 3887 by moving the stiffness to 0.74x and the damping to 1.25x the truth, and
+    raised the validation error 2.9e-8 -> 1.4e-7 m (the truth: 2.9e-8); a drive designed on that
+    machine did 11.75 mm/s on the true one, where one designed at the nominal stack did 21.76. One
+    held-out comparison per search, a single yes or no, so the validation error it reports stays
+    nearly an out-of-sample number. Per name the record gains ``held_out_rmse_m`` (``start``,
+    ``searched``) and ``kept`` (``searched`` or ``start``); ``value`` and ``factor_on_start`` are the
+    kept model's.
+    """
+    err = {"start": _errors(val_rd, predictions(start.model, start.theta, val_rd))["rmse_m"]}
+    err["searched"] = (err["start"] if searched is start
+                       else _errors(val_rd, predictions(searched.model, searched.theta, val_rd))["rmse_m"])
+    kept, which = (searched, "searched") if err["searched"] <= err["start"] else (start, "start")
+    out = {}
+    for name, rec in prof.items():
+        value = float(kept.model.flat0[name])
+        out[name] = {**rec, "value": value, "factor_on_start": value / float(start.model.flat0[name]),
+                     "held_out_rmse_m": dict(err), "kept": which}
+    return kept, out
+
+
 def _effect_model(base: FitResult, effect: str, fit_rd, sigma, stack0: dict[str, float] | None = None):
     """The candidate's model and its two starts: (model, warm start, cold model, cold start).
 
@@ -503,7 +529,8 @@ def _fit_base_stage(st: _State) -> None:
     base_cfg = st.ds.machine.without_terms()
     nominal_model = Model(base_cfg, base_specs(base_cfg, st.ds.known), st.fit_rd[0].dt)
     st.err_nominal = _errors(st.val_rd, predictions(nominal_model, nominal_model.theta_of({}), st.val_rd))
-    st.base, st.stack = profile_stack(fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor), st.fit_rd, st.floor)
+    base0 = fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor)
+    st.base, st.stack = held_out_check(base0, *profile_stack(base0, st.fit_rd, st.floor), st.val_rd)
     st.base_preds = predictions(st.base.model, st.base.theta, st.val_rd)
     st.err_base = _errors(st.val_rd, st.base_preds)
     st.base_bic = _bic(st.base)
@@ -541,7 +568,8 @@ def _candidates_stage(st: _State, progress: bool) -> None:
 
 
 def _stack_effect_stage(st: _State) -> None:
-    """The stack search again, on the accepted effect's model (kept where the fit runs' cost falls).
+    """The stack search again, on the accepted effect's model (kept where the fit runs' cost falls and
+    the validation runs are predicted no worse: :func:`held_out_check`).
 
     Why: the base model's search sets the stack to what the base model needs, and where an effect is
     present the stack absorbs it (a compliant-bristle twin: stiffness 1.33-1.54x nominal, true 1.11x);
@@ -555,7 +583,7 @@ def _stack_effect_stage(st: _State) -> None:
         return
     t0 = time.perf_counter()
     res0 = acc.fit.extra["result"]
-    best, prof = profile_stack(res0, st.fit_rd, st.floor)
+    best, prof = held_out_check(res0, *profile_stack(res0, st.fit_rd, st.floor), st.val_rd)
     st.timing["stack_search.effect"] = time.perf_counter() - t0
     st.stack_base, st.stack, st.stack_on = st.stack, prof, st.effect
     if best is res0:

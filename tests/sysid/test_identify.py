@@ -333,6 +333,32 @@ def test_stack_search_never_ends_worse_than_the_base_fit(monkeypatch):
     assert k["search_cost"] > k["base_cost"] == k["full_cost"] and k["full_moves"] == 0
 
 
+def test_a_stack_search_the_held_out_runs_reject_is_not_kept(monkeypatch):
+    """The fit runs' cost falls toward a softer stack and the search moves there; where the validation
+    runs are predicted worse at the searched values the start is kept (its values on record, with both
+    held-out errors), and where they are predicted better the search's values are kept."""
+    from worm_pipe.sysid import identify as ident
+
+    def cost(flat):
+        return 1000.0 + 5e4 * math.log(flat["actuator.stiffness"] / 4e7) ** 2
+
+    best, out, _ = _search(monkeypatch, cost)
+    assert best.model.flat0["actuator.stiffness"] < 0.9 * 5e7  # the search moved
+    start = _Fit({"actuator.stiffness": 5e7, "actuator.damping": 35.0}, cost({"actuator.stiffness": 5e7}))
+    monkeypatch.setattr(ident, "_errors", lambda val, miss: {"rmse_m": 1e-8 * (1.0 + miss)})
+    for truth, expected in ((5e7, "start"), (4e7, "searched")):
+        monkeypatch.setattr(ident, "predictions",
+                            lambda model, theta, val, t=truth: abs(math.log(model.flat0["actuator.stiffness"] / t)))
+        kept, rec = ident.held_out_check(start, best, out, [])
+        assert kept is (start if expected == "start" else best)
+        k = rec["actuator.stiffness"]
+        assert k["kept"] == expected and k["value"] == kept.model.flat0["actuator.stiffness"]
+        assert k["factor_on_start"] == pytest.approx(kept.model.flat0["actuator.stiffness"] / 5e7)
+        worse = k["held_out_rmse_m"]["searched"] > k["held_out_rmse_m"]["start"]
+        assert worse == (expected == "start")
+        assert k["curvature"] == out["actuator.stiffness"]["curvature"]  # the search's own record is kept
+
+
 def test_a_command_column_with_an_empty_cell_is_refused(small, tmp_path, capsys):
     def with_command(lines):
         out = [lines[0] + ",command"]
