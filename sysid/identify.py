@@ -253,9 +253,10 @@ def held_out_check(start: FitResult, searched: FitResult, prof: dict, val_rd) ->
     raised the validation error 2.9e-8 -> 1.4e-7 m (the truth: 2.9e-8); a drive designed on that
     machine did 11.75 mm/s on the true one, where one designed at the nominal stack did 21.76. One
     held-out comparison per search, a single yes or no, so the validation error it reports stays
-    nearly an out-of-sample number. Per name the record gains ``held_out_rmse_m`` (``start``,
-    ``searched``) and ``kept`` (``searched`` or ``start``); ``value`` and ``factor_on_start`` are the
-    kept model's.
+    nearly an out-of-sample number. Per name the record gains ``searched_value``, ``held_out_rmse_m``
+    (``start``, ``searched``) and ``kept`` (``searched`` or ``start``); ``value`` and
+    ``factor_on_start`` are the kept model's. Where the start is kept, the two disagree, and the
+    value's interval reaches the searched value (`worm_pipe.sysid.uncertainty.profiled`).
     """
     err = {"start": _errors(val_rd, predictions(start.model, start.theta, val_rd))["rmse_m"]}
     err["searched"] = (err["start"] if searched is start
@@ -265,7 +266,7 @@ def held_out_check(start: FitResult, searched: FitResult, prof: dict, val_rd) ->
     for name, rec in prof.items():
         value = float(kept.model.flat0[name])
         out[name] = {**rec, "value": value, "factor_on_start": value / float(start.model.flat0[name]),
-                     "held_out_rmse_m": dict(err), "kept": which}
+                     "searched_value": float(searched.model.flat0[name]), "held_out_rmse_m": dict(err), "kept": which}
     return kept, out
 
 

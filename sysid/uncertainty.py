@@ -214,7 +214,9 @@ def profiled(stack: dict, scale: float, prior_log_std: dict[str, float], level: 
     the damping, the data alone give no interval at all. A search that resolves its minimum to a
     ``step`` (log units, the last compass step) gives an interval no narrower than +-step: on a long
     run the cost is a needle in these values, and its curvature says how sharp the needle is, not
-    where it lies within the search's last step.
+    where it lies within the search's last step. Where the search's result was refused on the
+    validation runs (``kept`` = ``start``, `identify.held_out_check`), the fit runs put the minimum at
+    ``searched_value`` and the held-out runs prefer the start: the interval reaches both.
     """
     z = float(stats.norm.ppf(0.5 + level / 2.0))
     out = {}
@@ -223,6 +225,8 @@ def profiled(stack: dict, scale: float, prior_log_std: dict[str, float], level: 
         # the search resolves its minimum only to its last step: the interval is never narrower than +-step
         se = max(1.0 / np.sqrt(precision), float(prof.get("step", 0.0)) / z)
         v = float(prof["value"])
+        if prof.get("kept") == "start":  # the fit runs' minimum and the held-out runs disagree: span both
+            se = max(se, abs(float(np.log(prof["searched_value"] / v))) / z)
         out[name] = {"value": v, "stderr": v * se, "se_log": float(se),
                      "interval": [v * float(np.exp(-z * se)), v * float(np.exp(z * se))]}
     return out

@@ -353,6 +353,7 @@ def test_a_stack_search_the_held_out_runs_reject_is_not_kept(monkeypatch):
         assert kept is (start if expected == "start" else best)
         k = rec["actuator.stiffness"]
         assert k["kept"] == expected and k["value"] == kept.model.flat0["actuator.stiffness"]
+        assert k["searched_value"] == best.model.flat0["actuator.stiffness"]
         assert k["factor_on_start"] == pytest.approx(kept.model.flat0["actuator.stiffness"] / 5e7)
         worse = k["held_out_rmse_m"]["searched"] > k["held_out_rmse_m"]["start"]
         assert worse == (expected == "start")

@@ -103,6 +103,21 @@ def test_a_searched_value_is_never_narrower_than_the_search_step():
     assert wide["se_log"] == pytest.approx(1.0 / np.sqrt(1.0 + 1.0 / 0.09))
 
 
+def test_a_refused_search_widens_the_interval_to_its_result():
+    """The search put the stiffness at 0.74x but the validation runs kept the start: the interval is
+    centred on the start and reaches 0.74x, however sharp the curvature; an accepted search is not widened."""
+    from worm_pipe.sysid.uncertainty import profiled
+
+    step = float(np.log(1.1) / 2)
+    rec = {"value": 5e7, "curvature": 1e9, "step": step, "searched_value": 3.7e7}
+    prior = {"actuator.stiffness": 0.3}
+    refused = profiled({"actuator.stiffness": {**rec, "kept": "start"}}, 1.0, prior)["actuator.stiffness"]
+    lo, hi = refused["interval"]
+    assert refused["value"] == 5e7 and lo == pytest.approx(3.7e7) and hi == pytest.approx(5e7 * 5e7 / 3.7e7)
+    kept = profiled({"actuator.stiffness": {**rec, "kept": "searched"}}, 1.0, prior)["actuator.stiffness"]
+    assert np.log(kept["interval"][1] / 5e7) == pytest.approx(step)
+
+
 def test_an_interval_the_runs_do_not_close_ends_at_the_fit_bounds():
     """A log parameter the runs do not see (only its prior holds it) with a large held-out variance: its
     t-interval in theta runs past the fit's bounds and exp() of it overflowed to inf (found on the 6 x 6000
