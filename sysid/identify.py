@@ -243,8 +243,12 @@ def profile_stack(base: FitResult, fit_rd, sigma) -> tuple[FitResult, dict]:
     return best, out
 
 
-def held_out_check(start: FitResult, searched: FitResult, prof: dict, val_rd) -> tuple[FitResult, dict]:
+def held_out_check(start: FitResult, start_rmse: float, searched: FitResult, prof: dict,
+                   val_rd) -> tuple[FitResult, dict, tuple[list, dict] | None]:
     """The stack search's result, kept only where it predicts the validation runs no worse than its start.
+
+    ``start_rmse``: the start's validation error (the caller has it). Returns the kept fit, the
+    record, and the searched fit's (validation predictions, errors) where it was evaluated.
 
     Why: the fit runs' cost can fall along the stack's values for a reason the held-out runs do not
     share (model error that a softer or stiffer stack absorbs). Measured on the 3 x 2000
@@ -265,16 +269,18 @@ def held_out_check(start: FitResult, searched: FitResult, prof: dict, val_rd) ->
     margin (the 28 nm effective floor, a linear difference of RMS errors), so the twin was named
     ``none``. The margin in quadrature is the fix, and it moves every cell of the matrix.
     """
-    err = {"start": _errors(val_rd, predictions(start.model, start.theta, val_rd))["rmse_m"]}
-    err["searched"] = (err["start"] if searched is start
-                       else _errors(val_rd, predictions(searched.model, searched.theta, val_rd))["rmse_m"])
+    evaluated = None
+    if searched is not start:
+        preds = predictions(searched.model, searched.theta, val_rd)
+        evaluated = (preds, _errors(val_rd, preds))
+    err = {"start": float(start_rmse), "searched": float(start_rmse if evaluated is None else evaluated[1]["rmse_m"])}
     kept, which = (searched, "searched") if err["searched"] <= err["start"] else (start, "start")
     out = {}
     for name, rec in prof.items():
         value = float(kept.model.flat0[name])
         out[name] = {**rec, "value": value, "factor_on_start": value / float(start.model.flat0[name]),
                      "searched_value": float(searched.model.flat0[name]), "held_out_rmse_m": dict(err), "kept": which}
-    return kept, out
+    return kept, out, evaluated
 
 
 def _effect_model(base: FitResult, effect: str, fit_rd, sigma, stack0: dict[str, float] | None = None):
@@ -591,13 +597,13 @@ def _stack_effect_stage(st: _State) -> None:
         return
     t0 = time.perf_counter()
     res0 = acc.fit.extra["result"]
-    best, prof = held_out_check(res0, *profile_stack(res0, st.fit_rd, st.floor), st.val_rd)
+    searched, prof = profile_stack(res0, st.fit_rd, st.floor)
+    best, prof, evaluated = held_out_check(res0, acc.fit.extra["errors"]["rmse_m"], searched, prof, st.val_rd)
     st.timing["stack_search.effect"] = time.perf_counter() - t0
     st.stack_base, st.stack, st.stack_on = st.stack, prof, st.effect
     if best is res0:
         return
-    preds = predictions(best.model, best.theta, st.val_rd)
-    err = _errors(st.val_rd, preds)
+    preds, err = evaluated  # the searched fit's validation run, made once by the check
     acc.nrmse = acc.fit.nrmse = err["nrmse"]
     acc.bic = acc.fit.bic = _bic(best)
     acc.fit.params, acc.fit.predictions = best.values, preds

@@ -349,7 +349,8 @@ def test_a_stack_search_the_held_out_runs_reject_is_not_kept(monkeypatch):
     for truth, expected in ((5e7, "start"), (4e7, "searched")):
         monkeypatch.setattr(ident, "predictions",
                             lambda model, theta, val, t=truth: abs(math.log(model.flat0["actuator.stiffness"] / t)))
-        kept, rec = ident.held_out_check(start, best, out, [])
+        start_rmse = ident._errors([], ident.predictions(start.model, start.theta, []))["rmse_m"]
+        kept, rec, _ = ident.held_out_check(start, start_rmse, best, out, [])
         assert kept is (start if expected == "start" else best)
         k = rec["actuator.stiffness"]
         assert k["kept"] == expected and k["value"] == kept.model.flat0["actuator.stiffness"]
