@@ -162,7 +162,7 @@ def fit_base(cfg, known, fit_rd, sigma) -> FitResult:
 
 def _refit_at(res: FitResult, values: dict[str, float], fit_rd, sigma, max_nfev: int = STACK_NFEV) -> FitResult:
     """The fit ``res`` refitted (warm, few evaluations) with held parameters set to ``values``."""
-    model = Model(res.model.cfg.with_values(values), res.model.specs, res.model.dt)
+    model = Model(res.model.cfg.with_values(values), res.model.specs, res.model.dt, corr_active=res.model.corr_active)
     return fit(model, fit_rd, sigma, [Start(res.theta)], max_nfev=max_nfev)
 
 
@@ -262,12 +262,13 @@ def held_out_check(start: FitResult, start_rmse: float, searched: FitResult, pro
     ``factor_on_start`` are the kept model's. Where the start is kept, the two disagree, and the
     value's interval reaches the searched value (`worm_pipe.sysid.uncertainty.profiled`).
 
-    Applied to the accepted effect's search only. On the base model's search it was tried and undone:
-    on the 3 x 2000 sensor-crosstalk twin it refused the base search (validation 4.18e-7 against
-    1.92e-7 m) and the better base then left the unmodelled correction, which finds the crosstalk
-    exactly either way (3.08 and 1.77 nm/V, true 3 and 2), 21 nm of RMS below it, under the selection's
-    margin (the 28 nm effective floor, a linear difference of RMS errors), so the twin was named
-    ``none``. The margin in quadrature is the fix, and it moves every cell of the matrix.
+    Applied to both searches, the base model's and the accepted effect's. The base one was first tried
+    and undone (session 12): on the 3 x 2000 sensor-crosstalk twin it refused the base search
+    (validation 4.18e-7 against the start's 1.92e-7 m), and from that better base the unmodelled
+    correction, which finds the crosstalk exactly either way (3.08 and 1.77 nm/V, true 3 and 2), took
+    21 nm of RMS off, under the selection's margin of one 28 nm floor as a linear difference; the
+    twin was named ``none``. With the margin in quadrature (87 nm explained,
+    :func:`worm_pipe.sysid.candidates.margin`) the check came back.
     """
     evaluated = None
     if searched is not start:
@@ -395,7 +396,28 @@ def stlsq(runs: list[RunData], preds, threshold: float = 0.02, iters: int = 5) -
     return coef
 
 
-def fit_correction(base: FitResult, fit_rd, val_rd, sigma):
+@dataclasses.dataclass
+class Correction:
+    """A fitted output correction: the joint fit, its validation predictions, its SI coefficients by
+    name, and the fit and validation runs with their library columns (what refits of it need)."""
+
+    res: FitResult
+    preds: list
+    named: dict[str, float]
+    fit_rd: list[RunData]
+    val_rd: list[RunData]
+    scale: np.ndarray
+
+
+def _named_correction(model: Model, theta: np.ndarray, scale: np.ndarray) -> dict[str, float]:
+    """The correction's active coefficients in SI per column unit, by ``correction.<block>.<column>``."""
+    coef = np.zeros(model.corr_active.shape)
+    coef[model.corr_active] = theta[model.n_phys :] * CORR_UNIT
+    return {f"correction.{blk}.{name}": float(coef[j, b] / scale[j])
+            for j, name in enumerate(LIBRARY) for b, blk in enumerate(("x1", "x2")) if model.corr_active[j, b]}
+
+
+def fit_correction(base: FitResult, fit_rd, val_rd, sigma) -> Correction:
     """Sparse output correction, its terms chosen by STLSQ on the base residual, then refitted
     jointly with the base parameters (the base fit was distorted by what it could not model)."""
     libs, scale = library(fit_rd)
@@ -411,14 +433,8 @@ def fit_correction(base: FitResult, fit_rd, val_rd, sigma):
         Start(np.concatenate([base.theta, c0])),
     ]
     res = fit(model, fit_c, sigma, starts)
-    coef = np.zeros_like(coef0)
-    coef[active] = res.theta[model.n_phys :] * CORR_UNIT
-    named = {}
-    for j, name in enumerate(LIBRARY):
-        for b, blk in enumerate(("x1", "x2")):
-            if active[j, b]:
-                named[f"correction.{blk}.{name}"] = float(coef[j, b] / scale[j])  # SI per column unit
-    return res, predictions(model, res.theta, val_c), named
+    return Correction(res, predictions(model, res.theta, val_c), _named_correction(model, res.theta, scale),
+                      fit_c, val_c, scale)
 
 
 # ----------------------------------------------------------------------------- driver
@@ -486,7 +502,6 @@ class _State:
     eff_floor: float = 0.0  # m: sqrt(position floor^2 + input floor^2), the selection's floor
     stack: dict = dataclasses.field(default_factory=dict)  # the stack stiffness/damping search
     stack_on: str = "base"  # the model the stack search of `stack` ran on: the base model or the accepted effect's
-    stack_base: dict = dataclasses.field(default_factory=dict)  # the base model's search, where `stack` is the effect's
     timing: dict = dataclasses.field(default_factory=dict)  # s, later stages' fits (report.json timing_s)
 
 
@@ -543,9 +558,12 @@ def _fit_base_stage(st: _State) -> None:
     base_cfg = st.ds.machine.without_terms()
     nominal_model = Model(base_cfg, base_specs(base_cfg, st.ds.known), st.fit_rd[0].dt)
     st.err_nominal = _errors(st.val_rd, predictions(nominal_model, nominal_model.theta_of({}), st.val_rd))
-    # the base model's search is not held-out checked (held_out_check): see its docstring
-    st.base, st.stack = profile_stack(fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor), st.fit_rd, st.floor)
-    st.base_preds = predictions(st.base.model, st.base.theta, st.val_rd)
+    start = fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor)
+    start_preds = predictions(start.model, start.theta, st.val_rd)
+    searched, prof = profile_stack(start, st.fit_rd, st.floor)
+    st.base, st.stack, evaluated = held_out_check(start, _errors(st.val_rd, start_preds)["rmse_m"], searched, prof,
+                                                  st.val_rd)
+    st.base_preds = start_preds if st.base is start else evaluated[0]
     st.err_base = _errors(st.val_rd, st.base_preds)
     st.base_bic = _bic(st.base)
     st.t_base = time.perf_counter() - st.t_start
@@ -600,7 +618,7 @@ def _stack_effect_stage(st: _State) -> None:
     searched, prof = profile_stack(res0, st.fit_rd, st.floor)
     best, prof, evaluated = held_out_check(res0, acc.fit.extra["errors"]["rmse_m"], searched, prof, st.val_rd)
     st.timing["stack_search.effect"] = time.perf_counter() - t0
-    st.stack_base, st.stack, st.stack_on = st.stack, prof, st.effect
+    st.stack, st.stack_on = prof, st.effect
     if best is res0:
         return
     preds, err = evaluated  # the searched fit's validation run, made once by the check
@@ -620,25 +638,46 @@ def _unmodelled_stage(st: _State) -> None:
     st.best_named_rmse = min([st.err_base["rmse_m"], *[f.extra["errors"]["rmse_m"] for _, f in fitted]])
     if st.best_named_rmse <= UNMODELLED_FACTOR * st.eff_floor:
         return
-    res_c, preds_c, named_c = fit_correction(st.base, st.fit_rd, st.val_rd, st.floor)
-    st.err_corr = err_corr = _errors(st.val_rd, preds_c)
-    bic_corr = _bic(res_c)
+    corr = fit_correction(st.base, st.fit_rd, st.val_rd, st.floor)
+    st.err_corr = err_corr = _errors(st.val_rd, corr.preds)
+    bic_corr = _bic(corr.res)
     best_named_nrmse = min([st.err_base["nrmse"], *[f.nrmse for _, f in fitted]])
     row = {"effect": "unmodelled", "nrmse": err_corr["nrmse"], "bic": bic_corr, "accepted": False}
     ref_nrmse, ref_bic = (acc.nrmse, acc.bic) if acc is not None else (st.err_base["nrmse"], st.base_bic)
     corr_fit = CandidateFit(nrmse=err_corr["nrmse"], bic=bic_corr)
     sel_u = select(min(ref_nrmse, best_named_nrmse), ref_bic,
-                   [(Candidate("unmodelled", tuple(named_c), lambda: corr_fit), corr_fit)],
+                   [(Candidate("unmodelled", tuple(corr.named), lambda: corr_fit), corr_fit)],
                    floor_nrmse=st.floor_nrmse)
     if sel_u.effect == "unmodelled":
         st.effect = "unmodelled"
         for r in st.rows:
             r["accepted"] = False
         row["accepted"] = True
-        st.final_res, st.final_preds, st.correction, st.err_after = res_c, preds_c, named_c, err_corr
-        if st.stack_on != "base":  # the correction is fitted on the base model: its stack is the base search's
-            st.stack, st.stack_on = st.stack_base, "base"
+        corr, err_corr = _stack_correction(st, corr, err_corr)
+        row.update(nrmse=err_corr["nrmse"], bic=_bic(corr.res))
+        st.final_res, st.final_preds, st.correction, st.err_after = corr.res, corr.preds, corr.named, err_corr
     st.rows.append(row)
+
+
+def _stack_correction(st: _State, corr: Correction, err: dict) -> tuple[Correction, dict]:
+    """The stack search on the accepted correction's model, held-out checked (:func:`held_out_check`).
+
+    Why: the base model's stack absorbs what the correction explains (sensor crosstalk, position
+    proportional to the voltage, looks like a stack that stretches more), and a base search the
+    held-out runs refuse leaves the stack where it started. Measured on the 3 x 2000 sensor-crosstalk
+    twin (session 13): the base search refused, the correction fitted at the start's stack took the
+    validation error only 1.91e-7 -> 1.71e-7 m.
+    """
+    t0 = time.perf_counter()
+    searched, prof = profile_stack(corr.res, corr.fit_rd, st.floor)
+    kept, prof, evaluated = held_out_check(corr.res, err["rmse_m"], searched, prof, corr.val_rd)
+    st.timing["stack_search.correction"] = time.perf_counter() - t0
+    st.stack, st.stack_on = prof, "unmodelled"
+    if kept is corr.res:
+        return corr, err
+    preds, err = evaluated
+    return dataclasses.replace(corr, res=kept, preds=preds,
+                               named=_named_correction(kept.model, kept.theta, corr.scale)), err
 
 
 def _second_effect_stage(st: _State, progress: bool) -> Selection | None:

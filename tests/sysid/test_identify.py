@@ -24,7 +24,7 @@ from worm_env.config import load_machine
 from worm_pipe.sysid.cli import InputError, main
 from worm_pipe.sysid.identify import identify, split_runs
 from worm_pipe.sysid.report import REPORT_KEYS
-from worm_pipe.sysid.synth import synth_dataset
+from worm_pipe.sysid.synth import CROSSTALK, synth_dataset
 
 N_RUNS, N_SAMPLES, SEED = 3, 2000, 0
 NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
@@ -141,14 +141,25 @@ def test_identify_with_the_command_recorded(tmp_path, effect, opts, expected):
         assert after <= before / 3, (before, after)
 
 
+# measured (session 13, 3 x 2000, seed 0): why the record-only slice does not take the error down 1.5x
+RECORD_FLOOR = ("record only: base 1.91e-7 -> 1.71e-7 m with the crosstalk found (3.08 / 1.77 nm/V); it explains "
+                "87 nm in quadrature, the rest is the voltage estimate's own floor (the no-effect twin's base: "
+                "1.39e-7 m, 14x the noise)")
+
+
 @pytest.mark.slow
-def test_outside_the_vocabulary_is_unmodelled(tmp_path):
-    """Sensor crosstalk (position ~ voltage) is no model term: unmodelled, error down >= 1.5x."""
-    rep, _ = _identify(tmp_path, "sensor_crosstalk")
+@pytest.mark.parametrize("record_command", [pytest.param(False, id="record"), pytest.param(True, id="command")])
+def test_outside_the_vocabulary_is_unmodelled(tmp_path, record_command):
+    """Sensor crosstalk (position ~ voltage) is no model term: unmodelled, its voltage coefficients within
+    15 % of the oracle's (`synth.CROSSTALK`), error down >= 1.5x (with the record alone: see RECORD_FLOOR)."""
+    rep, _ = _identify(tmp_path, "sensor_crosstalk", record_command=record_command)
     assert rep["effect"] == "unmodelled", rep["evidence"]
-    assert rep["error_after"]["rmse_m"] <= rep["error_before"]["rmse_m"] / 1.5
     assert "voltage" in rep["evidence"]
-    assert any(k.startswith("correction.") and "voltage" in k for k in rep["params_after"])
+    found = [rep["params_after"].get(f"correction.{blk}.voltage", 0.0) for blk in ("x1", "x2")]
+    np.testing.assert_allclose(found, CROSSTALK, rtol=0.15)
+    if rep["error_after"]["rmse_m"] > rep["error_before"]["rmse_m"] / 1.5:
+        assert not record_command, (rep["error_before"]["rmse_m"], rep["error_after"]["rmse_m"])
+        pytest.xfail(RECORD_FLOOR)
 
 
 @pytest.mark.slow
