@@ -12,28 +12,25 @@ Selection rule (documented contract, used by every report):
    a. it lowers the BIC of the base model by more than ``min_bic_drop`` (default 2, "positive
       evidence" on the Kass-Raftery scale) - the extra parameters pay for themselves on the fit
       data;
-   b. it lowers the validation nrmse by a real share of the error above the noise AND what it
-      explains is larger than the noise: with ``floor`` the nrmse that measurement noise alone
-      would give (noise std / signal std),
-
-      - ``base_nrmse - nrmse >= rel_margin * (base_nrmse - floor)`` (default 5 %), and
-      - ``sqrt(base_nrmse**2 - nrmse**2) >= noise_margin * floor`` (default 1x): the error the
-        candidate removes, added in quadrature as independent errors add, is at least the noise.
-
-      Together one linear ``margin`` (:func:`margin`, reported): the larger of the two differences
-      they ask for. Nothing is accepted when the base model is at the noise floor. Why quadrature
-      (session 13): a LINEAR difference of one floor asks an effect ever larger than the noise as the
-      base error grows (at 7x the floor, 3.5x the floor), so a real effect beside a larger model
-      error was refused. Measured on the 3 x 2000 sensor-crosstalk twin: the correction found the
-      crosstalk exactly (3.08 and 1.77 nm/V, true 3 and 2), lowered the validation RMS by 21 nm
-      (87 nm in quadrature) against a 28 nm floor, and the twin was named ``none``.
+   b. it lowers the validation nrmse by at least
+      ``margin = max(rel_margin * (base_nrmse - floor), noise_margin * floor)``, where ``floor``
+      is the nrmse that measurement noise alone would give (noise std / signal std). The first
+      term asks the candidate to remove a real share (default 5 %) of the error that lies above
+      the noise; the second asks the improvement to be larger than the noise itself
+      (default 1x), so nothing is accepted when the base model is already at the noise floor.
+      Why a linear difference, not the floor in quadrature (tried in session 13 and undone): the
+      quadrature share of one floor is a drop of only ``b - sqrt(b^2 - f^2)`` (at 7x the floor, 0.07
+      floors), so between 4x and 21x the floor the 5 % share alone decides, and on the 3 x 2000
+      matrix's no-effect twins (seed 0) piezo_hysteresis then took 4 of 5 cells, absorbing base-fit
+      error: validation drops of 4-13 % (3-11 nm), each under one floor (10-27 nm), each refused
+      by the linear rule.
 
 2. Among the eligible candidates the one with the lowest BIC is taken (ties: fewer extra
    parameters, then lower nrmse). If none is eligible the effect is ``"none"``.
 
 3. Parsimony: the taken candidate gives way to an eligible one with fewer extra parameters unless
    it also beats that one's validation nrmse by the same kind of margin, computed against it
-   (``margin(its nrmse, floor)``); the smaller one (lowest BIC
+   (``max(rel_margin * (its nrmse - floor), noise_margin * floor)``); the smaller one (lowest BIC
    among such) is taken instead, and the check repeats. Why: on n ~ 1e4-1e5 correlated rows a BIC
    gap of hundreds is what a spare parameter buys by absorbing model error that is not the effect
    (measured: on incline twins with the friction known, a tether's distance term took a BIC
@@ -45,7 +42,6 @@ Exactly one candidate is marked ``accepted`` when an effect is chosen, none othe
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -143,18 +139,6 @@ def fit_candidates(
     return out
 
 
-def margin(ref_nrmse: float, floor_nrmse: float, rel_margin: float = 0.05, noise_margin: float = 1.0) -> float:
-    """The validation nrmse a candidate must take off ``ref_nrmse`` (rule 1b of the module docstring).
-
-    The larger of ``rel_margin`` of the error above the floor and the linear drop whose quadrature
-    share is ``noise_margin`` floors: ``ref - sqrt(ref**2 - (noise_margin * floor)**2)``, or all of
-    ``ref`` where the reference is within that much noise (nothing can then be explained).
-    """
-    ref, noise = float(ref_nrmse), noise_margin * max(float(floor_nrmse), 0.0)
-    quad = ref - math.sqrt(ref * ref - noise * noise) if ref > noise else max(ref, 0.0)
-    return max(rel_margin * max(ref - max(float(floor_nrmse), 0.0), 0.0), quad)
-
-
 def select(
     base_nrmse: float,
     base_bic: float,
@@ -169,7 +153,7 @@ def select(
         if not np.isfinite(v):
             raise ValueError(f"{name} must be finite, got {v}")
     floor = max(float(floor_nrmse), 0.0)
-    need = margin(base_nrmse, floor, rel_margin, noise_margin)
+    margin = max(rel_margin * max(base_nrmse - floor, 0.0), noise_margin * floor)
     results: list[CandidateResult] = []
     for cand, f in fitted:
         res = CandidateResult(cand.effect, float(f.nrmse), float(f.bic), len(cand.extra_params), fit=f)
@@ -177,9 +161,9 @@ def select(
             res.reason = "fit failed (non-finite nrmse or BIC)"
         elif res.bic >= base_bic - min_bic_drop:
             res.reason = f"BIC {res.bic:.1f} does not beat base {base_bic:.1f} by {min_bic_drop:g}"
-        elif base_nrmse - res.nrmse < need:
+        elif base_nrmse - res.nrmse < margin:
             res.reason = (
-                f"validation nrmse {res.nrmse:.4g} does not beat base {base_nrmse:.4g} by margin {need:.3g}"
+                f"validation nrmse {res.nrmse:.4g} does not beat base {base_nrmse:.4g} by margin {margin:.3g}"
             )
         else:
             res.eligible = True
@@ -188,17 +172,17 @@ def select(
     eligible = [r for r in results if r.eligible]
     if not eligible:
         reason = "no candidate lowers BIC and validation nrmse by a margin above the noise floor"
-        return Selection("none", results, base_nrmse, base_bic, floor, need, reason)
+        return Selection("none", results, base_nrmse, base_bic, floor, margin, reason)
     best = _parsimonious(min(eligible, key=lambda r: (r.bic, r.n_extra, r.nrmse)), eligible,
-                         lambda ref: margin(ref, floor, rel_margin, noise_margin))
+                         lambda ref: max(rel_margin * max(ref - floor, 0.0), noise_margin * floor))
     best.accepted = True
     lowest = "lowest BIC" if best.bic == min(r.bic for r in eligible) else "fewest parameters that validation supports"
     reason = (
         f"{best.effect}: {lowest} among {len(eligible)} eligible candidate(s) "
         f"(BIC {best.bic - base_bic:+.1f}, validation nrmse {base_nrmse:.4g} -> {best.nrmse:.4g}, "
-        f"margin {need:.3g})"
+        f"margin {margin:.3g})"
     )
-    return Selection(best.effect, results, base_nrmse, base_bic, floor, need, reason)
+    return Selection(best.effect, results, base_nrmse, base_bic, floor, margin, reason)
 
 
 def _parsimonious(best: CandidateResult, eligible: list[CandidateResult], margin) -> CandidateResult:

@@ -262,13 +262,13 @@ def held_out_check(start: FitResult, start_rmse: float, searched: FitResult, pro
     ``factor_on_start`` are the kept model's. Where the start is kept, the two disagree, and the
     value's interval reaches the searched value (`worm_pipe.sysid.uncertainty.profiled`).
 
-    Applied to both searches, the base model's and the accepted effect's. The base one was first tried
-    and undone (session 12): on the 3 x 2000 sensor-crosstalk twin it refused the base search
-    (validation 4.18e-7 against the start's 1.92e-7 m), and from that better base the unmodelled
+    Applied to the accepted effect's and the accepted correction's searches, not the base model's. On
+    the base model's it was tried and undone: on the 3 x 2000 sensor-crosstalk twin it refused the base
+    search (validation 4.18e-7 against the start's 1.92e-7 m), and from that better base the unmodelled
     correction, which finds the crosstalk exactly either way (3.08 and 1.77 nm/V, true 3 and 2), took
-    21 nm of RMS off, under the selection's margin of one 28 nm floor as a linear difference; the
-    twin was named ``none``. With the margin in quadrature (87 nm explained,
-    :func:`worm_pipe.sysid.candidates.margin`) the check came back.
+    21 nm of RMS off, under the selection's margin (one 28 nm floor); the twin was named ``none``. A
+    margin in quadrature would accept it (87 nm explained) but took 4 of 5 no-effect twins too
+    (:mod:`worm_pipe.sysid.candidates`, rule 1b).
     """
     evaluated = None
     if searched is not start:
@@ -558,12 +558,9 @@ def _fit_base_stage(st: _State) -> None:
     base_cfg = st.ds.machine.without_terms()
     nominal_model = Model(base_cfg, base_specs(base_cfg, st.ds.known), st.fit_rd[0].dt)
     st.err_nominal = _errors(st.val_rd, predictions(nominal_model, nominal_model.theta_of({}), st.val_rd))
-    start = fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor)
-    start_preds = predictions(start.model, start.theta, st.val_rd)
-    searched, prof = profile_stack(start, st.fit_rd, st.floor)
-    st.base, st.stack, evaluated = held_out_check(start, _errors(st.val_rd, start_preds)["rmse_m"], searched, prof,
-                                                  st.val_rd)
-    st.base_preds = start_preds if st.base is start else evaluated[0]
+    # the base model's search is not held-out checked (held_out_check): see its docstring
+    st.base, st.stack = profile_stack(fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor), st.fit_rd, st.floor)
+    st.base_preds = predictions(st.base.model, st.base.theta, st.val_rd)
     st.err_base = _errors(st.val_rd, st.base_preds)
     st.base_bic = _bic(st.base)
     st.t_base = time.perf_counter() - st.t_start

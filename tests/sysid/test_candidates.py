@@ -2,11 +2,9 @@
 
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
 from worm_pipe.sysid import metrics
-from worm_pipe.sysid.candidates import Candidate, CandidateFit, fit_candidates, margin, select
+from worm_pipe.sysid.candidates import Candidate, CandidateFit, fit_candidates, select
 
 
 def _data(quadratic: float, seed: int = 0, n: int = 2000, sigma: float = 0.05):
@@ -74,8 +72,8 @@ def test_rule_needs_both_bic_and_validation_margin():
 
 def test_a_richer_candidate_must_beat_a_smaller_eligible_one_on_validation():
     """Rule 3: e1 (two parameters) has the lower BIC but validates no better than e0 (one): e0 is
-    taken; where e1 also beats e0's nrmse by the margin (5 % of its excess over the floor, and the
-    floor in quadrature), e1 stays."""
+    taken; where e1 also beats e0's nrmse by the margin (5 % of its excess over the floor, at least
+    the floor), e1 stays."""
     def fits(n1):
         return [(Candidate("e0", ("p",), lambda: None), CandidateFit(nrmse=0.0500, bic=50.0)),
                 (Candidate("e1", ("p", "q"), lambda: None), CandidateFit(nrmse=n1, bic=-300.0))]
@@ -84,37 +82,13 @@ def test_a_richer_candidate_must_beat_a_smaller_eligible_one_on_validation():
     assert tied.effect == "e0" and "fewest parameters" in tied.reason
     assert [r.accepted for r in tied.results] == [True, False]
     assert select(0.30, 100.0, fits(0.0470), floor_nrmse=0.001).effect == "e1"  # 0.003 > 0.05 * 0.049
-    # 0.05 -> 0.047 explains sqrt(0.05^2 - 0.047^2) = 0.017 in quadrature: under a 0.02 floor, over 0.004
-    assert select(0.30, 100.0, fits(0.0470), floor_nrmse=0.02).effect == "e0"
-    assert select(0.30, 100.0, fits(0.0470), floor_nrmse=0.004).effect == "e1"
+    assert select(0.30, 100.0, fits(0.0470), floor_nrmse=0.004).effect == "e0"  # 0.003 < the floor
 
 
 def test_nothing_accepted_when_base_is_at_the_noise_floor():
     # improvement 0.004 is smaller than the noise floor itself (0.05)
     sel = select(0.055, 100.0, _fits((0.051, 10.0)), floor_nrmse=0.05)
     assert sel.effect == "none"
-
-
-def test_an_effect_beside_a_larger_model_error_counts_in_quadrature():
-    """The sensor-crosstalk case (session 12, in nm): base 190, the candidate 169, floor 28. A linear
-    drop of 21 is under one floor; what it explains, sqrt(190^2 - 169^2) = 87, is three floors."""
-    assert select(190.0, 100.0, _fits((169.0, 50.0)), floor_nrmse=28.0).effect == "e0"
-    # near the floor the quadrature asks more than a share of the excess: 40 -> 30 explains 26.5 < 28
-    assert select(40.0, 100.0, _fits((30.0, 50.0)), floor_nrmse=28.0).effect == "none"
-    assert select(40.0, 100.0, _fits((28.5, 50.0)), floor_nrmse=28.0).effect == "e0"  # 28.07
-
-
-@given(ref=st.floats(1e-4, 10.0), floor_frac=st.floats(0.0, 2.0), rel=st.floats(0.0, 0.5),
-       noise=st.floats(0.0, 3.0))
-def test_the_margin_is_the_larger_drop_either_part_of_the_rule_asks(ref, floor_frac, rel, noise):
-    floor = floor_frac * ref
-    m = margin(ref, floor, rel, noise)
-    assert 0.0 <= m <= ref + 1e-12
-    assert m >= rel * max(ref - floor, 0.0) - 1e-12
-    if m < ref:  # a candidate just at the margin explains at least noise * floor in quadrature
-        assert np.sqrt(max(ref**2 - (ref - m) ** 2, 0.0)) >= noise * floor - 1e-7 * ref  # cancellation: ~sqrt(eps)
-    else:  # nothing can: the reference is within that much noise, or the share asks for all of it
-        assert ref <= noise * floor * (1 + 1e-12) or rel * max(ref - floor, 0.0) >= ref * (1 - 1e-12)
 
 
 def test_fit_must_return_candidatefit():
