@@ -30,10 +30,9 @@ N_RUNS, N_SAMPLES, SEED = 3, 2000, 0
 NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
 # cell -> what the matrix measured in its noisy / seed-0 row (README): the target not met there
 MISSES: dict[str, str] = {
-    "none": "matrix (stack stiffness/damping profiled, 338aa76): named none (was piezo_hysteresis), but the "
-    "bic_margin is -964 (the unmodelled correction has the lower fit-data BIC and fails the validation margin) "
-    "and the base error is 14x the position noise (was 12x): the two sines' input error (the true machine leaves "
-    "28 nm on them) is absorbed by the friction levels and the Stribeck velocity",
+    "none": "matrix (session 13, 90aef3e): named piezo_hysteresis, base 1.27e-7 m (12.6x the position noise) "
+    "-> 7.61e-8: the Bouc-Wen candidate absorbs the voltage estimate's error (with the clean voltage the same "
+    "twin is none, 7.5x)",
 }  # incline_friction_known was here until the parsimony rule of candidates.select; it passes since (session 8)
 
 CASES = [  # (synth effect, extra synth options, effect identify must name)
@@ -127,7 +126,7 @@ def test_identify_names_the_effect(tmp_path, effect, opts, expected):
 def test_identify_with_the_command_recorded(tmp_path, effect, opts, expected):
     """The same slice with the generator's command in every run (``synth --record-command``, an amplifier with
     its own gain and offset error): the stack voltage is rebuilt from it, and the no-effect base error is
-    within the issue's 10x of the position noise (the record-only slice: 14x)."""
+    within the issue's 10x of the position noise (the record-only slice: 12.6x, and named wrong)."""
     rep, out = _identify(tmp_path, effect, record_command=True, **opts)
     _check_uncertainty(rep, out)
     assert set(rep["voltage_estimate"]["source"].values()) == {"command"}
@@ -141,25 +140,17 @@ def test_identify_with_the_command_recorded(tmp_path, effect, opts, expected):
         assert after <= before / 3, (before, after)
 
 
-# measured (session 13, 3 x 2000, seed 0): why the record-only slice does not take the error down 1.5x
-RECORD_FLOOR = ("record only: base 1.91e-7 -> 1.71e-7 m with the crosstalk found (3.08 / 1.77 nm/V); it explains "
-                "87 nm in quadrature, the rest is the voltage estimate's own floor (the no-effect twin's base: "
-                "1.39e-7 m, 14x the noise)")
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("record_command", [pytest.param(False, id="record"), pytest.param(True, id="command")])
 def test_outside_the_vocabulary_is_unmodelled(tmp_path, record_command):
-    """Sensor crosstalk (position ~ voltage) is no model term: unmodelled, its voltage coefficients within
-    15 % of the oracle's (`synth.CROSSTALK`), error down >= 1.5x (with the record alone: see RECORD_FLOOR)."""
+    """Sensor crosstalk (position ~ voltage) is no model term: unmodelled, error down >= 1.5x, and the
+    correction's voltage coefficients within 15 % of the oracle's (`synth.CROSSTALK`)."""
     rep, _ = _identify(tmp_path, "sensor_crosstalk", record_command=record_command)
     assert rep["effect"] == "unmodelled", rep["evidence"]
+    assert rep["error_after"]["rmse_m"] <= rep["error_before"]["rmse_m"] / 1.5
     assert "voltage" in rep["evidence"]
     found = [rep["params_after"].get(f"correction.{blk}.voltage", 0.0) for blk in ("x1", "x2")]
     np.testing.assert_allclose(found, CROSSTALK, rtol=0.15)
-    if rep["error_after"]["rmse_m"] > rep["error_before"]["rmse_m"] / 1.5:
-        assert not record_command, (rep["error_before"]["rmse_m"], rep["error_after"]["rmse_m"])
-        pytest.xfail(RECORD_FLOOR)
 
 
 @pytest.mark.slow
