@@ -495,13 +495,12 @@ class _State:
     final_preds: list = dataclasses.field(default_factory=list)
     err_after: dict = dataclasses.field(default_factory=dict)
     correction: dict = dataclasses.field(default_factory=dict)
-    err_corr: dict | None = None
     best_named_rmse: float = 0.0
     structure: dict = dataclasses.field(default_factory=dict)
     input_floor: float = 0.0  # m: what the voltage estimate's own uncertainty moves the predictions
     eff_floor: float = 0.0  # m: sqrt(position floor^2 + input floor^2), the selection's floor
     stack: dict = dataclasses.field(default_factory=dict)  # the stack stiffness/damping search
-    stack_on: str = "base"  # the model the stack search of `stack` ran on: the base model or the accepted effect's
+    stack_on: str = "base"  # the model the stack search of `stack` ran on: base, the accepted effect, or unmodelled
     timing: dict = dataclasses.field(default_factory=dict)  # s, later stages' fits (report.json timing_s)
 
 
@@ -636,7 +635,7 @@ def _unmodelled_stage(st: _State) -> None:
     if st.best_named_rmse <= UNMODELLED_FACTOR * st.eff_floor:
         return
     corr = fit_correction(st.base, st.fit_rd, st.val_rd, st.floor)
-    st.err_corr = err_corr = _errors(st.val_rd, corr.preds)
+    err_corr = _errors(st.val_rd, corr.preds)
     bic_corr = _bic(corr.res)
     best_named_nrmse = min([st.err_base["nrmse"], *[f.nrmse for _, f in fitted]])
     row = {"effect": "unmodelled", "nrmse": err_corr["nrmse"], "bic": bic_corr, "accepted": False}
@@ -660,10 +659,11 @@ def _stack_correction(st: _State, corr: Correction, err: dict) -> tuple[Correcti
     """The stack search on the accepted correction's model, held-out checked (:func:`held_out_check`).
 
     Why: the base model's stack absorbs what the correction explains (sensor crosstalk, position
-    proportional to the voltage, looks like a stack that stretches more), and a base search the
-    held-out runs refuse leaves the stack where it started. Measured on the 3 x 2000 sensor-crosstalk
-    twin (session 13): the base search refused, the correction fitted at the start's stack took the
-    validation error only 1.91e-7 -> 1.71e-7 m.
+    proportional to the voltage, looks like a stack that stretches more: on the 3 x 2000 crosstalk twin
+    with the command recorded the base search ends at 0.71x / 0.74x the true stiffness / damping), and
+    the correction is fitted with the stack held there. Measured on that twin's record-only slice
+    (session 13): the search on the correction kept, validation 1.29e-7 -> 7.89e-8 m; with the command
+    it was refused (1.55e-7 against 1.32e-7).
     """
     t0 = time.perf_counter()
     searched, prof = profile_stack(corr.res, corr.fit_rd, st.floor)
@@ -711,7 +711,7 @@ def _evidence(st: _State) -> str:
             f"every named model leaves an error of {st.best_named_rmse / st.eff_floor:.1f}x the noise floor; "
             f"the base-model residual depends on {', '.join(sorted(deps, key=lambda s: -deps[s])[:2])} "
             f"(binned R^2 {max(deps.values()):.2f}) and a sparse correction in {', '.join(used)} "
-            f"lowers the validation nrmse from {err_base['nrmse']:.3g} to {st.err_corr['nrmse']:.3g}"
+            f"lowers the validation nrmse from {err_base['nrmse']:.3g} to {st.err_after['nrmse']:.3g}"
         )
     elif acc is not None:
         evidence = (
