@@ -176,9 +176,23 @@ def nominal_design(data: Path, budget, seed: int) -> dict:
 
 def _paths(out: Path, cell: str, seed: int, runs: int, samples: int, condition: str = CONDITION) -> dict:
     synth, _ = cell_commands(out, cell, condition, seed, runs, samples)
-    data = Path(synth[synth.index("--out") + 1])
-    stages = {k: Path(f"{data}_{k}.json") for k in ("nominal", "true", "speeds", "held", "score")}
+    return _stage_paths(synth, Path(synth[synth.index("--out") + 1]))
+
+
+def _stage_paths(synth: list[str], data: Path) -> dict:
+    stages = {k: Path(f"{data}_{k}.json") for k in ("nominal", "true", "speeds", "held", "score", "fidelity")}
     return {"synth": synth, "data": data, "design": Path(f"{data}_design"), **stages}
+
+
+def _round_paths(first: dict, k: int, played: list[Path]) -> dict:
+    """Round k's twin: the first round's synth command into ``<data>_r<k>``, with every drive designed
+    so far played as one more run each (``--drive``): the user measured the designs on the machine."""
+    data = Path(f"{first['data']}_r{k}")
+    synth = list(first["synth"])
+    synth[synth.index("--out") + 1] = str(data)
+    for f in played:
+        synth += ["--drive", str(f)]
+    return _stage_paths(synth, data)
 
 
 def _stage(path: Path, make) -> dict:
@@ -257,6 +271,33 @@ def held_diagnosis(design_dir: Path, data: Path, designed: dict) -> dict:
     return {"held_set_to_true": {k: [cal.flat.get(k), true.flat[k]] for k in held}, "reward_speed_m_s": speed}
 
 
+def drive_fidelity(data: Path, cell: str, drive_csv: Path, n_samples: int) -> dict:
+    """The model identify fits (the JAX rollout at the fit's step, `synth.MAX_DT`, and at a quarter of
+    it) at the TRUE machine against the oracle, on a run of the drive in ``drive_csv`` with no noise:
+    how well the fit's own integrator could reproduce that run even with every parameter right."""
+    import numpy as np
+
+    from worm_env.config import load_machine
+    from worm_env.precision import float64
+    from worm_env.simulate import simulate_samples
+    from worm_env.waveforms import load_waveform_csv
+    from worm_pipe.sysid.oracle import simulate_event_driven
+    from worm_pipe.sysid.synth import DT, MAX_DT, played
+
+    if _pi_of(cell) is not None:
+        return {"skipped": "the Prandtl-Ishlinskii stack has no term in the fit's model"}
+    true = load_machine(data / "true_machine.yaml")
+    cmd = played(*load_waveform_csv(drive_csv), n_samples, true.flat["actuator.v_min"], true.flat["actuator.v_max"])
+    ref = simulate_event_driven(true.flat, cmd, DT, max_dt=MAX_DT)
+    out = {"drive": str(drive_csv), "samples": n_samples}
+    for key, step in (("rmse_m_fit_step", MAX_DT), ("rmse_m_quarter_step", MAX_DT / 4)):
+        with float64():
+            x = np.asarray(simulate_samples(true, cmd, DT, max_dt=step).x)
+        err = (x - ref.x) - (x - ref.x).mean(axis=0)  # offsets are not errors: identify removes them too
+        out[key] = float(np.sqrt(np.mean(err**2)))
+    return out
+
+
 def _combined_interval(js: dict, disc: dict) -> list[float]:
     lo, hi = js.get("predicted_interval_parameters_m_s", js["predicted_interval_m_s"])
     half = disc["relative"] * abs(js["predicted_reward_speed_m_s"])
@@ -264,13 +305,35 @@ def _combined_interval(js: dict, disc: dict) -> list[float]:
 
 
 def run_twin(out: Path, cell: str, seed: int, runs: int, samples: int, quick: bool, collect: bool,
-             condition: str = CONDITION) -> dict:
-    """Every stage of one twin (each skipped when its file exists), then its scores."""
+             condition: str = CONDITION, rounds: int = 1) -> list[dict]:
+    """Every stage of one twin (each skipped when its file exists), then its scores; one row a round.
+
+    Round k > 1 measures the designs of the rounds before it on the twin's true machine (by the oracle,
+    through ``worm-sysid synth --drive``, with the same acquisition) and designs again from all the
+    runs: what a user does who plays the written drive and adds its run to the data. The true
+    references and the nominal design are the first round's (the same true machine)."""
+    first = _paths(out, cell, seed, runs, samples, condition)
+    rows: list[dict] = []
+    played: list[Path] = []
+    for k in range(1, rounds + 1):
+        ps = first if k == 1 else _round_paths(first, k, played)
+        try:
+            rows.append(_run_round(ps, first, cell, seed, quick, collect, k))
+        except RuntimeError as exc:  # a round's failure ends this twin, and keeps the rounds before it
+            rows.append({"cell": cell, "seed": seed, "round": k, "error": str(exc)})
+        if "targets" not in rows[-1]:
+            break
+        played.append(ps["design"] / "drive.csv")
+    return rows
+
+
+def _run_round(ps: dict, first: dict, cell: str, seed: int, quick: bool, collect: bool, k: int) -> dict:
+    """One round of one twin: synth, worm-design, and the scores on the true machine."""
     from worm_env.waveforms import load_waveform_csv
     from worm_pipe.design import pipeline
 
-    ps = _paths(out, cell, seed, runs, samples, condition)
-    row: dict = {"cell": cell, "seed": seed, "effect": EFFECT_CELLS[cell][0], "commands": [" ".join(ps["synth"])]}
+    row: dict = {"cell": cell, "seed": seed, "round": k, "effect": EFFECT_CELLS[cell][0],
+                 "commands": [" ".join(ps["synth"])]}
     if collect and not ps["speeds"].exists():  # --collect never runs a heavy stage
         return {**row, "error": "not run"}
     budget = pipeline.QUICK if quick else pipeline.DEFAULT
@@ -282,12 +345,16 @@ def run_twin(out: Path, cell: str, seed: int, runs: int, samples: int, quick: bo
     table, period = load_waveform_csv(ps["design"] / "drive.csv")
     designed = {"method": js["method"], "frequency_hz": 1.0 / period, "table": table.tolist()}
     effect = row["effect"] != "none"
-    nominal = _stage(ps["nominal"], lambda: nominal_design(ps["data"], budget, seed)) if effect else None
-    true = _stage(ps["true"], lambda: true_references(ps["data"], cell, budget, seed))
+    nominal = _stage(first["nominal"], lambda: nominal_design(first["data"], budget, seed)) if effect else None
+    true = _stage(first["true"], lambda: true_references(first["data"], cell, budget, seed))
     drives = {"designed": designed, "sine_true": true["sine"], "optimum_true": true["optimum"],
               "nominal_design": nominal and nominal["best"]}
     speeds = _stage(ps["speeds"], lambda: _on_true(ps["data"], cell, drives, oracle=("designed", "sine_true")))
     held = _stage(ps["held"], lambda: held_diagnosis(ps["design"], ps["data"], designed))
+    if "--drive" in ps["synth"]:  # the newest measured design: could the fit's model reproduce it?
+        n = int(ps["synth"][ps["synth"].index("--samples") + 1])
+        row["fit_model_on_drive"] = _stage(ps["fidelity"], lambda: drive_fidelity(
+            ps["data"], cell, Path(ps["synth"][-1]), n))
     key = "oracle" if _pi_of(cell) is not None else "evaluator"
     get = lambda name: speeds[name][key] if name in speeds else None  # noqa: E731
     interval = _combined_interval(js, disc)
@@ -321,27 +388,38 @@ def _mm(v) -> str:
     return "" if v is None else f"{1e3 * v:.2f}"
 
 
+def _fidelity(f: dict | None) -> str:
+    if not f:
+        return ""
+    if "skipped" in f:
+        return "n/a"
+    return f"{1e9 * f['rmse_m_fit_step']:.0f} / {1e9 * f['rmse_m_quarter_step']:.0f}"
+
+
 def table(rows: list[dict]) -> str:
     lines = ["| twin | identified | written | designed on true (mm/s) | oracle (mm/s) | predicted [interval] (mm/s) | "
              "discrepancy | calibrated, held values true (mm/s) | true / predicted - 1 | vs true sine (>= 0.95) | "
              "vs true optimum (>= 0.9) | "
-             "vs nominal design (>= 1.5) | best known on true vs nominal design |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "vs nominal design (>= 1.5) | best known on true vs nominal design | fit's model on the measured "
+             "design, at the truth (nm RMS, fit step / a quarter) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        twin = f"{r['cell']} s{r['seed']}" + (f" round {r['round']}" if r.get("round", 1) > 1 else "")
         if "targets" not in r:
-            lines.append(f"| {r['cell']} s{r['seed']} | error: {r.get('error')} | | | | | | | | | | | |")
+            lines.append(f"| {twin} | error: {r.get('error')} | | | | | | | | | | | | |")
             continue
         t, d = r["targets"], r["on_true"]["designed"]
         oracle = "failed" if d.get("oracle_error") else _mm(d.get("oracle"))
         lo, hi = r["interval_m_s"]
         pred = t["prediction"]
         lines.append(
-            f"| {r['cell']} s{r['seed']} | {r['identified']} | {r['method']} {r['frequency_hz']:.0f} Hz | "
+            f"| {twin} | {r['identified']} | {r['method']} {r['frequency_hz']:.0f} Hz | "
             f"{_mm(d.get('evaluator'))} | {oracle} | {_mm(r['predicted_m_s'])} [{_mm(lo)}, {_mm(hi)}] | "
             f"{100 * r['discrepancy']:.2f} % | {_mm(r['calibrated_with_true_held']['reward_speed_m_s'])} | "
             f"{100 * pred['relative_error']:+.0f} % {'yes' if pred['met'] else 'NO'} | {_fmt(t['vs_sine_true'])} | "
             f"{_fmt(t['vs_optimum_true'])} | {_fmt(t.get('vs_nominal_design'))} | "
-            f"{_fmt((t.get('vs_nominal_design') or {}).get('best_known'))} |")
+            f"{_fmt((t.get('vs_nominal_design') or {}).get('best_known'))} | "
+            f"{_fidelity(r.get('fit_model_on_drive'))} |")
     return "\n".join(lines)
 
 
@@ -361,6 +439,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--condition", choices=list(CONDITIONS), default=CONDITION,
                     help="the twins' voltage channel, a column of the sysid matrix (default %(default)s; "
                          "noisy_command: the same channel with the generator's command recorded)")
+    ap.add_argument("--rounds", type=positive(int), default=1,
+                    help="design rounds per twin (default 1); round k > 1 adds a run of each earlier round's "
+                         "drive, measured on the true machine (worm-sysid synth --drive), and designs again")
     ap.add_argument("--collect", action="store_true", help="only tabulate the twins whose heavy stages are done")
     ap.add_argument("--json", action="store_true", help="print the summary as JSON")
     return ap
@@ -377,11 +458,8 @@ def main(argv: list[str] | None = None) -> int:
     for seed in args.seeds:
         for cell in args.effects:
             print(f"design_twins: {cell} seed {seed} [{time.perf_counter() - t0:.0f} s]", file=sys.stderr, flush=True)
-            try:
-                rows.append(run_twin(args.out, cell, seed, args.runs, args.samples, args.quick, args.collect,
-                                     args.condition))
-            except RuntimeError as exc:
-                rows.append({"cell": cell, "seed": seed, "error": str(exc)})
+            rows.extend(run_twin(args.out, cell, seed, args.runs, args.samples, args.quick, args.collect,
+                                 args.condition, args.rounds))
             summ = _write(args.out, rows, t0, args)
     summ = _write(args.out, rows, t0, args)
     print(json.dumps(summ) if args.json else table(rows))
@@ -389,8 +467,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _write(out: Path, rows: list[dict], t0: float, args) -> dict:
-    summ = {**summarise(rows), "wall_s": time.perf_counter() - t0, "runs": args.runs, "samples": args.samples,
+    """The first round's summary at the top (as with one round), each later round's under ``rounds``."""
+    by_round = {k: [r for r in rows if r.get("round", 1) == k] for k in range(1, args.rounds + 1)}
+    summ = {**summarise(by_round[1]), "wall_s": time.perf_counter() - t0, "runs": args.runs, "samples": args.samples,
             "quick": args.quick, "condition": args.condition}
+    if args.rounds > 1:
+        summ["rounds"] = {str(k): summarise(v) for k, v in by_round.items()}
     (out / "design_twins.json").write_text(json.dumps({"summary": summ, "rows": rows}, indent=1))
     (out / "design_twins.md").write_text(table(rows) + "\n\n" + json.dumps(summ) + "\n")
     return summ

@@ -599,7 +599,16 @@ class _CompliantSim(_RigidSim):
         return [up, down]
 
     def hold(self, i: int, yy, s: int) -> None:
+        """Re-hold the tip at the static level, the block's velocity at the stop's -s v_tol at least.
+
+        The root of v + s v_tol is found to the solver's velocity tolerance (atol_v, 1e-10 m/s), not to
+        v_tol (1e-12): a root short of it left s v > -v_tol, so the tip's force kb z + cb v came out
+        just above the static level, `settle_modes` broke it away again at the same instant, the stop
+        fired again at once, and time stood still (200 000 mode changes at one t on a designed drive
+        of the bristle twin). Moving v by at most the solver's tolerance ends the loop."""
         yy[6 + i] = (self.mc.fs_f[i] if s > 0 else -self.mc.fs_b[i]) / self.mc.kb[i]
+        if s * yy[2 + i] > -self.v_tol:
+            yy[2 + i] = -s * self.v_tol
 
     def settle_modes(self, yy, md: list[int]) -> int:
         """Mode changes already due at a segment start (see `_RigidSim.settle`); returns how many."""

@@ -69,6 +69,10 @@ def add_synth_parser(sub) -> None:
                    "from shifted friction levels")
     p.add_argument("--equal-masses", action="store_true",
                    help="m1 = m2 = 5 g: then a constant incline force equals shifted shared friction levels exactly")
+    p.add_argument("--drive", type=Path, action="append", default=[], metavar="WAVEFORM_CSV",
+                   help="also run this drive (a waveform file, one period: worm-design's drive.csv) at its own "
+                        "period, after the standard runs; repeatable. A measured run of a designed drive, to "
+                        "identify again with it (docs/formats.md#drive-files-worm-design)")
     add_common_flags(p, overwrite=True)
     p.set_defaults(func="worm_pipe.sysid.synth:run_command")
 

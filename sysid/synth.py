@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -148,6 +149,20 @@ def drive(label_shape, n_samples: int, v_min: float, v_max: float) -> np.ndarray
     return np.asarray(sample_table(table, freq, DT, n_samples - 1))
 
 
+def played(table: np.ndarray, period: float, n_samples: int, v_min: float, v_max: float) -> np.ndarray:
+    """Commanded voltage of one period (a waveform file's, `load_waveform_csv`) played at its own
+    period, n_samples values at 100 kHz from its first row, clipped to the machine's voltage range as
+    the amplifier would."""
+    import jax.numpy as jnp
+
+    from worm_env.precision import float64
+    from worm_env.waveforms import sample_table
+
+    with float64():  # a float32 phase moves the command by uV, and slips follow it by nm
+        v = np.asarray(sample_table(jnp.asarray(table, jnp.float64), 1.0 / period, DT, n_samples - 1))
+    return np.clip(v, v_min, v_max)
+
+
 def simulate_truth(truth: MachineConfig, cmd: np.ndarray, integrator: str = "oracle", pi=None):
     """Positions (n, 2) and the stack voltage (n,) of the true machine at the sample times."""
     if integrator == "oracle":
@@ -202,9 +217,13 @@ def synth_dataset(
     off_nominal: float = 0.2,
     hysteresis: str = "bouc_wen",
     record_command: bool = False,
+    drives: Sequence[tuple[str, np.ndarray, float]] = (),
     progress: bool = False,
 ) -> list[Path]:
-    """Write ``n_runs`` runs and ``true_machine.yaml`` into ``out``; returns the CSV paths."""
+    """Write ``n_runs`` runs, then one per drive of ``drives`` ((name, one period, period in s): a
+    waveform file's stem and `load_waveform_csv`), and ``true_machine.yaml`` into ``out``; returns the
+    CSV paths. The standard runs do not depend on ``drives``: the noise of a drive's run is drawn after
+    theirs, so adding a drive adds a run and changes none."""
     if n_runs < 1 or n_samples < 10:
         raise InputError(f"need at least 1 run of 10 samples, got {n_runs} runs of {n_samples}")
     if not 0.0 <= off_nominal < 1.0 or not voltage_noise >= 0 or not math.isfinite(voltage_noise) \
@@ -233,23 +252,29 @@ def synth_dataset(
     amp_gain, amp_offset = 1.0 + AMP_GAIN_ERR * u_amp[0], AMP_OFFSET_V * u_amp[1]
     from tqdm import tqdm
 
-    for i in tqdm(range(n_runs), desc="synth runs", disable=not progress):
-        spec = DRIVES[i % len(DRIVES)]
-        told = drive(spec, n_samples, v_min, v_max)
+    commands = [(DRIVES[i % len(DRIVES)][0], lambda i=i: drive(DRIVES[i % len(DRIVES)], n_samples, v_min, v_max))
+                for i in range(n_runs)]
+    commands += [(stem, lambda t=t, p=p: played(t, p, n_samples, v_min, v_max)) for stem, t, p in drives]
+    for i, (label, make) in enumerate(tqdm(commands, desc="synth runs", disable=not progress)):
+        told = make()
         cmd = lag(told, amp_bandwidth_hz, DT)  # the amplifier's bandwidth, before its slew limit
-        x_true, volt = simulate_truth(truth, cmd, integrator, pi)
+        try:
+            x_true, volt = simulate_truth(truth, cmd, integrator, pi)
+        except RuntimeError as exc:  # the oracle's cap on mode changes: no run rather than a traceback
+            raise InputError(f"run {i + 1} ({label}): the {integrator} integrator gave up: {exc}; "
+                             "try fewer --samples") from None
         x = np.asarray(x_true, float).copy()
         if "sensor_crosstalk" in parts:
             x += np.outer(volt, CROSSTALK)
         x = record_positions(x, rng, n_samples, gap=i == 1)
         rec = record_voltage(np.asarray(volt, float), v_min, v_max, rng, voltage_noise, adc_bits)
-        stem = f"run{i + 1:02d}_{spec[0]}"
+        stem = f"run{i + 1:02d}_{label}"
         temperature = 23.0 + 0.01 * rng.standard_normal(n_samples)
         meta = {
             "machine": to_dict(nom),
             "known": known,
             "sensor": {"noise_std_m": NOISE_STD},
-            "notes": f"lab twin run, drive {spec[0]}, seed {seed}; the effect is not declared",
+            "notes": f"lab twin run, drive {label}, seed {seed}; the effect is not declared",
         }
         t = np.arange(n_samples) * DT
         columns = {"t": t, "voltage": rec, "x1": x[:, 0], "x2": x[:, 1], "temperature_C": temperature}
@@ -273,7 +298,9 @@ def synth_dataset(
 def run_command(args: argparse.Namespace) -> int:
     """Refuse a non-empty --out (runs of two twins must never mix) unless --overwrite clears it."""
     from worm_env.cli_common import check_out_folder, clear_folder, print_json
+    from worm_env.waveforms import load_waveform_csv
 
+    drives = [(Path(f).stem, *load_waveform_csv(f)) for f in args.drive]  # read before --overwrite clears
     out = check_out_folder(args.out, "--out", marker="true_machine.yaml", overwrite=args.overwrite)
     if args.overwrite and out.is_dir():
         clear_folder(out)
@@ -282,7 +309,7 @@ def run_command(args: argparse.Namespace) -> int:
         friction_known=args.friction_known, equal_masses=args.equal_masses, integrator=args.integrator,
         voltage_noise=args.voltage_noise, adc_bits=args.adc_bits, amp_bandwidth_hz=args.amp_bandwidth,
         off_nominal=args.off_nominal, hysteresis=args.hysteresis, record_command=args.record_command,
-        progress=not args.no_progress,
+        drives=drives, progress=not args.no_progress,
     )
     if args.json:
         print_json({"runs": [str(p) for p in paths], "true_machine": str(out / "true_machine.yaml")})

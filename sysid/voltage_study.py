@@ -48,8 +48,12 @@ def study(dataset: Path, fit_step: float | None = None) -> list[tuple[str, dict[
     held = {k: ds.machine.flat[k] for k in ("actuator.stiffness", "actuator.damping")}
     model_held = Model(truth.with_values(held), [], DT, max_dt=fit_step)
     rows = []
-    for i, r in enumerate(ds.runs):
-        ref = simulate_event_driven(truth.flat, drive(DRIVES[i % len(DRIVES)], r.n, 0.0, 150.0), DT, max_dt=MAX_DT)
+    specs = {spec[0]: spec for spec in DRIVES}
+    for r in ds.runs:
+        spec = specs.get(r.name.split("_", 1)[-1])
+        if spec is None:  # e.g. a run of a drive file (synth --drive): no standard command to rebuild
+            continue
+        ref = simulate_event_driven(truth.flat, drive(spec, r.n, 0.0, 150.0), DT, max_dt=MAX_DT)
         s = voltage.noise_std(r.voltage)
         inputs = {
             "true stack voltage": ref.volt,

@@ -3,6 +3,8 @@
 The benchmark's numbers are measured by running it and written in the README; never asserted here.
 """
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -100,3 +102,41 @@ def test_a_condition_picks_the_matrix_column_of_the_twins(tmp_path):
     cmd = dt._paths(tmp_path, "none", 0, 3, 2000, "noisy_command")
     assert "--record-command" in cmd["synth"] and "--record-command" not in plain["synth"]
     assert cmd["data"] != plain["data"] and "3e-4" in cmd["synth"]
+
+
+def test_a_later_round_measures_every_earlier_design_on_the_same_twin(tmp_path):
+    """Round k: the first round's synth (same twin, seed and channel) into its own folder, one
+    ``--drive`` per earlier design; its stages write next to its data, never over round 1's."""
+    first = dt._paths(tmp_path, "bristle_compliance", 0, 3, 2000, "noisy_command")
+    played = [first["design"] / "drive.csv", tmp_path / "r2_design" / "drive.csv"]
+    r3 = dt._round_paths(first, 3, played)
+    out = r3["synth"].index("--out")  # only --out differs, and the drives follow
+    assert r3["synth"][:out + 1] == first["synth"][:out + 1] and r3["synth"][out + 2: len(first["synth"])] == \
+        first["synth"][out + 2:]
+    assert r3["synth"][len(first["synth"]):] == ["--drive", str(played[0]), "--drive", str(played[1])]
+    assert r3["data"] == Path(f"{first['data']}_r3")
+    assert {r3[k] for k in ("design", "speeds", "held", "score")}.isdisjoint(
+        {first[k] for k in ("design", "speeds", "held", "score")})
+
+
+def test_the_summary_of_later_rounds_is_kept_apart(tmp_path):
+    from types import SimpleNamespace
+
+    rows = [{"cell": "none", "seed": 0, "round": k, "error": "not run"} for k in (1, 2)]
+    args = SimpleNamespace(rounds=2, runs=3, samples=2000, quick=True, condition="noisy")
+    summ = dt._write(tmp_path, rows, 0.0, args)
+    assert summ["twins"] == 1 and summ["rounds"]["2"]["twins"] == 1
+    assert "none s0 round 2 | error: not run" in (tmp_path / "design_twins.md").read_text()
+
+
+def test_the_fit_models_error_on_a_measured_drive_is_measured_against_the_oracle(tmp_path):
+    """On a smooth drive the fit's integrator at the truth stays within the position noise (the
+    oracle agrees to nm there); a Prandtl-Ishlinskii twin has no term to run it with."""
+    from worm_env.waveforms import save_waveform_csv
+    from worm_pipe.sysid.synth import NOISE_STD, synth_dataset
+
+    synth_dataset("none", tmp_path / "twin", n_runs=1, n_samples=200, seed=2)
+    save_waveform_csv(tmp_path / "drive.csv", 75.0 - 75.0 * np.cos(2 * np.pi * np.arange(256) / 256), 1 / 300.0)
+    fid = dt.drive_fidelity(tmp_path / "twin", "none", tmp_path / "drive.csv", 1500)
+    assert 0.0 < fid["rmse_m_fit_step"] < NOISE_STD and 0.0 < fid["rmse_m_quarter_step"] < NOISE_STD
+    assert "skipped" in dt.drive_fidelity(tmp_path / "twin", "hysteresis_prandtl_ishlinskii", tmp_path / "drive.csv", 10)

@@ -353,3 +353,29 @@ def test_float32_long_run_resolves_um_advance():
     assert path(a) > 2e-3, msg
     assert 1e-6 < adv < 1e-4, msg
     assert rel < 0.005, msg
+
+
+def test_a_tip_held_where_the_stop_was_found_short_stays_held():
+    """The stop's root is found to the solver's velocity tolerance, not to v_tol: a root just short of
+    -v_tol must still leave the re-held tip inside its static levels, or `settle_modes` breaks it away at
+    the same instant and time stands still (seen: 200 000 mode changes at one t on a designed drive)."""
+    from worm_pipe.sysid import oracle
+    from worm_pipe.sysid.synth import DT, MAX_DT, true_machine
+
+    flat = true_machine("bristle_compliance").flat
+    mc = oracle._machine(flat)
+    inp = oracle._input(flat, mc, np.zeros(5), DT, MAX_DT, None)
+    sim = oracle._CompliantSim(mc, inp, DT, method="DOP853", rtol=1e-10, atol_x=1e-15, atol_v=1e-10,
+                               v_tol=1e-12, max_events=10)
+    for s, v_short in ((1, 1.4e-13), (-1, -3e-13), (1, -0.5e-12)):
+        y = np.zeros(8)
+        y[2] = v_short  # block 0 was sliding in direction s; the stop's root left v this side of -s v_tol
+        sim.hold(0, y, s)
+        md = [0, 0]
+        assert sim.settle_modes(y, md) == 0 and md == [0, 0], (s, v_short)
+        assert -mc.fs_b[0] <= sim.bristle(0, y) <= mc.fs_f[0]
+        assert abs(y[2] - v_short) <= 1e-10  # moved by less than the solver's velocity tolerance
+    y = np.zeros(8)
+    y[2] = -2e-12  # a root past -v_tol is kept as found
+    sim.hold(0, y, 1)
+    assert y[2] == -2e-12

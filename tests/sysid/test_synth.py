@@ -140,3 +140,51 @@ def test_invalid_synth_arguments_are_one_line_and_exit_2(tmp_path, capsys, args,
     err = capsys.readouterr().err
     assert needle in err and "Traceback" not in err
     assert not (tmp_path / "d").exists()  # refused before anything is written
+
+
+def test_a_drive_file_adds_a_run_and_changes_none_of_the_others(tmp_path, capsys):
+    """`--drive FILE`: one more run, the file played at its own period (the oracle replays it from the
+    file's own samples to the position noise), clipped to the machine's range; the standard runs are
+    byte for byte the ones without it."""
+    from worm_env.waveforms import load_waveform_csv, save_waveform_csv
+    from worm_pipe.sysid import synth
+    from worm_pipe.sysid.oracle import simulate_event_driven
+    from worm_pipe.sysid.synth import DT, MAX_DT
+
+    period = 1.0 / 650.0
+    phase = np.arange(256) / 256
+    table = 75.0 + 90.0 * np.sin(2 * np.pi * phase) + 10.0 * np.sign(np.sin(6 * np.pi * phase))  # clips at both ends
+    save_waveform_csv(tmp_path / "drive.csv", table, period)
+    plain, played = tmp_path / "plain", tmp_path / "played"
+    base = ["synth", "--effect", "none", "--runs", "2", "--samples", "900", "--seed", "3", "--no-progress"]
+    assert main([*base, "--out", str(plain)]) == 0
+    assert main([*base, "--out", str(played), "--drive", str(tmp_path / "drive.csv")]) == 0
+    assert "wrote 3 runs" in capsys.readouterr().out
+    names = sorted(p.name for p in played.glob("run*"))
+    assert names == sorted([*(p.name for p in plain.glob("run*")), "run03_drive.csv", "run03_drive.json"])
+    for p in plain.glob("run*"):
+        assert (played / p.name).read_bytes() == p.read_bytes()
+    run = next(r for r in load_dataset(played).runs if r.name == "run03_drive")
+    table, period = load_waveform_csv(tmp_path / "drive.csv")  # as written: 1 uV steps (the slips follow uV)
+    t = np.arange(run.n) * DT
+    want = np.clip(np.interp(np.mod(t / period, 1.0) * 256, np.arange(257), np.append(table, table[0])), 0.0, 150.0)
+    cmd = synth.played(table, period, run.n, 0.0, 150.0)
+    assert np.abs(cmd - want).max() < 1e-9
+    # replayed from synth's own command: a stick-slip machine's positions move by ~10 nm RMS for 3e-12 V
+    # of command (an event decided the other way), so even this float rounding shows above the noise
+    ref = simulate_event_driven(load_machine(played / "true_machine.yaml").flat, cmd, DT, max_dt=MAX_DT)
+    assert np.std(run.voltage - ref.volt) < 0.1  # the channel's noise (0.045 V) and 12-bit steps, no drive error
+    ok = np.isfinite(run.x[:, 0])
+    resid = (run.x[ok, 0] - run.x[ok, 0].mean()) - (ref.x[ok, 0] - ref.x[ok, 0].mean())
+    assert np.std(resid) == pytest.approx(NOISE_STD, rel=0.2)
+    assert np.ptp(ref.x[:, 0]) > 100 * NOISE_STD  # the drive moved the machine
+
+
+def test_a_bad_drive_file_is_one_line_and_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "drive.csv"
+    bad.write_text("time,volts\n0,1\n")
+    out = tmp_path / "twin"
+    assert main(["synth", "--effect", "none", "--out", str(out), "--runs", "2", "--samples", "400",
+                 "--drive", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "drive.csv" in err[0] and not out.exists()
