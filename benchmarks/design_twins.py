@@ -10,6 +10,10 @@ machine's tuned sine are confirmed by the oracle integrator too. A Prandtl-Ishli
 has no config term, so its true machine exists only in the oracle: there the drives are scored by the
 oracle alone and the sine is tuned by the oracle on a coarse grid (no true trajectory optimum).
 
+``--rounds 2``: the loop's next turn. Each written drive is measured on the twin's true machine (a
+run of it by the oracle, ``worm-sysid synth --drive``) and the design runs again on all the runs;
+that round's row adds the fit's own model on the drive's run at the truth (`drive_fidelity`).
+
 Resumable: every stage writes its JSON next to the dataset and is skipped when that file exists
 (``--collect`` only tabulates). Writes ``design_twins.json`` and ``design_twins.md``.
 """
@@ -274,7 +278,8 @@ def held_diagnosis(design_dir: Path, data: Path, designed: dict) -> dict:
 def drive_fidelity(data: Path, cell: str, drive_csv: Path, n_samples: int) -> dict:
     """The model identify fits (the JAX rollout at the fit's step, `synth.MAX_DT`, and at a quarter of
     it) at the TRUE machine against the oracle, on a run of the drive in ``drive_csv`` with no noise:
-    how well the fit's own integrator could reproduce that run even with every parameter right."""
+    how well the fit's own integrator could reproduce that run even with every parameter right. Beside
+    it, the oracle against itself with its slew limiter on a 4x finer grid: how converged the truth is."""
     import numpy as np
 
     from worm_env.config import load_machine
@@ -289,7 +294,9 @@ def drive_fidelity(data: Path, cell: str, drive_csv: Path, n_samples: int) -> di
     true = load_machine(data / "true_machine.yaml")
     cmd = played(*load_waveform_csv(drive_csv), n_samples, true.flat["actuator.v_min"], true.flat["actuator.v_max"])
     ref = simulate_event_driven(true.flat, cmd, DT, max_dt=MAX_DT)
-    out = {"drive": str(drive_csv), "samples": n_samples}
+    fine = simulate_event_driven(true.flat, cmd, DT, max_dt=MAX_DT / 4)  # the oracle's own slew-limiter grid
+    out = {"drive": str(drive_csv), "samples": n_samples,
+           "oracle_rmse_m_quarter_grid": float(np.sqrt(np.mean((fine.x - ref.x - (fine.x - ref.x).mean(axis=0))**2)))}
     for key, step in (("rmse_m_fit_step", MAX_DT), ("rmse_m_quarter_step", MAX_DT / 4)):
         with float64():
             x = np.asarray(simulate_samples(true, cmd, DT, max_dt=step).x)
@@ -393,7 +400,9 @@ def _fidelity(f: dict | None) -> str:
         return ""
     if "skipped" in f:
         return "n/a"
-    return f"{1e9 * f['rmse_m_fit_step']:.0f} / {1e9 * f['rmse_m_quarter_step']:.0f}"
+    own = f" (oracle on a 4x finer grid: {1e9 * f['oracle_rmse_m_quarter_grid']:.0f})" \
+        if "oracle_rmse_m_quarter_grid" in f else ""
+    return f"{1e9 * f['rmse_m_fit_step']:.0f} / {1e9 * f['rmse_m_quarter_step']:.0f}{own}"
 
 
 def table(rows: list[dict]) -> str:
