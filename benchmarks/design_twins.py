@@ -286,6 +286,7 @@ def drive_fidelity(data: Path, cell: str, drive_csv: Path, n_samples: int) -> di
     from worm_env.precision import float64
     from worm_env.simulate import simulate_samples
     from worm_env.waveforms import load_waveform_csv
+    from worm_pipe.sysid.metrics import rmse_offset_free
     from worm_pipe.sysid.oracle import simulate_event_driven
     from worm_pipe.sysid.synth import DT, MAX_DT, played
 
@@ -295,13 +296,11 @@ def drive_fidelity(data: Path, cell: str, drive_csv: Path, n_samples: int) -> di
     cmd = played(*load_waveform_csv(drive_csv), n_samples, true.flat["actuator.v_min"], true.flat["actuator.v_max"])
     ref = simulate_event_driven(true.flat, cmd, DT, max_dt=MAX_DT)
     fine = simulate_event_driven(true.flat, cmd, DT, max_dt=MAX_DT / 4)  # the oracle's own slew-limiter grid
-    out = {"drive": str(drive_csv), "samples": n_samples,
-           "oracle_rmse_m_quarter_grid": float(np.sqrt(np.mean((fine.x - ref.x - (fine.x - ref.x).mean(axis=0))**2)))}
+    # offsets are not errors: identify removes them too
+    out = {"drive": str(drive_csv), "samples": n_samples, "oracle_rmse_m_quarter_grid": rmse_offset_free(ref.x, fine.x)}
     for key, step in (("rmse_m_fit_step", MAX_DT), ("rmse_m_quarter_step", MAX_DT / 4)):
         with float64():
-            x = np.asarray(simulate_samples(true, cmd, DT, max_dt=step).x)
-        err = (x - ref.x) - (x - ref.x).mean(axis=0)  # offsets are not errors: identify removes them too
-        out[key] = float(np.sqrt(np.mean(err**2)))
+            out[key] = rmse_offset_free(ref.x, np.asarray(simulate_samples(true, cmd, DT, max_dt=step).x))
     return out
 
 
@@ -325,7 +324,7 @@ def run_twin(out: Path, cell: str, seed: int, runs: int, samples: int, quick: bo
     for k in range(1, rounds + 1):
         ps = first if k == 1 else _round_paths(first, k, played)
         try:
-            rows.append(_run_round(ps, first, cell, seed, quick, collect, k))
+            rows.append(_run_round(ps, first, cell, seed, quick, collect, k, played[-1] if played else None, samples))
         except RuntimeError as exc:  # a round's failure ends this twin, and keeps the rounds before it
             rows.append({"cell": cell, "seed": seed, "round": k, "error": str(exc)})
         if "targets" not in rows[-1]:
@@ -334,8 +333,10 @@ def run_twin(out: Path, cell: str, seed: int, runs: int, samples: int, quick: bo
     return rows
 
 
-def _run_round(ps: dict, first: dict, cell: str, seed: int, quick: bool, collect: bool, k: int) -> dict:
-    """One round of one twin: synth, worm-design, and the scores on the true machine."""
+def _run_round(ps: dict, first: dict, cell: str, seed: int, quick: bool, collect: bool, k: int,
+               measured: Path | None, samples: int) -> dict:
+    """One round of one twin: synth, worm-design, and the scores on the true machine; ``measured``, the
+    newest drive played into this round's runs (None in round 1)."""
     from worm_env.waveforms import load_waveform_csv
     from worm_pipe.design import pipeline
 
@@ -358,10 +359,8 @@ def _run_round(ps: dict, first: dict, cell: str, seed: int, quick: bool, collect
               "nominal_design": nominal and nominal["best"]}
     speeds = _stage(ps["speeds"], lambda: _on_true(ps["data"], cell, drives, oracle=("designed", "sine_true")))
     held = _stage(ps["held"], lambda: held_diagnosis(ps["design"], ps["data"], designed))
-    if "--drive" in ps["synth"]:  # the newest measured design: could the fit's model reproduce it?
-        n = int(ps["synth"][ps["synth"].index("--samples") + 1])
-        row["fit_model_on_drive"] = _stage(ps["fidelity"], lambda: drive_fidelity(
-            ps["data"], cell, Path(ps["synth"][-1]), n))
+    if measured is not None:  # the newest measured design: could the fit's model reproduce it?
+        row["fit_model_on_drive"] = _stage(ps["fidelity"], lambda: drive_fidelity(ps["data"], cell, measured, samples))
     key = "oracle" if _pi_of(cell) is not None else "evaluator"
     get = lambda name: speeds[name][key] if name in speeds else None  # noqa: E731
     interval = _combined_interval(js, disc)

@@ -41,6 +41,13 @@ def rmse(measured, predicted) -> float:
     return float(np.sqrt(np.mean((m - p) ** 2)))
 
 
+def rmse_offset_free(measured, predicted) -> float:
+    """RMSE after removing each column's mean from both: positions whose origins differ (a sensor's
+    offset, two integrators' start) compared by their paths."""
+    m, p = np.asarray(measured, float), np.asarray(predicted, float)
+    return float(np.sqrt(np.mean(((m - m.mean(0)) - (p - p.mean(0))) ** 2)))
+
+
 def nrmse(measured, predicted) -> float:
     """RMSE divided by the standard deviation of the measured signal (docs/formats.md, report.json)."""
     m, p = _pair(measured, predicted)

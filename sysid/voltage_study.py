@@ -27,11 +27,6 @@ from pathlib import Path
 import numpy as np
 
 
-def _rms(ref_x: np.ndarray, x: np.ndarray) -> float:
-    e = (ref_x - ref_x.mean(0)) - (x - x.mean(0))
-    return float(np.sqrt(np.mean(e**2)))
-
-
 def study(dataset: Path, fit_step: float | None = None) -> list[tuple[str, dict[str, float]]]:
     from scipy.signal import butter, sosfiltfilt
 
@@ -39,6 +34,7 @@ def study(dataset: Path, fit_step: float | None = None) -> list[tuple[str, dict[
     from worm_pipe.sysid import voltage
     from worm_pipe.sysid.dataset import load_dataset
     from worm_pipe.sysid.fit import Model, RunData, predictions
+    from worm_pipe.sysid.metrics import rmse_offset_free as _rms
     from worm_pipe.sysid.oracle import simulate_event_driven
     from worm_pipe.sysid.synth import DRIVES, DT, MAX_DT, drive
 

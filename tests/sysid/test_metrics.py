@@ -67,3 +67,10 @@ def test_noise_floor_of_quantised_motion_is_about_step_over_sqrt12():
     t = np.arange(25000) * 1e-3
     q = np.round(0.01 * np.sin(2 * np.pi * t / 10.0) / step) * step
     assert metrics.noise_floor(q) == pytest.approx(step / np.sqrt(12), rel=0.2)
+
+
+def test_offset_free_rmse_ignores_each_columns_offset_and_nothing_else():
+    x = np.column_stack([np.linspace(0, 1e-4, 100), np.sin(np.arange(100))])
+    assert metrics.rmse_offset_free(x, x + np.array([5e-4, -2.0])) < 1e-15
+    tilt = np.outer(np.linspace(-1, 1, 100), [1e-8, 0.0])  # a drift is an error, mean zero
+    assert metrics.rmse_offset_free(x, x + tilt) == pytest.approx(np.sqrt(np.mean(tilt**2)))
