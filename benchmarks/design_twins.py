@@ -275,17 +275,24 @@ def held_diagnosis(design_dir: Path, data: Path, designed: dict) -> dict:
     return {"held_set_to_true": {k: [cal.flat.get(k), true.flat[k]] for k in held}, "reward_speed_m_s": speed}
 
 
+TIGHT_TOLERANCES = {"rtol": 1e-13, "atol_v": 1e-13}  # the oracle's check on its own solver (defaults 1e-10, 1e-12)
+
+
 def drive_fidelity(data: Path, cell: str, drive_csv: Path, n_samples: int) -> dict:
-    """The model identify fits (the JAX rollout at the fit's step, `synth.MAX_DT`, and at a quarter of
-    it) at the TRUE machine against the oracle, on a run of the drive in ``drive_csv`` with no noise:
-    how well the fit's own integrator could reproduce that run even with every parameter right. Beside
-    it, the oracle against itself with its slew limiter on a 4x finer grid: how converged the truth is."""
+    """The model identify fits (`fit.Model` at the fit's step, `synth.MAX_DT`, and at a quarter of it)
+    at the TRUE machine against the oracle, on a run of the drive in ``drive_csv`` with no noise, driven
+    as identify drives a run that records its command (the amplifier's exact limit over every sub-step,
+    `voltage.amplifier`): how well the fit's own integrator could reproduce that run even with every
+    parameter right. Beside it, the oracle against itself with its knots on a 4x finer grid and with
+    its solver's tolerances at 1e-13 (`TIGHT_TOLERANCES`): how converged the truth is."""
+    import dataclasses
+
     import numpy as np
 
     from worm_env.config import load_machine
-    from worm_env.precision import float64
-    from worm_env.simulate import simulate_samples
     from worm_env.waveforms import load_waveform_csv
+    from worm_pipe.sysid import voltage
+    from worm_pipe.sysid.fit import Model, RunData, predictions
     from worm_pipe.sysid.metrics import rmse_offset_free
     from worm_pipe.sysid.oracle import simulate_event_driven
     from worm_pipe.sysid.synth import DT, MAX_DT, played
@@ -295,12 +302,17 @@ def drive_fidelity(data: Path, cell: str, drive_csv: Path, n_samples: int) -> di
     true = load_machine(data / "true_machine.yaml")
     cmd = played(*load_waveform_csv(drive_csv), n_samples, true.flat["actuator.v_min"], true.flat["actuator.v_max"])
     ref = simulate_event_driven(true.flat, cmd, DT, max_dt=MAX_DT)
-    fine = simulate_event_driven(true.flat, cmd, DT, max_dt=MAX_DT / 4)  # the oracle's own slew-limiter grid
+    fine = simulate_event_driven(true.flat, cmd, DT, max_dt=MAX_DT / 4)
+    tight = simulate_event_driven(true.flat, cmd, DT, max_dt=MAX_DT, **TIGHT_TOLERANCES)
     # offsets are not errors: identify removes them too
-    out = {"drive": str(drive_csv), "samples": n_samples, "oracle_rmse_m_quarter_grid": rmse_offset_free(ref.x, fine.x)}
+    out = {"drive": str(drive_csv), "samples": n_samples, "oracle_rmse_m_quarter_grid": rmse_offset_free(ref.x, fine.x),
+           "oracle_rmse_m_tight_tolerances": rmse_offset_free(ref.x, tight.x)}
+    blank = RunData("drive", np.zeros(n_samples), np.zeros((n_samples, 2)), np.ones((n_samples, 2)), DT)
     for key, step in (("rmse_m_fit_step", MAX_DT), ("rmse_m_quarter_step", MAX_DT / 4)):
-        with float64():
-            out[key] = rmse_offset_free(ref.x, np.asarray(simulate_samples(true, cmd, DT, max_dt=step).x))
+        model = Model(true, [], DT, max_dt=step)
+        at, sub = voltage.amplifier(cmd, true.flat, DT, model.n_sub)
+        x = predictions(model, np.zeros(0), [dataclasses.replace(blank, volt=at, sub=sub)])[0]
+        out[key] = rmse_offset_free(ref.x, x)
     return out
 
 
@@ -399,8 +411,10 @@ def _fidelity(f: dict | None) -> str:
         return ""
     if "skipped" in f:
         return "n/a"
-    own = f" (oracle on a 4x finer grid: {1e9 * f['oracle_rmse_m_quarter_grid']:.0f})" \
-        if "oracle_rmse_m_quarter_grid" in f else ""
+    own = [f"{label} {1e9 * f[key]:.0f}" for key, label in
+           (("oracle_rmse_m_quarter_grid", "oracle on a 4x finer grid"), ("oracle_rmse_m_tight_tolerances", "at 1e-13"))
+           if key in f]
+    own = f" ({'; '.join(own)})" if own else ""
     return f"{1e9 * f['rmse_m_fit_step']:.0f} / {1e9 * f['rmse_m_quarter_step']:.0f}{own}"
 
 

@@ -17,9 +17,11 @@ with the fit's own rollout (no inverse crime). Two integrators:
 Why these are independent of the JAX model: different time stepping (adaptive high-order Runge-Kutta
 or LSODA instead of fixed-step semi-implicit Euler), different handling of sticking (events on the
 velocity and on the holding force, instead of solving the friction at the new velocity), positions as
-plain states (no per-sample Kahan accumulation), float64 throughout. What they deliberately share is the
-*input*: the command samples, their linear interpolation and the amplifier's discrete slew limiter
-(see `stack_voltage`), which is input pre-processing, not mechanics.
+plain states (no per-sample Kahan accumulation), float64 throughout. What they share is the *input*:
+the command samples and their linear interpolation. The amplifier's slew limit is exact here, in
+continuous time (`slew_limited`, `stack_voltage`), where the JAX model applies a discrete limiter per
+sub-step; until session 15 the oracle applied that same discrete limiter, and so shared the model's
+approximation (up to 1.1 um RMS on a designed drive).
 
 Model (SI, index 0/1 = front/rear, x forward)::
 
@@ -48,6 +50,7 @@ override `bristles.*` per block. Optional terms (independent formulations, same 
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -150,64 +153,87 @@ def _machine(flat: Mapping[str, float]) -> _Machine:
     return _Machine(m=m, slew=slew, vs=per_block("stribeck_velocity"), **actuator, **levels, **_terms(flat, m, count))
 
 
+def slew_limited(u: np.ndarray, dt: float, slew: float) -> tuple[np.ndarray, np.ndarray]:
+    """Knots (t, V) of a continuous-time slew limiter told the samples ``u`` joined linearly: exact.
+
+    The amplifier's output follows the command while the command moves no faster than ``slew`` (V/s);
+    otherwise it ramps at +-slew until it meets the command again. For a piecewise-linear command the
+    output is piecewise linear too, with a corner wherever it leaves or meets the command: both found
+    in closed form (the meeting of two straight lines), so the result has no grid at all. It starts on
+    the command (the stack relaxed at its first value)."""
+    u = np.asarray(u, dtype=np.float64).tolist()
+    ts, vs = [0.0], [u[0]]
+    v, tracking = u[0], True
+    lim = slew * (1.0 + 1e-12)  # a command at the limit itself is followed
+    for k in range(len(u) - 1):
+        t, t1, ua, ub = k * dt, (k + 1) * dt, u[k], u[k + 1]
+        m = (ub - ua) / dt
+        while True:
+            if tracking and abs(m) <= lim:
+                v = ub
+                break
+            if tracking:  # the command runs away faster than the limit: ramp after it, all interval long
+                v, tracking = v + math.copysign(slew, m) * (t1 - t), False
+                break
+            gap = ua + m * (t - k * dt) - v
+            sgn = 1.0 if gap > 0.0 else -1.0
+            closing = slew - sgn * m  # the rate at which the ramp closes the gap
+            t_meet = t + abs(gap) / closing if closing > 0.0 else math.inf
+            if t_meet >= t1:
+                v += sgn * slew * (t1 - t)
+                break
+            t, tracking = t_meet, True  # meets the command inside the interval: a corner
+            v = ua + m * (t - k * dt)
+            ts.append(t)
+            vs.append(v)
+        ts.append(t1)
+        vs.append(v)
+    return np.array(ts), np.array(vs)
+
+
 def stack_voltage(
     flat: Mapping[str, float], command: Sequence[float] | np.ndarray, dt_sample: float, n_fine: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Knots (tau, V) of the stack voltage, to be read with linear interpolation.
+    """Knots (tau, V) of the stack voltage, to be read with linear interpolation: exact.
 
     The command is linearly interpolated between its samples and clipped to [v_min, v_max]; the
-    amplifier's slew limit is the discrete limiter V_i = V_{i-1} + clip(u(t_i - h/2) - V_{i-1}, +-slew h)
-    on a grid of step h = dt_sample / n_fine, fed with the command at the grid midpoints. The limiter's
-    value V_i is the voltage *at the midpoint* t_i - h/2 (with the limit inactive it equals the command
-    there; when slewing it rises by slew*h per step, the exact slope), so the knots are
-    (0, V_0), (h/2, V_1), (3h/2, V_2), ... and, past the last midpoint, (T, V_last). Read linearly this
-    is a second-order accurate continuous V(t), consistent with any integrator that applies V_i over the
-    i-th step of the same grid. V_0 is the clipped first command (the stack starts relaxed there).
+    amplifier's slew limit (max_current / capacitance) is the continuous-time limiter of
+    `slew_limited`, whose corners lie wherever the voltage leaves or meets the command. The knots are
+    those corners and the points of a uniform grid of step dt_sample / n_fine (V is linear between
+    corners, so the grid adds nothing to V; it keeps the stack's hysteresis, read at the same knots,
+    resolved, and puts a knot at every sub-step edge of a model that integrates on that grid).
+
+    Before session 15 this was a discrete limiter on that grid, the law the JAX model applies per
+    sub-step: the oracle shared the model's approximation. On a drive designed on the bristle twin
+    the discrete limiter at 1 us was 1.1 um RMS of position from its own limit (1/64 us); on the six
+    standard drives 0-10 nm.
     """
     mc = _machine(flat)
     u = np.clip(np.asarray(command, dtype=np.float64), mc.v_min, mc.v_max)
+    t_c, v_c = slew_limited(u, dt_sample, mc.slew)
     n = len(u) - 1
-    h = dt_sample / n_fine
-    mid = (np.arange(n * n_fine) + 0.5) / n_fine  # in sample units
-    j = np.minimum(mid.astype(np.int64), n - 1)
-    w = mid - j
-    u_mid = u[j] * (1.0 - w) + u[j + 1] * w
-    volt = np.empty(n * n_fine + 1)
-    volt[0] = u[0]
-    lim = mc.slew * h
-    if np.all(np.abs(np.diff(np.concatenate([u[:1], u_mid]))) <= lim):  # the limiter never acts: it follows
-        volt[1:] = u_mid
-    else:
-        vcur = float(u[0])
-        for i, ui in enumerate(u_mid.tolist(), start=1):  # a sequential recursion; ~0.1 s per 10^6 steps
-            dv = ui - vcur
-            vcur += lim if dv > lim else (-lim if dv < -lim else dv)
-            volt[i] = vcur
-    tau = np.concatenate([[0.0], (np.arange(n * n_fine) + 0.5) * h, [n * dt_sample]])
-    volt = np.concatenate([volt, volt[-1:]])
-    return tau, volt
+    grid = np.arange(n * n_fine + 1) * (dt_sample / n_fine)
+    tau = np.union1d(grid, t_c)
+    return tau, np.interp(tau, t_c, v_c)
 
 
 class _Voltage:
-    """Fast scalar reader of the knots from `stack_voltage` (uniform spacing after the first half step)."""
+    """Fast scalar reader of knots (tau, V) by linear interpolation (any spacing)."""
 
-    def __init__(self, tau: np.ndarray, volt: np.ndarray, h: float):
-        self.tau, self.volt = tau, volt
-        self.vl = volt.tolist()
-        self.h, self.inv_h = h, 1.0 / h
-        self.last = len(volt) - 1
-        self.t_end = float(tau[-1])
+    def __init__(self, tau: np.ndarray, volt: np.ndarray):
+        self.tau, self.volt = tau.tolist(), volt.tolist()
+        self.last = len(self.tau) - 1
+        self.t_end = self.tau[-1]
 
     def __call__(self, t: float) -> float:
-        vl = self.vl
-        if t <= 0.5 * self.h:
-            return vl[0] + (vl[1] - vl[0]) * (max(t, 0.0) * 2.0 * self.inv_h)
-        s = t * self.inv_h + 0.5  # knot i >= 1 sits at s = i
-        i = int(s)
-        if i >= self.last - 1:  # the final half step is flat
+        tau, vl = self.tau, self.volt
+        i = bisect.bisect_right(tau, t) - 1
+        if i < 0:
+            return vl[0]
+        if i >= self.last:
             return vl[-1]
-        w = s - i
-        return vl[i] * (1.0 - w) + vl[i + 1] * w
+        t0 = tau[i]
+        return vl[i] + (vl[i + 1] - vl[i]) * ((t - t0) / (tau[i + 1] - t0))
 
 
 def _sliding_friction(mc: _Machine, i: int, s: int, v: float) -> float:
@@ -289,7 +315,7 @@ def _input(flat, mc: _Machine, command, dt_sample: float, max_dt: float, pi_hyst
     n_fine = max(1, math.ceil(dt_sample / max_dt - 1e-9))
     tau, volt = stack_voltage(flat, u, dt_sample, n_fine)
     stroke = stroke_knots(mc, volt, pi_hysteresis)
-    return _Input(tau, volt, stroke, _Voltage(tau, stroke, dt_sample / n_fine), np.arange(n + 1) * dt_sample,
+    return _Input(tau, volt, stroke, _Voltage(tau, stroke), np.arange(n + 1) * dt_sample,
                   float(stroke[0]))
 
 
@@ -302,7 +328,7 @@ def simulate_event_driven(
     method: str = "DOP853",
     rtol: float = 1e-10,
     atol_x: float = 1e-15,
-    atol_v: float = 1e-10,
+    atol_v: float = 1e-12,
     v_tol: float = 1e-12,
     max_events: int = 200_000,
     pi_hysteresis: Sequence[tuple[float, float]] | None = None,
@@ -319,13 +345,20 @@ def simulate_event_driven(
     - sliding block i: v_i crosses -s * v_tol against its direction (a stop; v_tol, default 1e-12 m/s,
       keeps a slide that has just broken away from v = 0 from re-triggering at its start). Then v_i = 0
       and the block sticks or reverses by `_decide`.
+      The velocity's absolute tolerance `atol_v` is no coarser than v_tol: a stop is located on
+      the velocity, and resolved 100x coarser than its threshold (atol_v 1e-10, the default before
+      session 15) a block that grazes v = 0 was stopped or not by chance. On designed drives (the
+      design twins' `drive.csv`; a slide that nearly stops and goes on is what such drives exploit)
+      that moved the oracle by 19-1337 nm from its own result at rtol 1e-13 / atol_v 1e-13, and with
+      atol_v 1e-12 by 0-25 nm, at 1.2-1.5x the time (5x on the Bouc-Wen twin). On the six standard
+      drives the change moved nothing (0.0 nm, none and bristle twins).
     - stuck block i: the holding force leaves [-fs_b, fs_f] (breakaway in the direction of the force).
     - both stuck: F_a = k (u(t) - d) is a known function of time (piecewise linear in t on the stroke
       knots u = g V - h), so the breakaway time is found in closed form, with no ODE solve at all.
 
     With bristle compliance on (`terms.bristle_compliance.*`) the modes are those of the bristle tips
-    instead (`_simulate_compliant`). The voltage input is `stack_voltage` on a grid of step <= `max_dt`
-    (the JAX model's sub-step grid, to share the discrete slew limiter exactly). `pi_hysteresis`:
+    instead (`_simulate_compliant`). The voltage input is `stack_voltage`, exact, with knots on a grid
+    of step <= `max_dt` besides its corners (where the stack's hysteresis is read). `pi_hysteresis`:
     ((r_V, w), ...) play operators of a Prandtl-Ishlinskii stack (instead of Bouc-Wen terms). Returns
     positions, velocities and backward travel at the sample times.
 
@@ -527,7 +560,7 @@ def _first_event(sol, tags):
 
 
 def _result(inp: _Input, out: np.ndarray, n_events: int, n_rhs: int, n_segments: int) -> ReferenceRun:
-    vk = _Voltage(inp.tau, inp.volt, inp.U.h)
+    vk = _Voltage(inp.tau, inp.volt)
     return ReferenceRun(
         t=inp.t_s, x=out[:, 0:2].copy(), v=out[:, 2:4].copy(), back=out[:, 4:6].copy(),
         volt=np.array([vk(tt) for tt in inp.t_s]), n_events=n_events, n_rhs=n_rhs, n_segments=n_segments,
@@ -601,11 +634,12 @@ class _CompliantSim(_RigidSim):
     def hold(self, i: int, yy, s: int) -> None:
         """Re-hold the tip at the static level, the block's velocity at the stop's -s v_tol at least.
 
-        The root of v + s v_tol is found to the solver's velocity tolerance (atol_v, 1e-10 m/s), not to
-        v_tol (1e-12): a root short of it left s v > -v_tol, so the tip's force kb z + cb v came out
-        just above the static level, `settle_modes` broke it away again at the same instant, the stop
-        fired again at once, and time stood still (200 000 mode changes at one t on a designed drive
-        of the bristle twin). Moving v by at most the solver's tolerance ends the loop."""
+        The root of v + s v_tol is found to the solver's velocity tolerance (atol_v; 1e-10 m/s when
+        this was found), not exactly at v_tol (1e-12): a root short of it left s v > -v_tol, so the
+        tip's force kb z + cb v came out just above the static level, `settle_modes` broke it away
+        again at the same instant, the stop fired again at once, and time stood still (200 000 mode
+        changes at one t on a designed drive of the bristle twin). Moving v by at most the solver's
+        tolerance ends the loop."""
         yy[6 + i] = (self.mc.fs_f[i] if s > 0 else -self.mc.fs_b[i]) / self.mc.kb[i]
         if s * yy[2 + i] > -self.v_tol:
             yy[2 + i] = -s * self.v_tol
@@ -689,7 +723,7 @@ def simulate_lsoda_regularised(
     n = len(u) - 1
     n_fine = max(1, math.ceil(dt_sample / max_dt - 1e-9))
     tau, volt_knots = stack_voltage(flat, u, dt_sample, n_fine)
-    V = _Voltage(tau, volt_knots, dt_sample / n_fine)
+    V = _Voltage(tau, volt_knots)
     t_s = np.arange(n + 1) * dt_sample
     d0 = mc.g * float(volt_knots[0])
     k, c, g = mc.k, mc.c, mc.g

@@ -292,20 +292,21 @@ def lag(u: np.ndarray, bandwidth_hz: float | None, dt: float) -> np.ndarray:
 
 
 def amplifier(u: np.ndarray, flat, dt: float, n_sub: int) -> tuple[np.ndarray, np.ndarray]:
-    """(stack voltage at the samples, over every sub-step) of an amplifier told ``u`` (V at the stack).
+    """(stack voltage at the samples, its mean over every sub-step) of an amplifier told ``u`` (V at the stack).
 
-    The range clip and the discrete slew limiter of the machine (``actuator.v_min/v_max``, the slew
-    ``max_current / capacitance``) on the ``n_sub`` grid, the law of :func:`worm_pipe.sysid.oracle.stack_voltage`
-    (one implementation). Here it is applied to a COMMAND, which has no limit in it, never to a
-    recorded stack voltage. A sample sits between two sub-step midpoints: its value is their mean.
+    The range clip and the continuous slew limit of the machine (``actuator.v_min/v_max``, the slew
+    ``max_current / capacitance``): the law of :func:`worm_pipe.sysid.oracle.stack_voltage` (one
+    implementation, exact), whose knots include every sub-step edge, so the sub-step means are exact
+    too. Here it is applied to a COMMAND, which has no limit in it, never to a recorded stack voltage.
     """
     from worm_pipe.sysid.oracle import stack_voltage
 
-    _, v = stack_voltage(flat, u, dt, n_sub)
+    tau, v = stack_voltage(flat, u, dt, n_sub)
     n = len(u) - 1
-    sub = v[1 : n * n_sub + 1].reshape(n, n_sub)
-    at = np.concatenate([[v[0]], 0.5 * (sub[:-1, -1] + sub[1:, 0]), [sub[-1, -1]]])
-    return at, sub
+    area = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(tau))])
+    edges = np.arange(n * n_sub + 1) * (dt / n_sub)
+    sub = np.diff(np.interp(edges, tau, area)).reshape(n, n_sub) / (dt / n_sub)
+    return np.interp(np.arange(n + 1) * dt, tau, v), sub
 
 
 def _fit_at(cmd, record, flat, dt, n_sub, bw):

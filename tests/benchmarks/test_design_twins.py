@@ -139,6 +139,6 @@ def test_the_fit_models_error_on_a_measured_drive_is_measured_against_the_oracle
     save_waveform_csv(tmp_path / "drive.csv", 75.0 - 75.0 * np.cos(2 * np.pi * np.arange(256) / 256), 1 / 300.0)
     fid = dt.drive_fidelity(tmp_path / "twin", "none", tmp_path / "drive.csv", 1500)
     assert 0.0 < fid["rmse_m_fit_step"] < NOISE_STD and 0.0 < fid["rmse_m_quarter_step"] < NOISE_STD
-    assert 0.0 < fid["oracle_rmse_m_quarter_grid"] < NOISE_STD
+    assert fid["oracle_rmse_m_quarter_grid"] < NOISE_STD and fid["oracle_rmse_m_tight_tolerances"] < NOISE_STD
     pi = dt.drive_fidelity(tmp_path / "twin", "hysteresis_prandtl_ishlinskii", tmp_path / "drive.csv", 10)
     assert "skipped" in pi

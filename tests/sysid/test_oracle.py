@@ -10,10 +10,13 @@ carries the measured numbers. Runs are 20 cycles of the sine 0-150 V unless a te
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import worm_env  # noqa: F401
 from worm_env.config import MachineConfig, from_dict, load_machine, to_dict
@@ -379,3 +382,68 @@ def test_a_tip_held_where_the_stop_was_found_short_stays_held():
     y[2] = -2e-12  # a root past -v_tol is kept as found
     sim.hold(0, y, 1)
     assert y[2] == -2e-12
+
+
+GRAZING_DRIVE = Path(__file__).parent / "data" / "bristle_twin_designed_drive.csv"
+
+
+def test_the_oracle_is_converged_in_its_tolerances_on_a_drive_that_grazes_a_stop():
+    """The truth must not depend on its own solver settings. A drive designed on the bristle twin
+    (worm-design's drive.csv, round 2 of benchmarks.design_twins, seed 0) slides its blocks nearly to
+    a stop and on again; with the velocity resolved 100x coarser than the stop's threshold (atol_v
+    1e-10 against v_tol 1e-12) the oracle's positions moved by 1.3 um RMS when both tolerances went to
+    1e-13. Within 3x the twins' 10 nm position noise now."""
+    from worm_env.waveforms import load_waveform_csv
+    from worm_pipe.sysid.metrics import rmse_offset_free
+    from worm_pipe.sysid.synth import DT, MAX_DT, played, true_machine
+
+    flat = true_machine("bristle_compliance", seed=0).flat
+    cmd = played(*load_waveform_csv(GRAZING_DRIVE), 2000, flat["actuator.v_min"], flat["actuator.v_max"])
+    ref = simulate_event_driven(flat, cmd, DT, max_dt=MAX_DT)
+    tight = simulate_event_driven(flat, cmd, DT, max_dt=MAX_DT, rtol=1e-13, atol_v=1e-13)
+    assert rmse_offset_free(ref.x, tight.x) < 3e-8
+
+
+def _discrete_limiter(u, dt, slew, n_fine):
+    """The textbook discrete limiter, written out here (not the law under test), on a fine grid."""
+    h = dt / n_fine
+    t = np.arange((len(u) - 1) * n_fine + 1) * h
+    cmd = np.interp(t, np.arange(len(u)) * dt, u)
+    out, v = np.empty_like(cmd), float(cmd[0])
+    for i, c in enumerate(cmd):
+        v += float(np.clip(c - v, -slew * h, slew * h))
+        out[i] = v
+    return t, out
+
+
+@given(u=st.lists(st.floats(0.0, 150.0), min_size=2, max_size=12), slew_v_per_sample=st.floats(0.5, 60.0))
+def test_the_slew_limiter_is_exact_in_continuous_time(u, slew_v_per_sample):
+    """Any piecewise-linear command: the output never moves faster than the limit, follows the
+    command wherever the command is slower than the limit (then it equals it), and is the limit of the
+    discrete limiter as its step h goes to 0: within that limiter's one-step lag, a step's worth of the
+    faster of the limit and the command (a corner it finds up to h late)."""
+    from worm_pipe.sysid.oracle import slew_limited
+
+    dt = 1e-5
+    slew = slew_v_per_sample / dt
+    t, v = slew_limited(np.array(u), dt, slew)
+    assert t[0] == 0.0 and v[0] == u[0] and np.all(np.diff(t) > -1e-18) and t[-1] == pytest.approx((len(u) - 1) * dt)
+    seg = np.diff(t) > 1e-15
+    assert np.all(np.abs(np.diff(v)[seg] / np.diff(t)[seg]) <= slew * (1 + 1e-9))
+    fastest = max(slew, float(np.max(np.abs(np.diff(u)))) / dt)
+    for n_fine in (50, 500):
+        tf, vf = _discrete_limiter(np.array(u), dt, slew, n_fine)
+        assert np.max(np.abs(np.interp(tf, t, v) - vf)) <= 2.0 * fastest * dt / n_fine + 1e-9, n_fine
+
+
+def test_a_ramp_meets_the_command_at_the_corner_of_two_lines():
+    """A step from 0 to 100 V at a limit of 40 V a sample: the ramp meets the flat command at 2.5
+    samples, a knot the samples do not have; afterwards it is on the command."""
+    from worm_pipe.sysid.oracle import slew_limited
+
+    dt = 1e-5
+    t, v = slew_limited(np.array([0.0, 100.0, 100.0, 100.0, 100.0]), dt, 40.0 / dt)
+    assert np.min(np.abs(t - 2.5 * dt)) < 1e-12 * dt
+    assert np.interp(2.5 * dt, t, v) == pytest.approx(100.0)
+    assert np.interp(1.25 * dt, t, v) == pytest.approx(50.0)
+    assert np.interp(4 * dt, t, v) == 100.0

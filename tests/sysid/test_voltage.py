@@ -126,11 +126,12 @@ def test_a_slew_corner_between_samples_is_put_back_exactly():
 
 
 def test_oracle_slew_corners_are_recovered_and_command_corners_left_alone():
-    """The stack voltage of the independent oracle (its discrete slew limiter on a 1 us grid), sampled
-    at 100 kHz: on the chirp and the sawtooth the reconstruction is within 0.2 V of the true sub-step
-    voltage where linear interpolation misses by 0.5-0.9 V (0.2 V: the kink is located on the 1 us
-    grid of the limiter and the command's side of a corner bends within a sample); drives that never
-    reach the limit (sines, trapezoid: their corners are the command's, at samples) get no knot."""
+    """The stack voltage of the independent oracle (its exact slew limiter), sampled at 100 kHz: on the
+    chirp and the sawtooth the reconstruction is within 0.2 V of the true sub-step voltage where linear
+    interpolation misses by 0.5-0.9 V (the chirp's 0.16 V: the command's side of a corner bends within
+    a sample); the sawtooth's corners, between straight lines, come back exact (measured 0.4 mV; 0.2 V
+    while the oracle's limiter was discrete on a 1 us grid); drives that never reach the limit (sines,
+    trapezoid: their corners are the command's, at samples) get no knot."""
     from worm_env.config import load_machine
     from worm_pipe.sysid.oracle import stack_voltage
     from worm_pipe.sysid.synth import DRIVES, DT, drive
@@ -144,7 +145,7 @@ def test_oracle_slew_corners_are_recovered_and_command_corners_left_alone():
         lin = np.abs(voltage.substeps(samples, 10) - true_sub).max()
         rec = np.abs(voltage.substeps(samples, 10, SLEW) - true_sub).max()
         if spec[1] in ("chirp", "sawtooth"):
-            assert lin > 0.5 and rec < 0.2, (spec[0], lin, rec)
+            assert lin > 0.5 and rec < (0.2 if spec[1] == "chirp" else 0.01), (spec[0], lin, rec)
         else:
             assert voltage.corners(samples, SLEW)[0].size == 0, spec[0]
             assert rec == lin
