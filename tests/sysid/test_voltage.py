@@ -203,3 +203,16 @@ def test_a_command_this_amplifier_did_not_follow_is_not_adequate(wrong):
     flat, cmd, truth, record = _amplified_chirp()
     bad = np.roll(cmd, 3) if wrong == "shifted 3 samples" else 75.0 + 70.0 * np.sin(np.arange(cmd.size) * 0.02)
     assert not voltage.from_command(bad, record, flat, 1e-5, 10).adequate
+
+
+def test_the_amplifiers_sub_step_means_are_those_of_the_exact_limit():
+    """A step from 0 to 100 V at 30 V a sample: the ramp meets the command at 3.33 samples, inside the
+    first half of sample 3; that half-step's mean is the ramp's and the flat's, weighted by time."""
+    from worm_env.config import load_machine
+
+    flat = {**load_machine("round").flat, "actuator.capacitance": 1e-6, "actuator.max_current": 3.0}  # 3e6 V/s
+    at, sub = voltage.amplifier(np.array([0.0, 100.0, 100.0, 100.0, 100.0, 100.0]), flat, 1e-5, 2)
+    ramp_end = (0.5 * (90.0 + 100.0) * (1 / 3) + 100.0 * (0.5 - 1 / 3)) / 0.5
+    np.testing.assert_allclose(sub[:3].ravel(), [7.5, 22.5, 37.5, 52.5, 67.5, 82.5])
+    np.testing.assert_allclose(sub[3], [ramp_end, 100.0])
+    np.testing.assert_allclose(at, [0.0, 30.0, 60.0, 90.0, 100.0, 100.0])
