@@ -103,7 +103,7 @@ def path(run) -> float:
 
 # --- the JAX stick integrator against the event-driven reference ----------------------------------
 
-# Max trace difference allowed, in strokes (measured with max_dt = 1e-6: 0.06 %, 0.58 %, 2.8 %; the
+# Max trace difference allowed, in strokes (measured with max_dt = 1e-6: 0.19 %, 0.60 %, 2.0 %; the
 # JAX error is first order in dt and the 22 kHz internal mode is excited harder at 1 kHz).
 TRACE_TOL = {100.0: 0.005, 400.0: 0.02, 1000.0: 0.06}
 
