@@ -223,7 +223,6 @@ class _Voltage:
     def __init__(self, tau: np.ndarray, volt: np.ndarray):
         self.tau, self.volt = tau.tolist(), volt.tolist()
         self.last = len(self.tau) - 1
-        self.t_end = self.tau[-1]
 
     def __call__(self, t: float) -> float:
         tau, vl = self.tau, self.volt
@@ -560,10 +559,9 @@ def _first_event(sol, tags):
 
 
 def _result(inp: _Input, out: np.ndarray, n_events: int, n_rhs: int, n_segments: int) -> ReferenceRun:
-    vk = _Voltage(inp.tau, inp.volt)
     return ReferenceRun(
         t=inp.t_s, x=out[:, 0:2].copy(), v=out[:, 2:4].copy(), back=out[:, 4:6].copy(),
-        volt=np.array([vk(tt) for tt in inp.t_s]), n_events=n_events, n_rhs=n_rhs, n_segments=n_segments,
+        volt=np.interp(inp.t_s, inp.tau, inp.volt), n_events=n_events, n_rhs=n_rhs, n_segments=n_segments,
     )
 
 
