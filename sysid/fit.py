@@ -339,8 +339,27 @@ class Start:
     staged: bool = False
 
 
-HORIZONS = (0.1, 0.3)  # fractions of each run for the staged fit before the full horizon
-MIN_HORIZON = 300  # samples
+HORIZONS = (0.05, 0.1, 0.3)  # fractions of each run for the staged fit before the full horizon
+MIN_HORIZON = 300  # samples: 3 ms at 100 kHz, the first stage however long the runs are
+
+
+def stages(runs: Sequence[RunData]) -> list[list[RunData]]:
+    """The staged fit's truncated runs, shortest first: each of ``HORIZONS`` of every run, at least
+    ``MIN_HORIZON`` samples, a horizon that repeats the one before it dropped.
+
+    Why the first stage is short in time, not a fixed share of the run: on 6 x 6000 samples a
+    first stage of 10 % (6 ms) left the compliance candidate's cold start in a basin at 1e6x the
+    noise variance (full-run cost 2.3e10, named ``viscous_friction``); from 300 samples first it
+    reached 1.0e5 (README, "The staged fit's first horizon"). On runs of up to 3000 samples the
+    5 % stage is the 300-sample floor, the same as 10 %, and drops out: the stages stay as they were.
+    """
+    out, last = [], None
+    for frac in HORIZONS:
+        lens = tuple(max(int(frac * rd.volt.size), MIN_HORIZON) for rd in runs)
+        if lens != last:
+            out.append([truncate(rd, n) for rd, n in zip(runs, lens, strict=True)])
+            last = lens
+    return out
 
 
 def fit(
@@ -353,7 +372,7 @@ def fit(
 ) -> FitResult:
     """Least-squares fit from every start; the lowest cost wins.
 
-    A ``staged`` start is first fitted on the first 10 % and 30 % of every run (horizon
+    A ``staged`` start is first fitted on the first 5 %, 10 % and 30 % of every run (:func:`stages`; horizon
     continuation, a cheap cousin of multiple shooting): open-loop output error over a short
     horizon has not yet accumulated the stick-slip events that make the long-horizon cost
     rugged, so the fit walks into the right basin before it sees the whole run (measured: it
@@ -373,8 +392,7 @@ def fit(
         st = st if isinstance(st, Start) else Start(np.asarray(st, float))
         th0 = np.clip(np.asarray(st.theta, float), model.lo + 1e-12, model.hi - 1e-12)
         if st.staged:
-            for frac in HORIZONS:
-                short = [truncate(rd, max(int(frac * rd.volt.size), MIN_HORIZON)) for rd in runs]
+            for short in stages(runs):
                 sol = _solve(Objective(model, short, sigma), th0, model, max(max_nfev // 2, 10))
                 nfev += sol.nfev
                 th0 = np.clip(sol.x, model.lo + 1e-12, model.hi - 1e-12)

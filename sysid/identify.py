@@ -55,9 +55,7 @@ from worm_pipe.sysid.dataset import Dataset, load_dataset
 from worm_pipe.sysid.effects import HELD_NAMES, PRIORS, VOCABULARY, base_specs, effect_specs
 from worm_pipe.sysid.fit import (
     CORR_UNIT,
-    HORIZONS,
     MAX_DT,
-    MIN_HORIZON,
     FitResult,
     Model,
     Objective,
@@ -68,6 +66,7 @@ from worm_pipe.sysid.fit import (
     fit,
     pooled,
     predictions,
+    stages,
     truncate,
 )
 from worm_pipe.sysid.report import build_report, write_report
@@ -305,8 +304,7 @@ def _effect_model(base: FitResult, effect: str, fit_rd, sigma, stack0: dict[str,
     warm = Start(np.concatenate([base.theta, [null[s.name] for s in especs]]))
     nominal = base.model.theta_of({})
     cands = [np.concatenate([nominal, [g[s.name] for s in especs]]) for g in grid]
-    short = [truncate(rd, max(int(HORIZONS[0] * rd.volt.size), MIN_HORIZON)) for rd in fit_rd]
-    obj = Objective(cold, short, sigma)
+    obj = Objective(cold, stages(fit_rd)[0], sigma)
     costs = [float(np.sum(obj.fun(c) ** 2)) for c in cands]
     return model, warm, cold, Start(cands[int(np.argmin(costs))], staged=True)
 

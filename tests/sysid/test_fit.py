@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from worm_pipe.sysid.effects import base_specs
-from worm_pipe.sysid.fit import Model, Objective, RunData, truncate
+from worm_pipe.sysid.fit import MIN_HORIZON, Model, Objective, RunData, stages, truncate
 from worm_pipe.sysid.synth import DT, nominal_machine
 
 
@@ -95,6 +95,17 @@ def test_short_horizon_equals_the_cut_run(model):
     r_cut, j_cut = Objective(model, [cut], 1e-8)._eval(th)
     np.testing.assert_allclose(r_short, r_cut, rtol=1e-9, atol=1e-9)  # the masked rows past it are left out
     np.testing.assert_allclose(j_short, j_cut, rtol=1e-7, atol=1e-7)
+
+
+@pytest.mark.parametrize("n,expected", [(2000, [300, 600]), (3000, [300, 900]), (6000, [300, 600, 1800])])
+def test_the_staged_fit_starts_at_the_same_short_time_however_long_the_runs(n, expected):
+    """The first stage is MIN_HORIZON samples (3 ms) on runs of any length; a stage that repeats the one
+    before it is dropped, so on runs of up to 3000 samples the stages are those of the 10 % / 30 %
+    schedule that came before (the matrix's 3 x 2000 fits unchanged)."""
+    assert MIN_HORIZON == 300
+    assert [sh[0].horizon for sh in stages(_runs((n, n)))] == expected
+    mixed = stages(_runs((n, 4000)))  # each run's horizon follows its own length
+    assert [[rd.horizon for rd in sh] for sh in mixed] == [[300, 300], [max(n // 10, 300), 400], [3 * n // 10, 1200]]
 
 
 @pytest.mark.parametrize("first_rms,tried", [(1.19, 2), (1.0, 1)])
