@@ -141,17 +141,21 @@ def test_identify_with_the_command_recorded(tmp_path, effect, opts, expected):
 
 
 @pytest.mark.slow
-def test_full_size_record_only_compliance_is_named(tmp_path):
-    """The issue's full size (6 runs x 6000 samples), the noisy record alone: the compliance candidate's
-    cold start must find its basin on long runs too. With a first staged horizon of 10 % of the run
-    (600 samples here) it stalled at 1e6x the noise variance and the twin was named viscous_friction
-    (0.100 -> 0.063 nrmse); the staged fit now starts at 300 samples whatever the run length
+@pytest.mark.parametrize("effect", ["bristle_compliance", "none"])
+def test_full_size_record_only_is_named(tmp_path, effect):
+    """The issue's full size (6 runs x 6000 samples), the noisy record alone. With a first staged horizon
+    of 10 % of the run (600 samples here) the compliance candidate's cold start stalled at 1e6x the noise
+    variance and its twin was named viscous_friction (0.100 -> 0.063 nrmse), and the no-effect twin was
+    named incline (base 6.95e-7 m); the staged fit now starts at 300 samples whatever the run length
     (`worm_pipe.sysid.fit.stages`)."""
     data = tmp_path / "data"
-    synth_dataset("bristle_compliance", data, n_runs=6, n_samples=6000, seed=SEED, **NOISY)
+    synth_dataset(effect, data, n_runs=6, n_samples=6000, seed=SEED, **NOISY)
     rep = identify(data, tmp_path / "out", progress=False)
-    assert rep["effect"] == "bristle_compliance", rep["evidence"]
-    assert rep["error_after"]["rmse_m"] <= rep["error_before"]["rmse_m"] / 3
+    assert rep["effect"] == effect, rep["evidence"]
+    if effect == "none":
+        assert not any(c["accepted"] for c in rep["candidates"])
+    else:
+        assert rep["error_after"]["rmse_m"] <= rep["error_before"]["rmse_m"] / 3
 
 
 # not strict, as MISSES above: measured after the oracle's exact slew limiter (session 15), a pass is news
