@@ -160,10 +160,25 @@ def make_model(algo: str, venv, hp: dict[str, Any], seed: int, tensorboard_log: 
     check_hyperparams(algo, hp)
     kwargs = constructor_kwargs(hp, venv.action_space.shape[0])
     try:
-        return algo_class(algo)(hp.get("policy", "MlpPolicy"), venv, seed=seed, verbose=verbose,
-                                tensorboard_log=tensorboard_log, device="cpu", **kwargs)
+        model = algo_class(algo)(hp.get("policy", "MlpPolicy"), venv, seed=seed, verbose=verbose,
+                                 tensorboard_log=tensorboard_log, device="cpu", **kwargs)
     except (TypeError, ValueError, AssertionError, KeyError) as exc:
         raise TrainConfigError(f"{algo}: bad hyperparameter: {' '.join(str(exc).split())}") from None
+    return model if tensorboard_log else quiet_logger(model, verbose)
+
+
+def quiet_logger(model, verbose: int = 0):
+    """``model`` with SB3's own outputs (stdout where ``verbose``) and no log folder.
+
+    Why: without a tensorboard folder SB3 still makes an empty ``$TMPDIR/SB3-<date>`` folder on every
+    ``learn`` (``stable_baselines3.common.logger.configure(None, ...)``); the runs leave nothing behind.
+    """
+    import sys
+
+    from stable_baselines3.common.logger import HumanOutputFormat, Logger
+
+    model.set_logger(Logger(None, [HumanOutputFormat(sys.stdout)] if verbose else []))
+    return model
 
 
 def load_model(algo: str, path: str | Path, env=None):

@@ -15,6 +15,7 @@ from worm_pipe.agents.sb3 import (
     constructor_kwargs,
     load_hyperparams,
     load_model,
+    make_model,
     parse_kwargs_string,
 )
 from worm_pipe.agents.schedules import LinearSchedule
@@ -101,3 +102,20 @@ def test_rl_zoo3_trains_from_the_projects_own_sac_file(tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "Using 4 environments" in res.stdout
+
+
+@pytest.mark.parametrize("verbose", [0, 1])
+def test_a_model_without_a_log_folder_leaves_no_folder_behind(tmp_path, monkeypatch, capsys, verbose):
+    """SB3 makes an empty $TMPDIR/SB3-<date> folder on every learn() without a tensorboard folder; the
+    project's models (`make_model`) keep SB3's console output and make none."""
+    import tempfile
+
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    venv = DummyVecEnv([lambda: gym.make("Pendulum-v1")])
+    model = make_model("ppo", venv, {"n_steps": 64, "batch_size": 32, "n_epochs": 1}, seed=0, verbose=verbose)
+    model.learn(128)
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith("SB3-")] == []
+    assert ("total_timesteps" in capsys.readouterr().out) == bool(verbose)
