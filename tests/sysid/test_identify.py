@@ -48,9 +48,9 @@ IDS = ["none", "viscous_friction", "bristle_compliance", "hysteresis_bouc_wen", 
        "incline_friction_known", "tether_drag"]
 
 
-def _identify(tmp_path, effect, **opts):
+def _identify(tmp_path, effect, n_runs=N_RUNS, n_samples=N_SAMPLES, **opts):
     data = tmp_path / "data"
-    synth_dataset(effect, data, n_runs=N_RUNS, n_samples=N_SAMPLES, seed=SEED, **{**NOISY, **opts})
+    synth_dataset(effect, data, n_runs=n_runs, n_samples=n_samples, seed=SEED, **{**NOISY, **opts})
     out = tmp_path / "out"
     rep = identify(data, out, progress=False)
     assert json.loads((out / "report.json").read_text()) == rep
@@ -148,9 +148,7 @@ def test_full_size_record_only_is_named(tmp_path, effect):
     variance and its twin was named viscous_friction (0.100 -> 0.063 nrmse), and the no-effect twin was
     named incline (base 6.95e-7 m); the staged fit now starts at 300 samples whatever the run length
     (`worm_pipe.sysid.fit.stages`)."""
-    data = tmp_path / "data"
-    synth_dataset(effect, data, n_runs=6, n_samples=6000, seed=SEED, **NOISY)
-    rep = identify(data, tmp_path / "out", progress=False)
+    rep, _ = _identify(tmp_path, effect, n_runs=6, n_samples=6000)
     assert rep["effect"] == effect, rep["evidence"]
     if effect == "none":
         assert not any(c["accepted"] for c in rep["candidates"])
