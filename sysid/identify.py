@@ -686,10 +686,19 @@ def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
     first one had to pay, asks the question directly. Every other effect, not only those eligible on
     their own: beside a dominant effect the second may not pay against the base model (measured: viscous
     friction and tether drag at once, the tether alone was not eligible).
+
+    Not fitted where the accepted model's validation nrmse is already at or below the effective noise
+    floor: the rule's margin is at least the floor, so a second effect would need a negative nrmse.
+    The answer is the same without the fits (four nested fits, 26-50 s each on 6 x 6000 samples).
     """
     acc = st.sel.accepted
     if acc is None or st.effect == "unmodelled":
         return None
+    if acc.nrmse <= st.floor_nrmse:  # no fit could pass: see the docstring's last paragraph
+        return Selection("none", [], acc.nrmse, acc.bic, st.floor_nrmse, st.floor_nrmse,
+                         f"not fitted: the accepted model's validation error is at the noise floor "
+                         f"(nrmse {acc.nrmse:.4g}, floor {st.floor_nrmse:.4g}), and a second effect must "
+                         "lower it by at least the floor")
     others = [e for e in VOCABULARY if e != st.effect]
     fitted = _fit_effects(st, acc.fit.extra["result"], others, progress, "second effect")
     st.timing.update({f"second.{c.effect}": f.extra["seconds"] for c, f in fitted})

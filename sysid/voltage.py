@@ -32,15 +32,70 @@ ADMM_ITERS = 250
 LOWPASS_HZ = 5000.0  # the smooth stretches: passes every drive harmonic that moves the machine
 CORNER_V = 0.3  # V per sample^2: a corner of the trend filter's output (slew-limit onset, sawtooth tip)
 CORNER_WIDTH = 40  # samples around a corner where the trend filter is used (the low-pass's reach)
+EDGE_PAD = 200  # samples: a periodic average continued at both ends before it is smoothed (5x that reach)
 
 
 def noise_std(v: np.ndarray) -> float:
-    """Robust std of white noise in ``v`` from third differences (var of d3 = 20 sigma^2)."""
-    d3 = np.diff(np.asarray(v, float), 3)
+    """Robust std of the channel's error in ``v``: white noise from third differences (var of d3 =
+    20 sigma^2), and never below a converter's quantisation error, step / sqrt(12) (:func:`quantum`).
+
+    On a converter's grid the third differences are whole steps, so their plain median moves in jumps
+    of a step (a 12-bit card over 165 V with 45 mV of noise read 40 or 53 mV): the median is taken as
+    that of grouped data, interpolated within its step. Without noise the quantisation error of a
+    smooth drive is no white noise and its third differences mostly vanish (a sawtooth read 0.3 uV,
+    and the record was then used as it is, 11.7 mV off): hence the floor.
+    """
+    v = np.asarray(v, float)
+    d3 = np.diff(v, 3)
     if d3.size < 10:
         return 0.0
-    mad = float(np.median(np.abs(d3 - np.median(d3))))
-    return 1.4826 * mad / np.sqrt(20.0)
+    q = quantum(v)
+    if q > 0.0:
+        dev = np.abs(d3 - q * np.round(np.median(d3) / q))
+        mad = _grouped_median(dev, q)
+    else:
+        mad = float(np.median(np.abs(d3 - np.median(d3))))
+    return max(1.4826 * mad / np.sqrt(20.0), q / np.sqrt(12.0))
+
+
+QUANTUM_TOL = 0.05  # of a step: how far a gap between levels may be from a whole number of steps (a record
+# written to 1 uV rounds a 12-bit card's 40 mV step by 2.5e-5 of it; gaps of a record in floating point are
+# off by up to half a step, so thousands of them never all pass)
+MIN_LEVELS = 16  # a record with fewer levels is not taken for a converter's grid
+MAX_SKIP = 8  # codes a record's closest levels may lie apart
+
+
+def quantum(v: np.ndarray) -> float:
+    """The converter's step when every level of the record lies on one uniform grid (an ADC's codes,
+    however scaled and written); 0 when they do not (a record in floating point).
+
+    The step is the largest ``smallest gap / m`` (m up to ``MAX_SKIP``) of which every gap between the
+    record's distinct values is a whole number, to ``QUANTUM_TOL`` of it: a fast ramp may skip codes
+    (the 12-bit sawtooth's smallest gap is three steps).
+    """
+    levels = np.unique(np.asarray(v, float))
+    if levels.size < MIN_LEVELS:
+        return 0.0
+    gaps = np.diff(levels)
+    for m in range(1, MAX_SKIP + 1):
+        step = float(gaps.min()) / m
+        k = gaps / step
+        if np.abs(k - np.round(k)).max() <= QUANTUM_TOL:
+            return step
+    return 0.0
+
+
+def _grouped_median(x: np.ndarray, q: float) -> float:
+    """Median of values ``x`` >= 0 that lie on the grid k q, each read as spread over its step
+    ([(k - 1/2) q, (k + 1/2) q], [0, q/2] for k = 0), interpolated within the step that holds it."""
+    k = np.round(x / q).astype(np.int64)
+    counts = np.bincount(k)
+    cum = np.cumsum(counts)
+    half = 0.5 * x.size
+    b = int(np.searchsorted(cum, half))
+    lo, width = (0.0, 0.5 * q) if b == 0 else ((b - 0.5) * q, q)
+    below = cum[b - 1] if b > 0 else 0
+    return lo + (half - below) / counts[b] * width
 
 
 def _d2(n: int):
@@ -83,7 +138,9 @@ def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> Est
     repeats, sample by sample (synchronous averaging: the noise falls by the square root of the
     repeats and no corner is rounded, since each sample is averaged only with the samples at the same
     phase); a stretch the repeats do not explain (a start from rest) keeps the estimate of the record
-    alone. Then :func:`smooth`, at the noise left.
+    alone. Then :func:`smooth`, at the noise left, over the average continued periodically by
+    ``EDGE_PAD`` samples at both ends (a zero-phase filter's edges left 44-50 mV in the first and
+    last 100 samples of the 500 Hz sine's 12-bit record, 4.5 mV between).
     """
     v = np.asarray(v, float)
     s = noise_std(v) if sigma is None else float(sigma)
@@ -95,7 +152,9 @@ def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> Est
         est, lam = smooth(v, s, dt)
         return Estimate(est, s, lam, None)
     avg, repeats, transient = folded
-    est, lam = smooth(avg, s / np.sqrt(repeats), dt)
+    ext = avg[np.arange(-EDGE_PAD, v.size + EDGE_PAD) % p]  # the average is periodic: no edges to smooth over
+    est, lam = smooth(ext, averaged_noise(s, quantum(v), repeats), dt)
+    est = est[EDGE_PAD:-EDGE_PAD]
     if transient.any():
         from scipy.ndimage import uniform_filter1d
 
@@ -104,9 +163,29 @@ def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> Est
     return Estimate(est, s, lam, p)
 
 
-PERIOD_TOL = 1.1  # a period explains the record when the robust residual scale is <= this x the noise left
+def averaged_noise(sigma: float, q: float, repeats: float) -> float:
+    """The error std left in an average over ``repeats`` of a record with error std ``sigma`` on a
+    converter of step ``q`` (0: none).
+
+    White noise falls by sqrt(repeats); the quantisation error falls with it only where the noise
+    dithers the converter. Its share that follows the signal, and so repeats with it, is the noise's
+    characteristic function at the converter's first harmonic, exp(-2 pi^2 sigma_w^2 / q^2)
+    (Widrow and Kollar, Quantization Noise, 2008, ch. 4-5): 0.7 % at sigma_w = q/2, all of it
+    without noise (a 12-bit record of a periodic drive repeats its quantisation error exactly).
+    """
+    quant = q * q / 12.0
+    white = max(sigma * sigma - quant, 0.0)
+    follows = float(np.exp(-2.0 * np.pi**2 * white / (q * q))) if q > 0.0 else 0.0
+    return float(np.sqrt(white / repeats + quant * (follows + (1.0 - follows) / repeats)))
+
+
+PERIOD_TOL = 1.5  # a period explains the record when the robust residual scale is <= this x the noise left
+# (measured over the six standard drives x six channels x 2000 and 6000 samples x 3 seeds: the true
+# period 0.94-1.15, every other 5.7 or more; 1.15 is a sawtooth of 2000 samples, whose start from rest
+# enters the average of 5 repeats)
 MIN_REPEATS = 3  # repeats a period must show within the record
 MIN_PERIOD = 20  # samples: shorter periods are not searched (a 5 kHz drive at 100 kHz)
+MOVING_X = 4.0  # x sigma: a sample whose neighbours differ by more moves (2.8x the noise of that difference)
 TRANSIENT_X = 2.0  # a stretch whose local residual RMS exceeds this x the noise is not periodic
 
 
@@ -127,13 +206,22 @@ def period_samples(v: np.ndarray, sigma: float) -> int | None:
     ``MIN_PERIOD`` to n / ``MIN_REPEATS`` samples are tried in order; a drive whose period is not
     a whole number of samples passes at the first whole number of its periods that is (a 150 Hz
     trapezoid at 100 kHz: 2000 samples, three periods).
+
+    The scale is taken over the samples where the record moves (its neighbours differ by more than
+    ``MOVING_X`` sigma): a flat stretch fits every period. Over all samples, a 12-bit record of the
+    trapezoid without noise, flat at its two levels on most samples and exactly constant there, took
+    666 samples for its period (the median residual was 0) and was then not averaged at all.
     """
     v = np.asarray(v, float)
     n = v.size
     idx = np.arange(n)
+    moving = np.zeros(n, bool)
+    moving[1:-1] = np.abs(v[2:] - v[:-2]) > MOVING_X * sigma
+    if moving.sum() < MIN_PERIOD * MIN_REPEATS:
+        return None
     for p in range(MIN_PERIOD, n // MIN_REPEATS + 1):
         mean, _ = _fold(v, p)
-        scale = 1.4826 * float(np.median(np.abs(v - mean[idx % p])))
+        scale = 1.4826 * float(np.median(np.abs(v - mean[idx % p])[moving]))
         if scale <= PERIOD_TOL * sigma * np.sqrt(1.0 - p / n):
             return p
     return None
@@ -167,7 +255,9 @@ def smooth(v: np.ndarray, s: float, dt: float = 1e-5) -> tuple[np.ndarray, float
     forward and backward) elsewhere, blended smoothly. On smooth stretches the low-pass leaves an
     error that is itself smooth (a sine at 500 Hz passes unchanged), whereas the trend filter's many
     small kinks there are broadband; at corners the trend filter keeps the corner the low-pass would
-    round off. Measured on the lab twin (README, "The measured-data loop").
+    round off. The record's two ends count as corners: a zero-phase filter's edge (padded by odd
+    extension) left 98 mV RMS over the last 100 samples of the noisy 2000-sample chirp, the trend filter
+    20. Measured on the lab twin (README, "The measured-data loop").
     """
     from scipy.ndimage import maximum_filter1d, uniform_filter1d
     from scipy.signal import butter, sosfiltfilt
@@ -185,6 +275,7 @@ def smooth(v: np.ndarray, s: float, dt: float = 1e-5) -> tuple[np.ndarray, float
     nyq = 0.5 / dt
     lp = sosfiltfilt(butter(4, min(LOWPASS_HZ, 0.8 * nyq), fs=1.0 / dt, output="sos"), v)
     corner = np.concatenate([[0.0], np.abs(np.diff(tf, 2)), [0.0]]) > CORNER_V
+    corner[[0, -1]] = True  # the record's two ends: the filter's edges (the trend filter has none)
     near = maximum_filter1d(corner.astype(float), 2 * CORNER_WIDTH + 1)
     w = uniform_filter1d(near, CORNER_WIDTH)
     return w * tf + (1.0 - w) * lp, lam

@@ -443,3 +443,35 @@ def test_the_cold_start_of_a_candidate_runs_at_the_nominal_stack():
     assert cold.names == m.names and cold._resjac is m._resjac
     assert not warm.staged and np.allclose(warm.theta[: base.k], base.theta)
     assert cold_start.staged and np.allclose(cold_start.theta[: base.k], model.theta_of({}))  # nominal
+
+
+@pytest.mark.parametrize("at_floor", [True, False])
+def test_the_pair_rule_fits_nothing_where_the_accepted_model_is_at_the_noise_floor(monkeypatch, at_floor):
+    """A second effect must lower the accepted model's validation nrmse by at least the floor: where that
+    nrmse is at the floor no fit can pass, so none is run and the report says why; above it, every
+    other effect is fitted and passed through the selection rule."""
+    import types
+
+    from worm_pipe.sysid import identify as ident
+    from worm_pipe.sysid.candidates import Candidate, CandidateFit, CandidateResult, Selection
+
+    floor = 0.01
+    acc = CandidateResult("viscous_friction", 0.009 if at_floor else 0.05, -1000.0, 1, accepted=True,
+                          fit=CandidateFit(nrmse=0.009, bic=-1000.0, extra={"result": None}))
+    st = types.SimpleNamespace(sel=Selection("viscous_friction", [acc], 0.1, 0.0, floor, 0.01, ""),
+                               effect="viscous_friction", floor_nrmse=floor, timing={})
+    fitted = []
+
+    def fake_fits(st_, on, effects, progress, desc):
+        fitted.extend(effects)
+        return [(Candidate(e, (), lambda: None), CandidateFit(nrmse=acc.nrmse, bic=acc.bic, extra={"seconds": 1.0}))
+                for e in effects]
+
+    monkeypatch.setattr(ident, "_fit_effects", fake_fits)
+    sel = ident._second_effect_stage(st, progress=False)
+    assert sel.effect == "none"
+    if at_floor:
+        assert fitted == [] and sel.rows() == [] and "at the noise floor" in sel.reason
+    else:
+        assert sorted(fitted) == sorted(e for e in ident.VOCABULARY if e != "viscous_friction")
+        assert len(sel.rows()) == len(fitted)

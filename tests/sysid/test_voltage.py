@@ -110,6 +110,79 @@ def _true_substeps(tau, v, n, n_sub=10, fine=10):
     return (0.5 * (vf[:-1] + vf[1:])).reshape(n - 1, n_sub, fine).mean(axis=2)
 
 
+def _converter_record(spec, n=6000, noise=0.0, bits=12, seed=0):
+    """(true stack voltage, its record on synth's voltage channel: noise as a share of the range, then a
+    ``bits`` converter over the range +-5 %, written to 1 uV)."""
+    from worm_pipe.sysid.synth import record_voltage
+
+    truth, _ = _oracle_record(spec, n)
+    return truth, record_voltage(truth, 0.0, 150.0, np.random.default_rng(seed), noise, bits)
+
+
+LSB12 = 165.0 / 4096  # V: synth's 12-bit converter over 150 V +-5 %
+
+
+def test_a_converters_step_is_found_and_a_floating_point_record_has_none():
+    """The 12-bit sawtooth ramps over several codes a sample, so its closest levels lie 3 steps apart."""
+    from worm_pipe.sysid.synth import DRIVES
+
+    for spec in DRIVES:
+        _, rec = _converter_record(spec, n=2000)
+        assert voltage.quantum(rec) == pytest.approx(LSB12, abs=2e-6), spec[0]
+    _, rec = _oracle_record(DRIVES[0], n=2000)
+    assert voltage.quantum(rec) == 0.0 and voltage.quantum(np.round(rec, 6)) == 0.0
+
+
+@pytest.mark.parametrize("noise", [0.0, 3e-5, 1.2e-4, 3e-4])
+def test_noise_std_on_a_converter_grid_follows_the_error_and_never_falls_below_the_step(noise):
+    """The plain median of third differences moves in whole steps on a converter's grid (45 mV of noise
+    read 40 or 53 mV) and vanishes on a quantised sawtooth without noise (0.3 uV: the record was then
+    used as it is, 11.7 mV off the truth)."""
+    from worm_pipe.sysid.synth import DRIVES
+
+    for spec in (DRIVES[4], DRIVES[5]):
+        truth, rec = _converter_record(spec, noise=noise)
+        s = voltage.noise_std(rec)
+        assert s >= voltage.quantum(rec) / np.sqrt(12.0) > 0.99 * LSB12 / np.sqrt(12.0), spec[0]
+        assert s == pytest.approx(np.std(rec - truth), rel=0.12), spec[0]
+
+
+def test_a_flat_stretch_does_not_fake_a_period():
+    """The 12-bit trapezoid without noise is exactly constant on most of its samples; over all of them
+    666 samples passed for its period (median residual 0), and the record was then not averaged."""
+    from worm_pipe.sysid.synth import DRIVES
+
+    truth, rec = _converter_record(DRIVES[3])
+    assert voltage.period_samples(rec, voltage.noise_std(rec)) == 2000
+    est = voltage.estimate(rec)
+    assert est.period_samples == 2000
+
+
+def test_averaging_takes_off_the_noise_but_not_an_undithered_converters_error():
+    q = LSB12
+    assert voltage.averaged_noise(q / np.sqrt(12.0), q, 30) == pytest.approx(q / np.sqrt(12.0))
+    assert voltage.averaged_noise(0.045, 0.0, 25) == pytest.approx(0.009)
+    assert voltage.averaged_noise(0.045, q, 25) == pytest.approx(0.009, rel=1e-3)  # 45 mV dithers a 40 mV step
+    # without noise a periodic drive's 12-bit record repeats its error: smoothing the average at the
+    # noise the repeats would leave otherwise (sigma / sqrt(repeats)) keeps it
+    from worm_pipe.sysid.synth import DRIVES
+
+    truth, rec = _converter_record(DRIVES[5])
+    assert _rms(voltage.estimate(rec).volt, truth) < 0.5 * _rms(rec, truth)
+
+
+def test_the_estimate_has_no_edge_error():
+    """A zero-phase low-pass's edges: 44-50 mV RMS over the first and last 100 samples of the 500 Hz
+    sine's 12-bit record (4.5 mV between); the noisy chirp's last 100 samples 98 mV."""
+    from worm_pipe.sysid.synth import DRIVES
+
+    for spec, kw, limit in ((DRIVES[1], {}, 0.012), (DRIVES[2], {"noise": 3e-4, "bits": 0}, 0.035)):
+        truth, rec = _converter_record(spec, n=2000, **kw)
+        err = voltage.estimate(rec).volt - truth
+        for end in (err[:100], err[-100:]):
+            assert np.sqrt(np.mean(end**2)) < limit, spec[0]
+
+
 def test_a_slew_corner_between_samples_is_put_back_exactly():
     """A ramp at the slew limit meeting a slower line inside a sample interval: the two neighbouring
     slopes locate the kink, and the sub-step means are those of the true piecewise-linear voltage."""
