@@ -139,6 +139,14 @@ def fit_candidates(
     return out
 
 
+def selection_margin(ref_nrmse: float, floor_nrmse: float, rel_margin: float = 0.05,
+                     noise_margin: float = 1.0) -> float:
+    """The validation nrmse a candidate must take off ``ref_nrmse`` to be eligible (:func:`select`'s
+    rule 2): a share of what lies above the noise floor, and never less than ``noise_margin`` floors."""
+    floor = max(float(floor_nrmse), 0.0)
+    return max(rel_margin * max(ref_nrmse - floor, 0.0), noise_margin * floor)
+
+
 def select(
     base_nrmse: float,
     base_bic: float,
@@ -153,7 +161,7 @@ def select(
         if not np.isfinite(v):
             raise ValueError(f"{name} must be finite, got {v}")
     floor = max(float(floor_nrmse), 0.0)
-    margin = max(rel_margin * max(base_nrmse - floor, 0.0), noise_margin * floor)
+    margin = selection_margin(base_nrmse, floor, rel_margin, noise_margin)
     results: list[CandidateResult] = []
     for cand, f in fitted:
         res = CandidateResult(cand.effect, float(f.nrmse), float(f.bic), len(cand.extra_params), fit=f)
@@ -174,7 +182,7 @@ def select(
         reason = "no candidate lowers BIC and validation nrmse by a margin above the noise floor"
         return Selection("none", results, base_nrmse, base_bic, floor, margin, reason)
     best = _parsimonious(min(eligible, key=lambda r: (r.bic, r.n_extra, r.nrmse)), eligible,
-                         lambda ref: max(rel_margin * max(ref - floor, 0.0), noise_margin * floor))
+                         lambda ref: selection_margin(ref, floor, rel_margin, noise_margin))
     best.accepted = True
     lowest = "lowest BIC" if best.bic == min(r.bic for r in eligible) else "fewest parameters that validation supports"
     reason = (

@@ -50,7 +50,7 @@ from worm_env.config import TERMS, save_machine
 from worm_env.errors import InputError
 from worm_env.simulate import substeps_for
 from worm_pipe.sysid import metrics, residuals, uncertainty, voltage
-from worm_pipe.sysid.candidates import Candidate, CandidateFit, Selection, fit_candidates, select
+from worm_pipe.sysid.candidates import Candidate, CandidateFit, Selection, fit_candidates, select, selection_margin
 from worm_pipe.sysid.dataset import Dataset, load_dataset
 from worm_pipe.sysid.effects import HELD_NAMES, PRIORS, VOCABULARY, base_specs, effect_specs
 from worm_pipe.sysid.fit import (
@@ -687,15 +687,17 @@ def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
     their own: beside a dominant effect the second may not pay against the base model (measured: viscous
     friction and tether drag at once, the tether alone was not eligible).
 
-    Not fitted where the accepted model's validation nrmse is already at or below the effective noise
-    floor: the rule's margin is at least the floor, so a second effect would need a negative nrmse.
+    Not fitted where the accepted model's validation nrmse is no larger than the rule's margin
+    (`candidates.selection_margin`, at least the effective noise floor): a second effect would need an
+    nrmse of zero or less.
     The answer is the same without the fits (four nested fits, 26-50 s each on 6 x 6000 samples).
     """
     acc = st.sel.accepted
     if acc is None or st.effect == "unmodelled":
         return None
-    if acc.nrmse <= st.floor_nrmse:  # no fit could pass: see the docstring's last paragraph
-        return Selection("none", [], acc.nrmse, acc.bic, st.floor_nrmse, st.floor_nrmse,
+    margin = selection_margin(acc.nrmse, st.floor_nrmse)
+    if acc.nrmse <= margin:  # no fit could pass (it would need nrmse <= 0): the docstring's last paragraph
+        return Selection("none", [], acc.nrmse, acc.bic, st.floor_nrmse, margin,
                          f"not fitted: the accepted model's validation error is at the noise floor "
                          f"(nrmse {acc.nrmse:.4g}, floor {st.floor_nrmse:.4g}), and a second effect must "
                          "lower it by at least the floor")
