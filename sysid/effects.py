@@ -114,9 +114,14 @@ def base_specs(cfg: MachineConfig, known: tuple[str, ...]) -> list[ParamSpec]:
 def effect_specs(effect: str) -> tuple[list[ParamSpec], dict[str, float], list[dict[str, float]]]:
     """The candidate's extra parameters, its null start and a grid of starting values (theta).
 
-    The null start (the effect nearly off: just inside a bound, because the trust-region solver's
-    Coleman-Li scaling freezes a variable that starts on its bound) warm-starts the augmented model
-    at the base fit, so the nested candidate starts as good as the base model.
+    The null start warm-starts the augmented model at the base fit with the effect small but not off: a
+    kick off the base fit, not the base fit itself. From the effect exactly off the solver barely moves
+    its parameters (Bouc-Wen's beta and gamma are invisible at alpha 0): on 3 x 2000 noisy twins the
+    right effect's warm fit from 1e-6 ended at 0.84x (viscous) and 0.40x (Bouc-Wen) of the base fit's
+    cost, from these values at 0.50x and 0.015x (tether: the same). So the first evaluation costs more
+    than the base fit (measured 1.8x-4500x) and a warm fit is not guaranteed to end below it; the
+    selection compares each candidate with the base model, so one that ends above it is simply not
+    chosen.
     The grid spans the plausible range of the effect's main parameter (deliberately not the
     twin's true values); the staged fit starts from the grid point with the lowest short-horizon
     cost.

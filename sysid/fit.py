@@ -340,7 +340,7 @@ class Start:
 
 
 HORIZONS = (0.05, 0.1, 0.3)  # fractions of each run for the staged fit before the full horizon
-MIN_HORIZON = 300  # samples: 3 ms at 100 kHz, the first stage however long the runs are
+MIN_HORIZON = 300  # samples: 3 ms at 100 kHz, the shortest stage however short the runs are
 
 
 def stages(runs: Sequence[RunData]) -> list[list[RunData]]:
@@ -350,8 +350,14 @@ def stages(runs: Sequence[RunData]) -> list[list[RunData]]:
     Why the first stage is short in time, not a fixed share of the run: on 6 x 6000 samples a
     first stage of 10 % (6 ms) left the compliance candidate's cold start in a basin at 1e6x the
     noise variance (full-run cost 2.3e10, named ``viscous_friction``); from 300 samples first it
-    reached 1.0e5 (README, "The staged fit's first horizon"). On runs of up to 3000 samples the
-    5 % stage is the 300-sample floor, the same as 10 %, and drops out: the stages stay as they were.
+    reached 1.0e5 (README, "The staged fit's first horizon"). On runs of 2000 samples the stages are
+    300 and 600, not the 200 and 600 of the 10 % / 30 % schedule before session 16 (whose docstring
+    said they were unchanged). Either floor loses a slow-test or matrix twin on 3 x 2000 samples
+    (session 18): at 300 the seed-1 bristle twin's compliance candidate stays at the base model's
+    nrmse (0.068; from 200: 0.0034), so that twin is `none` / `unmodelled` on the 12-bit / noisy
+    channel; at 200 the sensor-crosstalk twin with its command recorded is named `none` instead of
+    `unmodelled` (`test_outside_the_vocabulary_is_unmodelled[command]`). Kept at 300, the floor every
+    test passes at; README, "The benchmark matrix".
     """
     out, last = [], None
     for frac in HORIZONS:

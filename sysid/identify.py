@@ -15,7 +15,7 @@ Steps (each documented where it is done):
 5. Residual analysis of the base model on the validation runs (:mod:`worm_pipe.sysid.residuals`).
 6. Candidates: every vocabulary effect added to the base model (``CANDIDATE_WORKERS`` fitted at once,
    in threads), all parameters refitted from two starts: the base fit with the effect at its null
-   value (so a nested candidate is never worse than the base), and a staged fit from the nominal
+   value (small, not off: :func:`worm_pipe.sysid.effects.effect_specs` says why), and a staged fit from the nominal
    values with the effect's grid point of lowest short-horizon cost
    (:func:`worm_pipe.sysid.effects.effect_specs`); accepted by
    :func:`worm_pipe.sysid.candidates.select`.
@@ -134,7 +134,9 @@ def estimate_noise(ds: Dataset) -> float:
     return float(np.sqrt(np.mean(np.square(vals))))
 
 
-def _errors(val, preds, corr=None) -> dict[str, float]:
+def errors(val, preds, corr=None) -> dict[str, float]:
+    """RMS and normalised RMS error of predictions on runs, offsets removed, all runs pooled (the report's
+    ``error_before``/``error_after`` rule)."""
     m, p = pooled(val, preds, corr)
     return {"rmse_m": metrics.rmse(m, p), "nrmse": metrics.nrmse(m, p)}
 
@@ -272,7 +274,7 @@ def held_out_check(start: FitResult, start_rmse: float, searched: FitResult, pro
     evaluated = None
     if searched is not start:
         preds = predictions(searched.model, searched.theta, val_rd)
-        evaluated = (preds, _errors(val_rd, preds))
+        evaluated = (preds, errors(val_rd, preds))
     err = {"start": float(start_rmse), "searched": float(start_rmse if evaluated is None else evaluated[1]["rmse_m"])}
     kept, which = (searched, "searched") if err["searched"] <= err["start"] else (start, "start")
     out = {}
@@ -286,7 +288,8 @@ def held_out_check(start: FitResult, start_rmse: float, searched: FitResult, pro
 def _effect_model(base: FitResult, effect: str, fit_rd, sigma, stack0: dict[str, float] | None = None):
     """The candidate's model and its two starts: (model, warm start, cold model, cold start).
 
-    1: warm, the base fit with the effect at its null value (never worse than the base model);
+    1: warm, the base fit with the effect at its null value (small, not off: a kick off the base fit,
+       `worm_pipe.sysid.effects.effect_specs`);
     2: cold, staged from the nominal base values (the base fit may be distorted by the missing effect),
        the stack at ``stack0`` (its nominal values; the base's stack search absorbs the effect too:
        on a 6 x 6000 compliant-bristle record the candidate from the searched stack, 1.40x / 0.83x,
@@ -329,7 +332,7 @@ def candidate_fit(effect, base: FitResult, fit_rd, val_rd, sigma,
         res = dataclasses.replace(min(res, res_c, key=lambda r: r.cost), nfev=res.nfev + res_c.nfev, starts=2)
     model = res.model
     preds = predictions(model, res.theta, val_rd)
-    err = _errors(val_rd, preds)
+    err = errors(val_rd, preds)
     outside = span_residual(res.jac, base.k)
     kb = base.k
     coef, *_ = np.linalg.lstsq(res.jac[:, :kb], res.jac[:, kb:], rcond=None)
@@ -505,10 +508,10 @@ class _State:
 def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True, bootstrap: int = 0) -> dict:
     """Run the whole identification and write the report; returns the report dict.
 
-    Stages: :func:`_load` (validate, split, voltage estimate), :func:`_fit_base_stage`,
+    Stages: :func:`load_state` (validate, split, voltage estimate), :func:`_fit_base_stage`,
     :func:`_analyse_base`, :func:`_candidates_stage`, :func:`_unmodelled_stage`, :func:`_write`.
     """
-    st = _load(dataset_dir)
+    st = load_state(dataset_dir)
     _fit_base_stage(st)
     st.input_floor = input_floor(st.base, st.val_rd, st.vest)
     st.eff_floor = float(np.hypot(st.floor, st.input_floor))
@@ -521,8 +524,9 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     return _write(st, Path(out_dir), bootstrap)
 
 
-def _load(dataset_dir) -> _State:
-    """Load and validate every run, split them, estimate each run's stack voltage."""
+def load_state(dataset_dir) -> _State:
+    """Load and validate every run, split them, estimate each run's stack voltage (what every fit and
+    every study of a folder starts from: `worm_pipe.sysid.stack_study`, `worm_pipe.sysid.truth`)."""
     t_start = time.perf_counter()
     ds = load_dataset(dataset_dir)
     floor = check_fittable(ds)
@@ -554,11 +558,11 @@ def _command_fit(run) -> voltage.CommandFit:
 def _fit_base_stage(st: _State) -> None:
     base_cfg = st.ds.machine.without_terms()
     nominal_model = Model(base_cfg, base_specs(base_cfg, st.ds.known), st.fit_rd[0].dt)
-    st.err_nominal = _errors(st.val_rd, predictions(nominal_model, nominal_model.theta_of({}), st.val_rd))
+    st.err_nominal = errors(st.val_rd, predictions(nominal_model, nominal_model.theta_of({}), st.val_rd))
     # the base model's search is not held-out checked (held_out_check): see its docstring
     st.base, st.stack = profile_stack(fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor), st.fit_rd, st.floor)
     st.base_preds = predictions(st.base.model, st.base.theta, st.val_rd)
-    st.err_base = _errors(st.val_rd, st.base_preds)
+    st.err_base = errors(st.val_rd, st.base_preds)
     st.base_bic = _bic(st.base)
     st.t_base = time.perf_counter() - st.t_start
 
@@ -633,7 +637,7 @@ def _unmodelled_stage(st: _State) -> None:
     if st.best_named_rmse <= UNMODELLED_FACTOR * st.eff_floor:
         return
     corr = fit_correction(st.base, st.fit_rd, st.val_rd, st.floor)
-    err_corr = _errors(st.val_rd, corr.preds)
+    err_corr = errors(st.val_rd, corr.preds)
     bic_corr = _bic(corr.res)
     best_named_nrmse = min([st.err_base["nrmse"], *[f.nrmse for _, f in fitted]])
     row = {"effect": "unmodelled", "nrmse": err_corr["nrmse"], "bic": bic_corr, "accepted": False}

@@ -12,18 +12,24 @@ exactly as a user types them (each cell's commands are in ``matrix.json``), ``--
 Cells with a report already present are not run again (resume). Writes ``matrix.json`` and
 ``matrix.md`` (the README's table) and prints the summary against the issue's targets:
 right effect named; error_after <= error_before / 3 where an effect is present; on no-effect cells
-the base error <= 10x the position noise floor.
+the base error <= 10x the position noise floor. Beside each cell, ``truth / floor``: the twin's TRUE
+machine scored the same way, driven by the same voltage estimate (:mod:`worm_pipe.sysid.truth`, an oracle
+the fit never sees; blank for the Prandtl-Ishlinskii machine, which the model cannot hold): how much of
+a cell's error the data leave whatever the parameters, and how much is the fit's.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+from worm_pipe.sysid import truth
 
 EFFECT_CELLS = {  # cell name -> (synth --effect, extra synth options, effect identify must name)
     "none": ("none", [], "none"),
@@ -71,13 +77,16 @@ def run_cell(out: Path, cell: str, cond: str, seed: int, runs: int, samples: int
                 return row
             row[f"{cmd[1]}_s"] = time.perf_counter() - t0
     rep = json.loads(rep_path.read_text())
+    data = Path(synth[synth.index("--out") + 1])
     row.update(
         named=rep["effect"], ok=rep["effect"] == row["expected"], floor_m=rep["noise_floor_m"],
         before_m=rep["error_before"]["rmse_m"], after_m=rep["error_after"]["rmse_m"],
         identify_s=rep.get("timing_s", {}).get("total"), confidence=rep.get("confidence"),
         voltage_noise_std_v=rep.get("voltage_noise_std_v"),
-        interval_holds=interval_coverage(rep, Path(synth[synth.index("--out") + 1]) / "true_machine.yaml"),
+        interval_holds=interval_coverage(rep, data / "true_machine.yaml"),
     )
+    if truth.representable(data):  # the oracle: what the data allow (worm_pipe.sysid.truth)
+        row["truth_m"] = truth.errors(data)["validation_m"]
     return row
 
 
@@ -102,20 +111,22 @@ def summarise(rows: list[dict]) -> dict:
         "right_effect": sum(r["ok"] for r in done),
         "error_down_3x": sum(r["after_m"] <= r["before_m"] / 3.0 for r in eff), "effect_cells": len(eff),
         "none_base_within_10x_floor": sum(r["before_m"] <= 10.0 * r["floor_m"] for r in none), "none_cells": len(none),
+        "none_truth_within_10x_floor": sum(r.get("truth_m", math.inf) <= 10.0 * r["floor_m"] for r in none),
         "intervals_hold_truth": [sum(r["interval_holds"][i] for r in done if "interval_holds" in r) for i in (0, 1)],
     }
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| cell | voltage | seed | named | ok | before (m) | after (m) | before / floor | intervals hold truth "
-             "| identify (s) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| cell | voltage | seed | named | ok | before (m) | after (m) | before / floor | truth / floor "
+             "| intervals hold truth | identify (s) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "named" not in r:
-            lines.append(f"| {r['cell']} | {r['condition']} | {r['seed']} | error: {r.get('error')} | | | | | | |")
+            lines.append(f"| {r['cell']} | {r['condition']} | {r['seed']} | error: {r.get('error')} | | | | | | | |")
             continue
         lines.append(
             f"| {r['cell']} | {r['condition']} | {r['seed']} | {r['named']} | {'yes' if r['ok'] else 'NO'} | "
             f"{r['before_m']:.3g} | {r['after_m']:.3g} | {r['before_m'] / r['floor_m']:.1f} | "
+            f"{format(r['truth_m'] / r['floor_m'], '.1f') if 'truth_m' in r else ''} | "
             f"{'/'.join(map(str, r.get('interval_holds', [])))} | {(r['identify_s'] or 0):.0f} |"
         )
     return "\n".join(lines)

@@ -14,8 +14,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 FACTORS_K = (0.9, 1.0, 1.1, 1.2)
 FACTORS_C = (0.8, 1.0, 1.12, 1.3)
 
@@ -24,21 +22,22 @@ def study(dataset: Path) -> tuple[list[tuple[str, float, float]], list[tuple[flo
     from worm_env.config import load_machine
     from worm_pipe.sysid import identify as ident
     from worm_pipe.sysid.effects import HELD_NAMES
-    from worm_pipe.sysid.fit import Model, predictions
+    from worm_pipe.sysid.fit import predictions
+    from worm_pipe.sysid.truth import errors as true_errors
 
-    st = ident._load(dataset)
+    st = ident.load_state(dataset)
     truth = load_machine(dataset / "true_machine.yaml")
     cfg = st.ds.machine.without_terms()
 
     def errs(model, theta):
-        return tuple(ident._errors(rd, predictions(model, theta, rd))["rmse_m"] for rd in (st.val_rd, st.fit_rd))
+        return tuple(ident.errors(rd, predictions(model, theta, rd))["rmse_m"] for rd in (st.val_rd, st.fit_rd))
 
     base = ident.fit_base(cfg, st.ds.known, st.fit_rd, st.floor)
     kc = {k: truth.flat[k] for k in HELD_NAMES}
     base_kc = ident.fit_base(cfg.with_values(kc), st.ds.known, st.fit_rd, st.floor)
     rows = [("base fit, stiffness and damping nominal", *errs(base.model, base.theta)),
             ("base fit, stiffness and damping TRUE", *errs(base_kc.model, base_kc.theta)),
-            ("true machine", *errs(Model(truth.without_terms(), [], st.fit_rd[0].dt), np.zeros(0)))]
+            ("true machine", *true_errors(dataset, st).values())]
     k0, c0 = (cfg.flat[k] for k in HELD_NAMES)
     grid = []
     for fk in FACTORS_K:

@@ -57,6 +57,8 @@ CROSSTALK = (3e-9, 2e-9)  # m/V, front and rear
 # Prandtl-Ishlinskii stack: play radii (V) and weights; its largest loop is about as wide as the
 # Bouc-Wen twin's
 PI_PLAYS = ((5.0, 0.04), (15.0, 0.04), (30.0, 0.04), (50.0, 0.04))
+# the header line of a true machine the file does not hold whole (worm_pipe.sysid.truth.representable)
+NOT_IN_FILE = "which has no config term: it is not in this file"
 
 # True values of each effect's term in the twin (visible above the 10 nm noise on 60 ms runs).
 EFFECT_VALUES: dict[str, dict[str, float]] = {
@@ -289,7 +291,7 @@ def synth_dataset(
         + (f", amplifier bandwidth {amp_bandwidth_hz:g} Hz" if amp_bandwidth_hz else "")
         + (f", sensor crosstalk {CROSSTALK} m/V" if "sensor_crosstalk" in parts else "")
         + (f".\nThe stack follows Prandtl-Ishlinskii hysteresis (plays (V, weight) {PI_PLAYS}), "
-           "which has no config term: it is not in this file." if pi else ".")
+           f"{NOT_IN_FILE}." if pi else ".")
     )
     save_machine(truth, out / "true_machine.yaml", header=header)
     return paths

@@ -98,14 +98,17 @@ def test_short_horizon_equals_the_cut_run(model):
 
 
 @pytest.mark.parametrize("n,expected", [(2000, [300, 600]), (3000, [300, 900]), (6000, [300, 600, 1800])])
-def test_the_staged_fit_starts_at_the_same_short_time_however_long_the_runs(n, expected):
-    """The first stage is MIN_HORIZON samples (3 ms) on runs of any length; a stage that repeats the one
-    before it is dropped, so on runs of up to 3000 samples the stages are those of the 10 % / 30 %
-    schedule that came before (the matrix's 3 x 2000 fits unchanged)."""
+def test_the_staged_fit_starts_short_however_long_the_runs(n, expected):
+    """The first stage is 5 % of a run, at least MIN_HORIZON samples (3 ms); a stage that repeats the one
+    before it is dropped. On 2000 samples that is 300 / 600, which is NOT the 10 % / 30 % schedule before
+    session 16 (200 / 600; fit.stages says what each costs); on 6000 samples 300 / 600 / 1800."""
     assert MIN_HORIZON == 300
     assert [sh[0].horizon for sh in stages(_runs((n, n)))] == expected
+    old_schedule = [int(f * n) for f in (0.1, 0.3)]
+    assert (expected == old_schedule) == (n == 3000)  # of these lengths, only 3000 keeps the old schedule
     mixed = stages(_runs((n, 4000)))  # each run's horizon follows its own length
-    assert [[rd.horizon for rd in sh] for sh in mixed] == [[300, 300], [max(n // 10, 300), 400], [3 * n // 10, 1200]]
+    assert [[rd.horizon for rd in sh] for sh in mixed] == [
+        [max(n // 20, 300), 300], [max(n // 10, 300), 400], [3 * n // 10, 1200]]
 
 
 @pytest.mark.parametrize("first_rms,tried", [(1.19, 2), (1.0, 1)])

@@ -30,9 +30,9 @@ N_RUNS, N_SAMPLES, SEED = 3, 2000, 0
 NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
 # cell -> what the matrix measured in its noisy / seed-0 row (README): the target not met there
 MISSES: dict[str, str] = {
-    "none": "matrix (session 13, 90aef3e): named piezo_hysteresis, base 1.27e-7 m (12.6x the position noise) "
-    "-> 7.61e-8: the Bouc-Wen candidate absorbs the voltage estimate's error (with the clean voltage the same "
-    "twin is none, 7.5x)",
+    "none": "matrix (session 18, identification of 2b72df0): named piezo_hysteresis, base 8.31e-8 m (8.2x the "
+    "position noise) -> 4.94e-8, where the true machine scores 3.7x: the Bouc-Wen candidate absorbs the voltage "
+    "estimate's error (with the clean voltage the same twin is none, 7.5x)",
 }  # incline_friction_known was here until the parsimony rule of candidates.select; it passes since (session 8)
 
 CASES = [  # (synth effect, extra synth options, effect identify must name)
@@ -375,11 +375,11 @@ def test_a_stack_search_the_held_out_runs_reject_is_not_kept(monkeypatch):
     best, out, _ = _search(monkeypatch, cost)
     assert best.model.flat0["actuator.stiffness"] < 0.9 * 5e7  # the search moved
     start = _Fit({"actuator.stiffness": 5e7, "actuator.damping": 35.0}, cost({"actuator.stiffness": 5e7}))
-    monkeypatch.setattr(ident, "_errors", lambda val, miss: {"rmse_m": 1e-8 * (1.0 + miss)})
+    monkeypatch.setattr(ident, "errors", lambda val, miss: {"rmse_m": 1e-8 * (1.0 + miss)})
     for truth, expected in ((5e7, "start"), (4e7, "searched")):
         monkeypatch.setattr(ident, "predictions",
                             lambda model, theta, val, t=truth: abs(math.log(model.flat0["actuator.stiffness"] / t)))
-        start_rmse = ident._errors([], ident.predictions(start.model, start.theta, []))["rmse_m"]
+        start_rmse = ident.errors([], ident.predictions(start.model, start.theta, []))["rmse_m"]
         kept, rec, _ = ident.held_out_check(start, start_rmse, best, out, [])
         assert kept is (start if expected == "start" else best)
         k = rec["actuator.stiffness"]

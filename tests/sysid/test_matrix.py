@@ -22,7 +22,8 @@ def test_intervals_are_counted_against_the_true_machine_and_foreign_names_skippe
 def test_summary_and_table_carry_the_coverage():
     rows = [
         {"cell": "none", "condition": "noisy", "seed": 0, "expected": "none", "named": "none", "ok": True,
-         "floor_m": 1e-8, "before_m": 3e-8, "after_m": 3e-8, "identify_s": 40.0, "interval_holds": [2, 6]},
+         "floor_m": 1e-8, "before_m": 3e-8, "after_m": 3e-8, "identify_s": 40.0, "interval_holds": [2, 6],
+         "truth_m": 1.2e-7},
         {"cell": "viscous_friction", "condition": "noisy", "seed": 0, "expected": "viscous_friction",
          "named": "tether_drag", "ok": False, "floor_m": 1e-8, "before_m": 9e-7, "after_m": 4e-7,
          "identify_s": 50.0, "interval_holds": [1, 5]},
@@ -30,5 +31,8 @@ def test_summary_and_table_carry_the_coverage():
     s = summarise(rows)
     assert s["right_effect"] == 1 and s["error_down_3x"] == 0 and s["none_base_within_10x_floor"] == 1
     assert s["intervals_hold_truth"] == [3, 11]
+    assert s["none_truth_within_10x_floor"] == 0  # the truth itself at 12x: the data, not the fit, miss 10x
     md = table(rows)
     assert "| 2/6 |" in md and "| NO |" in md and md.count("\n") == 3
+    assert "| 3.0 | 12.0 | 2/6 |" in md  # before / floor, then truth / floor
+    assert "| 90.0 |  | 1/5 |" in md  # no truth measured: a blank cell, not a number
