@@ -340,32 +340,56 @@ class Start:
 
 
 HORIZONS = (0.05, 0.1, 0.3)  # fractions of each run for the staged fit before the full horizon
-MIN_HORIZON = 300  # samples: 3 ms at 100 kHz, the shortest stage however short the runs are
+MIN_HORIZONS = (300, 200)  # samples (3 ms, 2 ms at 100 kHz): the shortest stage of each continuation path
 
 
-def stages(runs: Sequence[RunData]) -> list[list[RunData]]:
+def stages(runs: Sequence[RunData], min_horizon: int = MIN_HORIZONS[0]) -> list[list[RunData]]:
     """The staged fit's truncated runs, shortest first: each of ``HORIZONS`` of every run, at least
-    ``MIN_HORIZON`` samples, a horizon that repeats the one before it dropped.
+    ``min_horizon`` samples, a horizon that repeats the one before it dropped.
 
     Why the first stage is short in time, not a fixed share of the run: on 6 x 6000 samples a
     first stage of 10 % (6 ms) left the compliance candidate's cold start in a basin at 1e6x the
     noise variance (full-run cost 2.3e10, named ``viscous_friction``); from 300 samples first it
-    reached 1.0e5 (README, "The staged fit's first horizon"). On runs of 2000 samples the stages are
-    300 and 600, not the 200 and 600 of the 10 % / 30 % schedule before session 16 (whose docstring
-    said they were unchanged). Either floor loses a slow-test or matrix twin on 3 x 2000 samples
-    (session 18): at 300 the seed-1 bristle twin's compliance candidate stays at the base model's
-    nrmse (0.068; from 200: 0.0034), so that twin is `none` / `unmodelled` on the 12-bit / noisy
-    channel; at 200 the sensor-crosstalk twin with its command recorded is named `none` instead of
-    `unmodelled` (`test_outside_the_vocabulary_is_unmodelled[command]`). Kept at 300, the floor every
-    test passes at; README, "The benchmark matrix".
+    reached 1.0e5 (README, "The staged fit's first horizon"). Why two floors (:func:`staged_start`):
+    on 3 x 2000 samples neither floor alone served every twin (session 18): from 300 the seed-1
+    bristle twin's compliance candidate stayed at the base model's nrmse (0.068; from 200: 0.0034),
+    from 200 the sensor-crosstalk twin with its command recorded was named `none` instead of
+    `unmodelled` (`test_outside_the_vocabulary_is_unmodelled[command]`).
     """
     out, last = [], None
     for frac in HORIZONS:
-        lens = tuple(max(int(frac * rd.volt.size), MIN_HORIZON) for rd in runs)
+        lens = tuple(max(int(frac * rd.volt.size), min_horizon) for rd in runs)
         if lens != last:
             out.append([truncate(rd, n) for rd, n in zip(runs, lens, strict=True)])
             last = lens
     return out
+
+
+def staged_start(full: Objective, th0: np.ndarray, max_nfev: int) -> tuple[np.ndarray, int]:
+    """A staged start walked along each continuation path of ``MIN_HORIZONS`` (the paths whose stages
+    coincide walked once) from ``th0``; returns the end point with the lowest full-horizon cost, and the evaluations.
+
+    Why several paths, chosen by the full cost: which short horizon leads into the right basin differs
+    from twin to twin (:func:`stages`), and the full-horizon cost of each path's end point, one
+    evaluation, says which one got there; only that end point is fitted on the full runs.
+    """
+    model, sigma = full.model, full.sigma
+    paths: dict[tuple, list[list[RunData]]] = {}
+    for floor in MIN_HORIZONS:
+        path = stages(full.runs, floor)
+        paths.setdefault(tuple(tuple(rd.horizon for rd in short) for short in path), path)
+    best, best_cost, nfev = th0, math.inf, 0
+    for path in paths.values():
+        th = th0
+        for short in path:
+            sol = _solve(Objective(model, short, sigma), th, model, max(max_nfev // 2, 10))
+            nfev += sol.nfev
+            th = np.clip(sol.x, model.lo + 1e-12, model.hi - 1e-12)
+        cost = float(np.sum(full.fun(th) ** 2))
+        nfev += 1
+        if cost < best_cost:
+            best, best_cost = th, cost
+    return best, nfev
 
 
 def fit(
@@ -378,7 +402,7 @@ def fit(
 ) -> FitResult:
     """Least-squares fit from every start; the lowest cost wins.
 
-    A ``staged`` start is first fitted on the first 5 %, 10 % and 30 % of every run (:func:`stages`; horizon
+    A ``staged`` start is first fitted on the first 5 %, 10 % and 30 % of every run (:func:`staged_start`; horizon
     continuation, a cheap cousin of multiple shooting): open-loop output error over a short
     horizon has not yet accumulated the stick-slip events that make the long-horizon cost
     rugged, so the fit walks into the right basin before it sees the whole run (measured: it
@@ -398,10 +422,8 @@ def fit(
         st = st if isinstance(st, Start) else Start(np.asarray(st, float))
         th0 = np.clip(np.asarray(st.theta, float), model.lo + 1e-12, model.hi - 1e-12)
         if st.staged:
-            for short in stages(runs):
-                sol = _solve(Objective(model, short, sigma), th0, model, max(max_nfev // 2, 10))
-                nfev += sol.nfev
-                th0 = np.clip(sol.x, model.lo + 1e-12, model.hi - 1e-12)
+            th0, n = staged_start(obj, th0, max_nfev)
+            nfev += n
         sol = _solve(obj, th0, model, max_nfev)
         nfev += sol.nfev
         used += 1

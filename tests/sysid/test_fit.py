@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from worm_pipe.sysid.effects import base_specs
-from worm_pipe.sysid.fit import MIN_HORIZON, Model, Objective, RunData, stages, truncate
+from worm_pipe.sysid.fit import MIN_HORIZONS, Model, Objective, RunData, predictions, staged_start, stages, truncate
 from worm_pipe.sysid.synth import DT, nominal_machine
 
 
@@ -99,16 +99,44 @@ def test_short_horizon_equals_the_cut_run(model):
 
 @pytest.mark.parametrize("n,expected", [(2000, [300, 600]), (3000, [300, 900]), (6000, [300, 600, 1800])])
 def test_the_staged_fit_starts_short_however_long_the_runs(n, expected):
-    """The first stage is 5 % of a run, at least MIN_HORIZON samples (3 ms); a stage that repeats the one
-    before it is dropped. On 2000 samples that is 300 / 600, which is NOT the 10 % / 30 % schedule before
-    session 16 (200 / 600; fit.stages says what each costs); on 6000 samples 300 / 600 / 1800."""
-    assert MIN_HORIZON == 300
+    """The first stage is 5 % of a run, at least the first of MIN_HORIZONS (300 samples, 3 ms); a stage that
+    repeats the one before it is dropped. On 2000 samples that is 300 / 600, which is NOT the 10 % / 30 %
+    schedule before session 16 (200 / 600: the second path, `staged_start`); on 6000 samples 300 / 600 / 1800."""
+    assert MIN_HORIZONS == (300, 200)
     assert [sh[0].horizon for sh in stages(_runs((n, n)))] == expected
     old_schedule = [int(f * n) for f in (0.1, 0.3)]
     assert (expected == old_schedule) == (n == 3000)  # of these lengths, only 3000 keeps the old schedule
     mixed = stages(_runs((n, 4000)))  # each run's horizon follows its own length
     assert [[rd.horizon for rd in sh] for sh in mixed] == [
         [max(n // 20, 300), 300], [max(n // 10, 300), 400], [3 * n // 10, 1200]]
+
+
+@pytest.mark.parametrize("n,paths,good", [
+    (2000, [[300, 600], [200, 600]], 0), (2000, [[300, 600], [200, 600]], 1), (6000, [[300, 600, 1800]], 0)])
+def test_the_staged_start_keeps_the_path_end_with_the_lower_full_cost(model, monkeypatch, n, paths, good):
+    """Each distinct continuation path of MIN_HORIZONS is walked (on 6000 samples both floors give one
+    path, walked once); the end point with the lower full-horizon cost is returned, whichever path it is."""
+    import types
+
+    from worm_pipe.sysid import fit as fit_mod
+
+    th = model.theta_of({})
+    runs = _runs((n, n))
+    runs = [dataclasses.replace(rd, meas=x * rd.mask) for rd, x in zip(runs, predictions(model, th, runs), strict=True)]
+    walked = []
+
+    def fake_solve(obj, th0, model, max_nfev):  # each path ends at the truth or 5 % off it in every parameter
+        horizons = [rd.horizon for rd in obj.runs]
+        if not walked or horizons[0] <= walked[-1][-1]:
+            walked.append([])
+        walked[-1].append(horizons[0])
+        return types.SimpleNamespace(x=th if len(walked) - 1 == good else th + 0.05, nfev=1)
+
+    monkeypatch.setattr(fit_mod, "_solve", fake_solve)
+    end, nfev = staged_start(Objective(model, runs, 1e-8), th + 0.1, 40)
+    assert walked == paths
+    np.testing.assert_allclose(end, th)
+    assert nfev == sum(map(len, paths)) + len(paths)
 
 
 @pytest.mark.parametrize("first_rms,tried", [(1.19, 2), (1.0, 1)])

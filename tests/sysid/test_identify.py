@@ -48,9 +48,9 @@ IDS = ["none", "viscous_friction", "bristle_compliance", "hysteresis_bouc_wen", 
        "incline_friction_known", "tether_drag"]
 
 
-def _identify(tmp_path, effect, n_runs=N_RUNS, n_samples=N_SAMPLES, **opts):
+def _identify(tmp_path, effect, n_runs=N_RUNS, n_samples=N_SAMPLES, seed=SEED, **opts):
     data = tmp_path / "data"
-    synth_dataset(effect, data, n_runs=n_runs, n_samples=n_samples, seed=SEED, **{**NOISY, **opts})
+    synth_dataset(effect, data, n_runs=n_runs, n_samples=n_samples, seed=seed, **{**NOISY, **opts})
     out = tmp_path / "out"
     rep = identify(data, out, progress=False)
     assert json.loads((out / "report.json").read_text()) == rep
@@ -154,6 +154,16 @@ def test_full_size_record_only_is_named(tmp_path, effect):
         assert not any(c["accepted"] for c in rep["candidates"])
     else:
         assert rep["error_after"]["rmse_m"] <= rep["error_before"]["rmse_m"] / 3
+
+
+@pytest.mark.slow
+def test_the_second_continuation_path_names_the_seed_1_bristle_twin(tmp_path):
+    """The matrix's seed-1 bristle twin (noisy, 3 x 2000): with one continuation path from 300 samples the
+    compliance candidate stayed at the base model's nrmse (0.068) and the twin was named `unmodelled`
+    (session 18); the path from 200 samples (`worm_pipe.sysid.fit.staged_start`) takes it to the noise."""
+    rep, _ = _identify(tmp_path, "bristle_compliance", seed=1)
+    assert rep["effect"] == "bristle_compliance", rep["evidence"]
+    assert rep["error_after"]["rmse_m"] <= rep["error_before"]["rmse_m"] / 3
 
 
 # not strict, as MISSES above: measured after the oracle's exact slew limiter (session 15), a pass is news
