@@ -30,9 +30,9 @@ N_RUNS, N_SAMPLES, SEED = 3, 2000, 0
 NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
 # cell -> what the matrix measured in its noisy / seed-0 row (README): the target not met there
 MISSES: dict[str, str] = {
-    "none": "matrix (session 18, identification of 2b72df0): named piezo_hysteresis, base 8.31e-8 m (8.2x the "
-    "position noise) -> 4.94e-8, where the true machine scores 3.7x: the Bouc-Wen candidate absorbs the voltage "
-    "estimate's error (with the clean voltage the same twin is none, 7.5x)",
+    "none": "matrix (sessions 18 and 19, identification of 2b72df0 and 7b00548): named piezo_hysteresis, "
+    "base 8.31e-8 m (8.2x the position noise) -> 4.94e-8, where the true machine scores 3.7x: the Bouc-Wen "
+    "candidate absorbs the voltage estimate's error (with the clean voltage the same twin is none, 7.5x)",
 }  # incline_friction_known was here until the parsimony rule of candidates.select; it passes since (session 8)
 
 CASES = [  # (synth effect, extra synth options, effect identify must name)
