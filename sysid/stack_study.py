@@ -22,22 +22,25 @@ def study(dataset: Path) -> tuple[list[tuple[str, float, float]], list[tuple[flo
     from worm_env.config import load_machine
     from worm_pipe.sysid import identify as ident
     from worm_pipe.sysid.effects import HELD_NAMES
-    from worm_pipe.sysid.fit import predictions
     from worm_pipe.sysid.truth import errors as true_errors
+    from worm_pipe.sysid.truth import scores
 
     st = ident.load_state(dataset)
     truth = load_machine(dataset / "true_machine.yaml")
     cfg = st.ds.machine.without_terms()
 
-    def errs(model, theta):
-        return tuple(ident.errors(rd, predictions(model, theta, rd))["rmse_m"] for rd in (st.val_rd, st.fit_rd))
+    def pair(sc: dict[str, float]) -> tuple[float, float]:  # the table's columns: validation, fit runs
+        return sc["validation_m"], sc["fit_m"]
+
+    def errs(model, theta) -> tuple[float, float]:
+        return pair(scores(st, model, theta))
 
     base = ident.fit_base(cfg, st.ds.known, st.fit_rd, st.floor)
     kc = {k: truth.flat[k] for k in HELD_NAMES}
     base_kc = ident.fit_base(cfg.with_values(kc), st.ds.known, st.fit_rd, st.floor)
     rows = [("base fit, stiffness and damping nominal", *errs(base.model, base.theta)),
             ("base fit, stiffness and damping TRUE", *errs(base_kc.model, base_kc.theta)),
-            ("true machine", *true_errors(dataset, st).values())]
+            ("true machine", *pair(true_errors(dataset, st)))]
     k0, c0 = (cfg.flat[k] for k in HELD_NAMES)
     grid = []
     for fk in FACTORS_K:

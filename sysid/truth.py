@@ -23,17 +23,24 @@ def representable(dataset: Path) -> bool:
     return path.is_file() and NOT_IN_FILE not in path.read_text()
 
 
+def scores(st, model, theta) -> dict[str, float]:
+    """RMS error (m) of ``model`` at ``theta`` on the validation runs and on the fit runs of ``st`` (an
+    ``identify.load_state``), offsets removed, as ``identify`` scores its fits."""
+    from worm_pipe.sysid import identify
+    from worm_pipe.sysid.fit import predictions
+
+    return {"validation_m": identify.errors(st.val_rd, predictions(model, theta, st.val_rd))["rmse_m"],
+            "fit_m": identify.errors(st.fit_rd, predictions(model, theta, st.fit_rd))["rmse_m"]}
+
+
 def errors(dataset: Path, state=None) -> dict[str, float]:
-    """RMS error (m) of the true machine on the validation runs and on the fit runs, offsets removed, as
-    ``identify`` scores its fits. ``state``: an ``identify.load_state`` of the folder, when there is one."""
+    """:func:`scores` of the true machine. ``state``: an ``identify.load_state`` of the folder, when there is one."""
     import numpy as np
 
     from worm_env.config import load_machine
     from worm_pipe.sysid import identify
-    from worm_pipe.sysid.fit import Model, predictions
+    from worm_pipe.sysid.fit import Model
 
     st = identify.load_state(dataset) if state is None else state
     model = Model(load_machine(Path(dataset) / "true_machine.yaml"), [], st.fit_rd[0].dt)
-    theta = np.zeros(0)
-    return {"validation_m": identify.errors(st.val_rd, predictions(model, theta, st.val_rd))["rmse_m"],
-            "fit_m": identify.errors(st.fit_rd, predictions(model, theta, st.fit_rd))["rmse_m"]}
+    return scores(st, model, np.zeros(0))
