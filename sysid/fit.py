@@ -350,7 +350,7 @@ def stages(runs: Sequence[RunData], min_horizon: int = MIN_HORIZONS[0]) -> list[
     Why the first stage is short in time, not a fixed share of the run: on 6 x 6000 samples a
     first stage of 10 % (6 ms) left the compliance candidate's cold start in a basin at 1e6x the
     noise variance (full-run cost 2.3e10, named ``viscous_friction``); from 300 samples first it
-    reached 1.0e5 (README, "The staged fit's first horizon"). Why two floors (:func:`staged_start`):
+    reached 1.0e5 (docs/sysid.md, "The staged fit's first horizon"). Why two floors (:func:`staged_start`):
     on 3 x 2000 samples neither floor alone served every twin (session 18): from 300 the seed-1
     bristle twin's compliance candidate stayed at the base model's nrmse (0.068; from 200: 0.0034),
     from 200 the sensor-crosstalk twin with its command recorded was named `none` instead of

@@ -5,7 +5,7 @@ own model, driven by the same voltage estimate the fit is driven by, and scored 
 measured positions, it leaves the error no parameter set of that model structure could be expected to
 beat: the voltage estimate's error, the integrator's step and the position noise are all in it, and no
 fitted distortion. A fit whose validation error is far above this number missed the truth; one near it
-is limited by the data (the matrix's ``truth / floor`` column; README, "What limits the no-effect cells").
+is limited by the data (the matrix's ``truth / floor`` column; docs/sysid.md, "What limits the no-effect cells").
 A Prandtl-Ishlinskii machine has no config term (synth's header says so): the file is not its truth and
 :func:`representable` is False.
 """

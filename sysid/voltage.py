@@ -257,7 +257,7 @@ def smooth(v: np.ndarray, s: float, dt: float = 1e-5) -> tuple[np.ndarray, float
     small kinks there are broadband; at corners the trend filter keeps the corner the low-pass would
     round off. The record's two ends count as corners: a zero-phase filter's edge (padded by odd
     extension) left 98 mV RMS over the last 100 samples of the noisy 2000-sample chirp, the trend filter
-    20. Measured on the lab twin (README, "The measured-data loop").
+    20. Measured on the lab twin (docs/sysid.md, "The voltage at the stack is estimated").
     """
     from scipy.ndimage import maximum_filter1d, uniform_filter1d
     from scipy.signal import butter, sosfiltfilt

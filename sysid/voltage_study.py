@@ -12,7 +12,7 @@ voltage rebuilt from it (`worm_pipe.sysid.voltage.from_command`, what identify t
 show what holding the stack's stiffness and damping at nominal leaves, the true machine with those
 two at their nominal values driven by the true stack voltage.
 ``--fit-step`` sets the model's integrator step (default the fit's, `worm_pipe.sysid.fit.MAX_DT`): what the
-1 us step itself leaves (README, "What limits the no-effect cells").
+1 us step itself leaves (docs/sysid.md, "What limits the no-effect cells").
 Prints one markdown table of RMS errors (nm).
 Bouc-Wen / no-term machines only (the JAX model has no Prandtl-Ishlinskii term).
 """

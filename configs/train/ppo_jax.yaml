@@ -1,7 +1,7 @@
 # The JAX PPO trainer (worm_pipe.agents.ppo_jax; rl-baselines3-zoo layout, keys = PPOConfig fields).
 # PureJaxRL's shape: many envs, short rollouts (1024 x 1 = 1024 transitions per update, as SB3's
 # 16 x 64), and a larger step size. Chosen by timesteps to the SB3 PPO's final reward on the default
-# env (seed 0; README "Pure step and the JAX trainer"): 64x16 at 3e-4 needed 63 k steps, 64x16 at
+# env (seed 0; README "The pure step and the JAX trainer", docs/rl_results.md): 64x16 at 3e-4 needed 63 k steps, 64x16 at
 # 1e-3 43 k, 256x4 at 1e-3 41 k, 256x4 at 2e-3 29 k, 256x4 at 3e-3 33 k, 512x2 at 2e-3 31 k.
 # Then by WALL-CLOCK to 88 um/step on held-out seeds 10-13, envs out of phase (session 8; the shape
 # sets how many sequential physics sub-steps an update runs: 256x4 0.159 s per update, 512x2 0.117,
