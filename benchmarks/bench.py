@@ -193,7 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-vec-env", action="store_true", help="skip the VecEnv comparison")
     parser.add_argument("--no-scipy", action="store_true", help="skip the SciPy comparison")
     add_common_flags(parser, progress=False)
-    return cli_main("worm-bench", parser, _run, argv)
+    return cli_main("worm-bench", parser, _run, argv, compile_cache=False)  # it times compiles cold
 
 
 def _run(args) -> int:

@@ -2,12 +2,15 @@
 
     python -m worm_pipe.benchmarks.identify_speed --json          # 6 runs x 6000 samples, effect none, seed 0
     python -m worm_pipe.benchmarks.identify_speed --runs 3 --samples 2000 --effect viscous_friction
+    python -m worm_pipe.benchmarks.identify_speed --warm --json   # and again on the compiles of the first
 
 The twin is made once by ``worm-sysid synth`` into ``--data`` (kept: a second call times identify
 alone on the same data), then ``worm-sysid identify`` runs as a fresh process (start-up and JAX
-compiles included). Reports wall and CPU seconds of identify, the machine's load average before
-and after (on a shared machine the wall time moves with the other jobs), the report's stage times
-and what it named.
+compiles included) with an empty compilation cache of its own: the first identify of data of that
+shape on a machine (`worm_env.compile_cache`). ``--warm`` runs it a second time on that cache, as
+every later identify of such data runs, and reports both. Reports wall and CPU seconds of identify,
+the machine's load average before and after (on a shared machine the wall time moves with the other
+jobs), the report's stage times and what it named.
 """
 
 from __future__ import annotations
@@ -27,17 +30,27 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "worm_pipe.sysid.cli", *args]
 
 
-def run(data: Path, runs: int, samples: int, effect: str, seed: int) -> dict:
-    """Synthesize (unless ``data`` holds a twin already) and time one identify."""
+def run(data: Path, runs: int, samples: int, effect: str, seed: int, warm: bool = False) -> dict:
+    """Synthesize (unless ``data`` holds a twin already) and time one identify on an empty compilation
+    cache; with ``warm``, a second one on the cache the first filled (under ``"warm"``)."""
     if not (data / "true_machine.yaml").exists():
         subprocess.run(_cli("synth", "--effect", effect, "--out", str(data), "--runs", str(runs), "--samples",
                             str(samples), "--seed", str(seed), "--no-progress"), check=True, capture_output=True)
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["WORM_PIPE_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="identify_bench_cache_")
+    res = _timed_identify(data, env)
+    if warm:
+        res["warm"] = _timed_identify(data, env)
+    return res
+
+
+def _timed_identify(data: Path, env: dict) -> dict:
     out = Path(tempfile.mkdtemp(prefix="identify_bench_")) / "id"
     load0 = os.getloadavg()
     cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     cmd = _cli("identify", str(data), "--out", str(out), "--no-progress")
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
     cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
@@ -61,17 +74,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=6000, help="samples per run (default 6000)")
     ap.add_argument("--effect", default="none", help="the twin's effect (default none)")
     ap.add_argument("--seed", type=int, default=0, help="twin seed (default 0)")
+    ap.add_argument("--warm", action="store_true",
+                    help="time identify a second time, on the compiles the first one cached")
     ap.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = ap.parse_args(argv)
     if args.runs < 2 or args.samples < 200:
         ap.error("need --runs >= 2 and --samples >= 200 (identify's minimum)")
     data = args.data or Path(tempfile.mkdtemp(prefix="identify_twin_")) / "twin"
-    res = run(data, args.runs, args.samples, args.effect, args.seed)
+    res = run(data, args.runs, args.samples, args.effect, args.seed, warm=args.warm)
     if args.json:
         print(json.dumps(res))
-    else:
-        print(f"identify {args.runs} x {args.samples}: {res['identify_wall_s']} s wall, {res['identify_cpu_s']} s CPU "
-              f"(load {res['load_before'][0]} -> {res['load_after'][0]} on {res['cpus']} CPUs); named {res['effect']}")
+        return 0
+    for label, r in (("cold cache", res), ("warm cache", res.get("warm"))):
+        if r is not None:
+            print(f"identify {args.runs} x {args.samples}, {label}: {r['identify_wall_s']} s wall, "
+                  f"{r['identify_cpu_s']} s CPU (load {r['load_before'][0]} -> {r['load_after'][0]} on {r['cpus']} "
+                  f"CPUs); named {r['effect']}")
     return 0
 
 

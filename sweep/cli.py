@@ -55,12 +55,13 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def main(argv=None) -> int:
-    from worm_env.cli_common import run_main
+    from worm_env.cli_common import enable_compile_cache, run_main
 
     try:
         args = parse_args(argv)
     except SystemExit as exc:  # --help, or a one-line argparse error (exit 2)
         return exc.code if isinstance(exc.code, int) else 2
+    enable_compile_cache()  # the trials of one sweep compile the same programs (worm_env.compile_cache)
     return run_main("worm-sweep", lambda: run(args))
 
 

@@ -1,10 +1,16 @@
 """Shared fixtures. float64 runs choose x64 per call (worm_env.precision); importing worm_env changes nothing."""
 
+import os
 from pathlib import Path
 
 import pytest
 
 import worm_env  # noqa: F401
+
+# the commands' persistent compilation cache (worm_env.compile_cache) stays off in the tests unless asked
+# for: every run compiles from scratch, with nothing carried over from an earlier run in ~/.cache;
+# tests/worm_env/test_compile_cache.py turns it on in a folder of its own
+os.environ.setdefault("WORM_PIPE_COMPILE_CACHE", "off")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
@@ -32,8 +38,6 @@ try:  # property tests (hypothesis): modest example counts so `make test` stays 
                               suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
     settings.register_profile("thorough", max_examples=500, deadline=None,
                               suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-    import os
-
     settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "project"))  # thorough: a longer search
 except ImportError:  # pragma: no cover
     pass

@@ -11,8 +11,8 @@ Conventions (README "What each command refuses, and why"):
 - Bad input: ``worm_env.errors.InputError`` -> ``<prog>: error: <one line>``, exit 2. Ctrl-C or
   SIGTERM -> ``<prog>: interrupted``, exit 130.
 
-A leaf module (standard library and `worm_env.errors` only), so a command can parse and check its
-arguments before JAX, torch or SB3 are imported.
+A leaf module (standard library, `worm_env.errors` and `worm_env.compile_cache` only), so a command
+can parse and check its arguments before JAX, torch or SB3 are imported.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
+from worm_env.compile_cache import enable as enable_compile_cache
 from worm_env.errors import EXIT_USAGE, InputError, one_line
 from worm_env.files import atomic_path
 
@@ -106,13 +107,17 @@ def run_main(prog: str, fn: Callable[[], int]) -> int:
 
 
 def cli_main(prog: str, parser: argparse.ArgumentParser, body: Callable[[argparse.Namespace], int],
-             argv: Sequence[str] | None) -> int:
+             argv: Sequence[str] | None, compile_cache: bool = True) -> int:
     """Parse (before anything heavy is imported), then `run_main` the body; returns the exit status
-    (argparse's own exits, --help included, become return values too)."""
+    (argparse's own exits, --help included, become return values too). ``compile_cache``: JAX's
+    persistent compilation cache on for the body (`worm_env.compile_cache`; off for benchmarks that
+    time compiles)."""
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    if compile_cache:
+        enable_compile_cache()
     return run_main(prog, lambda: body(args))
 
 
