@@ -80,6 +80,16 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.runs < 2 or args.samples < 200:
         ap.error("need --runs >= 2 and --samples >= 200 (identify's minimum)")
+    if args.data is not None and not (args.data / "true_machine.yaml").is_file():
+        from worm_env.cli_common import check_folder_creatable
+        from worm_env.errors import InputError
+
+        if args.data.exists() and (not args.data.is_dir() or any(args.data.iterdir())):
+            ap.error(f"--data: {args.data} is neither a worm-sysid synth twin (no true_machine.yaml) nor a new folder")
+        try:
+            check_folder_creatable(args.data, "--data")
+        except InputError as exc:
+            ap.error(str(exc))
     data = args.data or Path(tempfile.mkdtemp(prefix="identify_twin_")) / "twin"
     res = run(data, args.runs, args.samples, args.effect, args.seed, warm=args.warm)
     if args.json:

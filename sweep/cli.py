@@ -79,6 +79,9 @@ def prepare_out(out: Path, resolved: dict, resume: bool, overwrite: bool) -> Non
         return
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file")
+    from worm_env.cli_common import check_folder_creatable
+
+    check_folder_creatable(out, "--out")  # a file on the way, or no write permission: one line, before Ray starts
     if out.exists() and any(out.iterdir()):
         if not saved.exists():  # someone else's folder: neither flag may touch it
             flag = "--overwrite" if overwrite else "--out"

@@ -132,20 +132,43 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m worm_pipe.sysid.matrix", description=__doc__.split("\n\n")[0])
+def build_parser() -> argparse.ArgumentParser:
+    from worm_env.cli_common import Parser, positive
+
+    ap = Parser(prog="python -m worm_pipe.sysid.matrix", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, required=True, help="folder for the cells' datasets, reports and the table")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds (default 0 1)")
+    ap.add_argument("--seeds", type=positive(int, allow_zero=True), nargs="+", default=[0, 1],
+                    help="seeds (default 0 1)")
     ap.add_argument("--cells", nargs="+", choices=list(EFFECT_CELLS), default=list(EFFECT_CELLS))
     ap.add_argument("--conditions", nargs="+", choices=list(CONDITIONS), default=list(DEFAULT_CONDITIONS),
                     help="voltage channels (default: %(default)s; the *_command ones record the command too)")
-    ap.add_argument("--runs", type=int, default=6, help="runs per dataset (default 6)")
-    ap.add_argument("--samples", type=int, default=6000, help="samples per run (default 6000)")
-    ap.add_argument("--jobs", type=int, default=1, help="cells at a time (default 1)")
+    ap.add_argument("--runs", type=positive(int), default=6,
+                    help="runs per dataset (default 6, the issue's full size; the README's table: 3)")
+    ap.add_argument("--samples", type=positive(int), default=6000,
+                    help="samples per run (default 6000; the README's table: 2000)")
+    ap.add_argument("--jobs", type=positive(int), default=1, help="cells at a time (default 1)")
     ap.add_argument("--collect", action="store_true", help="only tabulate the cells whose report exists")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from worm_env.cli_common import cli_main
+
+    return cli_main("python -m worm_pipe.sysid.matrix", build_parser(), _run, argv)
+
+
+def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from worm_env.cli_common import check_folder_creatable
+    from worm_env.errors import InputError
+
+    if args.runs < 2 or args.samples < 200:  # identify's own minimum (a fit run and a validation run)
+        raise InputError(f"need --runs >= 2 and --samples >= 200 (identify's minimum), got {args.runs} x "
+                         f"{args.samples}")
+    if args.out.exists() and not args.out.is_dir():
+        raise InputError(f"--out: {args.out} is a file; expected a folder")
+    check_folder_creatable(args.out, "--out")
     args.out.mkdir(parents=True, exist_ok=True)
     specs = [(c, k, s) for s in args.seeds for c in args.cells for k in args.conditions]
     t0 = time.perf_counter()

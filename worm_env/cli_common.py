@@ -158,10 +158,18 @@ def check_output_file(path: str | Path | None, option: str, overwrite: bool = Fa
 
 
 def _check_parent(p: Path, option: str) -> None:
-    for parent in (p.parent, *p.parent.parents):
+    check_folder_creatable(p.parent, option, shown=p)
+
+
+def check_folder_creatable(folder: str | Path, option: str, shown: Path | None = None) -> None:
+    """Refuse, before any work, a folder that cannot be made or written: its nearest existing ancestor
+    (itself, if it exists) must be a writable folder. ``shown``: the path the message names."""
+    folder = Path(folder)
+    shown = folder if shown is None else shown
+    for parent in (folder, *folder.parents):
         if parent.exists():
             if not parent.is_dir():
-                raise InputError(f"{option}: {parent} is a file, so {p} cannot be created")
+                raise InputError(f"{option}: {parent} is a file, so {shown} cannot be created")
             if not _can_create_in(parent):
                 raise InputError(f"{option}: {parent} is not writable")
             return
@@ -187,7 +195,7 @@ def check_out_folder(out: str | Path, option: str, *, marker: str, resume: bool 
     p = Path(out)
     if p.exists() and not p.is_dir():
         raise InputError(f"{option}: {p} is a file; expected a run folder")
-    _check_parent(p / "x", option)
+    check_folder_creatable(p, option)
     if resume and overwrite:
         raise InputError(f"{option}: --resume and --overwrite exclude each other")
     contents = sorted(q.name for q in p.iterdir()) if p.is_dir() else []

@@ -59,9 +59,9 @@ def read_text(path: str | Path, what: str = "file", error: type[InputError] = In
         raise error(f"{what}: empty path")
     p = Path(path)
     if not exists(p):
-        raise error(f"{p}: no such file; expected a {what}")
+        raise error(f"{p}: no such file; expected {_article(what)} {what}")
     if p.is_dir():
-        raise error(f"{p}: is a folder; expected a {what}")
+        raise error(f"{p}: is a folder; expected {_article(what)} {what}")
     try:
         size = p.stat().st_size
         if size > max_bytes:
@@ -74,7 +74,8 @@ def read_text(path: str | Path, what: str = "file", error: type[InputError] = In
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise error(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start}); expected a {what}") from None
+        raise error(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start}); "
+                    f"expected {_article(what)} {what}") from None
 
 
 class UniqueKeyLoader(yaml.SafeLoader):
@@ -120,3 +121,8 @@ def parse_yaml(text: str, source: str = "<yaml>", error: type[InputError] = Inpu
 def load_yaml(path: str | Path, what: str = "YAML file", error: type[InputError] = InputError) -> Any:
     """Read and parse a YAML file with `read_text` and `parse_yaml`."""
     return parse_yaml(read_text(path, what, error), str(path), error)
+
+
+def _article(noun: str) -> str:
+    """'a' or 'an' before ``noun`` (by its first letter: "an env config", "a machine config")."""
+    return "an" if noun[:1].lower() in "aeiou" else "a"

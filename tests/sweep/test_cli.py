@@ -96,6 +96,14 @@ def test_a_folder_without_a_sweep_is_refused_without_a_resume_hint(tmp_path, wri
     assert "holds no sweep" in err and "--resume" not in err and (out / "run01.csv").exists()
 
 
+def test_an_out_folder_under_a_file_is_one_line_before_ray(tmp_path, write_spec, capsys):
+    (tmp_path / "afile").write_text("x")
+    assert main([str(write_spec(SMALL)), "--out", str(tmp_path / "afile" / "sw")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "is a file, so" in err and "Traceback" not in err
+    assert (tmp_path / "afile").read_text() == "x"
+
+
 def test_resume_with_another_spec_is_refused(sweep_2x2, tmp_path, capsys):
     _, out = sweep_2x2
     other = copy.deepcopy(SMALL)

@@ -1,6 +1,8 @@
-"""The benchmark matrix's bookkeeping: interval coverage against the twin's truth, the summary, the table."""
+"""The benchmark matrix: interval coverage against the twin's truth, the summary, the table, and its bad-input exits."""
 
 from __future__ import annotations
+
+import pytest
 
 from worm_env.config import save_machine
 from worm_pipe.sysid.matrix import interval_coverage, summarise, table
@@ -36,3 +38,22 @@ def test_summary_and_table_carry_the_coverage():
     assert "| 2/6 |" in md and "| NO |" in md and md.count("\n") == 3
     assert "| 3.0 | 12.0 | 2/6 |" in md  # before / floor, then truth / floor
     assert "| 90.0 |  | 1/5 |" in md  # no truth measured: a blank cell, not a number
+
+
+@pytest.mark.parametrize("argv", [["--jobs", "0"], ["--runs", "-1"], ["--runs", "1"], ["--samples", "100"],
+                                  ["--seeds", "-1"], ["--cells", "nosuch"]])
+def test_bad_input_is_one_line_and_exit_2_before_any_work(argv, tmp_path, capsys):
+    from worm_pipe.sysid.matrix import main
+
+    assert main(["--out", str(tmp_path / "m"), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "error:" in err
+    assert not (tmp_path / "m").exists()
+
+
+def test_an_out_folder_under_a_file_is_refused(tmp_path, capsys):
+    from worm_pipe.sysid.matrix import main
+
+    (tmp_path / "afile").write_text("x")
+    assert main(["--out", str(tmp_path / "afile" / "m")]) == 2
+    assert "is a file, so" in capsys.readouterr().err

@@ -27,6 +27,13 @@ def test_a_folder_where_nothing_can_be_created_is_refused_before_work():
         check_output_file("/proc/trace.csv", "--trace")
 
 
+def test_a_run_folder_under_a_file_is_refused_by_its_own_name(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(InputError) as e:
+        check_out_folder(tmp_path / "afile" / "run", "--out", marker="report.json")
+    assert str(e.value) == f"--out: {tmp_path / 'afile'} is a file, so {tmp_path / 'afile' / 'run'} cannot be created"
+
+
 def test_written_files_follow_the_umask(tmp_path):
     old = os.umask(0o022)
     try:
