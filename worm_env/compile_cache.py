@@ -2,8 +2,9 @@
 
 Why: a fit compiles one residual + Jacobian and one simulator per model structure, and `worm-sysid
 identify` meets about a dozen structures (the base model, each candidate, the pair rule's nested
-models), 1-8 s of XLA compile each on 2 cores. Measured on a 3 x 2000 tether twin (`JAX_LOG_COMPILES=1`):
-71 compiles, 83 s of compile and 24 s of tracing in a 225 s identify. The executables depend only on
+models), each compiled again by every process. Measured on a 3 x 2000 tether twin (README, "Compiles
+are cached"): identify 61.0 s with an empty cache, 53.7 s on it (quiet machine), 248 s and 160 s on a
+busy one; at 6 x 6000 on a quiet machine no measurable gain. The executables depend only on
 the model structure, the machine's constants and the runs' shapes, so a second identify of the same
 folder, another twin of the same preset and size, or `worm-design` after `worm-sysid identify`
 load them from disk instead (JAX checks the cache key: the program, the compile options, the
