@@ -23,7 +23,7 @@ demo: $(STAMP)
 		--results out/demo/sac/eval.json --plot out/demo/sac/eval.png --export-waveform out/demo/sac/waveform.csv --overwrite
 
 # The README's test command: lint plus every test not marked slow (measured from a fresh clone on 2 cores:
-# about 5 min, of which 1.5-2 min is the install).
+# about 7.5 min, of which 1.5-2 min is the install; session 20).
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -n 2 -q -m "not slow"
