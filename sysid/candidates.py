@@ -114,9 +114,9 @@ def fit_candidates(
     linear algebra release the GIL, so two cores fit two candidates); the results keep the order of
     ``candidates`` and do not depend on ``workers``.
     """
-    from concurrent.futures import ThreadPoolExecutor
-
     from tqdm.auto import tqdm
+
+    from worm_pipe.sysid.threads import parallel_map
 
     bar = tqdm(total=len(candidates), desc=desc, unit="fit", disable=not progress, leave=False)
 
@@ -130,11 +130,7 @@ def fit_candidates(
         bar.update(1)
         return cand, res
 
-    if workers <= 1:
-        out = [one(c) for c in candidates]
-    else:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            out = list(pool.map(one, candidates))
+    out = parallel_map(one, candidates, workers)
     bar.close()
     return out
 

@@ -22,6 +22,7 @@ seed's regularised integrator gives smooth gradients but creeps while "stuck" by
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import threading
@@ -282,8 +283,9 @@ class FitResult:
 class Objective:
     """least_squares callbacks with a cache: fun and jac share one JAX evaluation."""
 
-    def __init__(self, model: Model, runs: Sequence[RunData], sigma: float):
-        self.model, self.runs, self.sigma = model, list(runs), sigma
+    def __init__(self, model: Model, runs: Sequence[RunData], sigma: float, stop: threading.Event | None = None):
+        """``stop``: once set, the next evaluation raises (a start :func:`fit` no longer needs)."""
+        self.model, self.runs, self.sigma, self.stop = model, list(runs), sigma, stop
         self.batch = Batch.of(self.runs, model.n_sub)
         self._key: bytes | None = None
         self._rj: tuple[np.ndarray, np.ndarray] | None = None
@@ -291,6 +293,8 @@ class Objective:
     def _eval(self, theta):
         key = np.asarray(theta).tobytes()
         if key != self._key:
+            if self.stop is not None and self.stop.is_set():
+                raise _Stopped
             rb, jb = self.model.res_jac(theta, self.batch, self.sigma)
             rs = [rb[i, :rows] for i, rows in enumerate(self.batch.rows)]
             js = [jb[i, :rows] for i, rows in enumerate(self.batch.rows)]
@@ -382,7 +386,7 @@ def staged_start(full: Objective, th0: np.ndarray, max_nfev: int) -> tuple[np.nd
     for path in paths.values():
         th = th0
         for short in path:
-            sol = _solve(Objective(model, short, sigma), th, model, max(max_nfev // 2, 10))
+            sol = _solve(Objective(model, short, sigma, full.stop), th, model, max(max_nfev // 2, 10))
             nfev += sol.nfev
             th = np.clip(sol.x, model.lo + 1e-12, model.hi - 1e-12)
         cost = float(np.sum(full.fun(th) ** 2))
@@ -399,6 +403,7 @@ def fit(
     starts: Sequence[Start | np.ndarray],
     max_nfev: int = 40,
     enough_sigmas: float = 3.0,
+    workers: int = 1,
 ) -> FitResult:
     """Least-squares fit from every start; the lowest cost wins.
 
@@ -412,30 +417,64 @@ def fit(
     its chi-square mean (n_data, sd sqrt(2 n_data)); nothing is left for another start to find.
     (This was "RMS within 1.5x the noise", which let a warm start at 1.19x stop a viscous candidate
     in a wrong basin, Stribeck velocity 45x the truth, when the next start reached 1.0x, the truth.)
+
+    ``workers`` > 1 fits that many starts at once (threads), judged in their order: a start that
+    the rule would have skipped is stopped at its next evaluation and counts nothing, so the result
+    (and ``nfev``, ``starts``) is the one-at-a-time result.
     """
-    obj = Objective(model, runs, sigma)
     n_data = sum(rd.n_valid for rd in runs)
-    best = None
-    nfev = 0
-    used = 0
-    for st in starts:
-        st = st if isinstance(st, Start) else Start(np.asarray(st, float))
-        th0 = np.clip(np.asarray(st.theta, float), model.lo + 1e-12, model.hi - 1e-12)
-        if st.staged:
-            th0, n = staged_start(obj, th0, max_nfev)
+    starts = [st if isinstance(st, Start) else Start(np.asarray(st, float)) for st in starts]
+    best, best_obj, nfev, used = None, None, 0, 0
+    with contextlib.closing(_start_fits(model, runs, sigma, starts, max_nfev, workers)) as fits:
+        for obj, sol, n in fits:
             nfev += n
-        sol = _solve(obj, th0, model, max_nfev)
-        nfev += sol.nfev
-        used += 1
-        if best is None or sol.cost < best.cost:
-            best = sol
-        if at_noise(best.cost, n_data, enough_sigmas):
-            break
-    r, j = obj._eval(best.x)
-    nd = obj.data_rows()
+            used += 1
+            if best is None or sol.cost < best.cost:
+                best, best_obj = sol, obj
+            if at_noise(best.cost, n_data, enough_sigmas):
+                break
+    r, j = best_obj._eval(best.x)
+    nd = best_obj.data_rows()
     rss = float(np.sum(r[:nd] ** 2)) * sigma**2
     return FitResult(model, best.x, float(best.cost), rss, n_data, nfev, used, jac=j[:nd], sigma=sigma,
                      resid=r[:nd], run_rows=tuple(rd.meas.size for rd in runs))
+
+
+class _Stopped(Exception):
+    """Raised inside a start's evaluation once :func:`fit` no longer needs that start."""
+
+
+def _start_fit(model: Model, runs, sigma: float, st: Start, max_nfev: int, stop: threading.Event | None = None):
+    """One start fitted on the whole runs (staged first where asked): (objective, solution, evaluations)."""
+    obj = Objective(model, runs, sigma, stop)
+    th0 = np.clip(np.asarray(st.theta, float), model.lo + 1e-12, model.hi - 1e-12)
+    n = 0
+    if st.staged:
+        th0, n = staged_start(obj, th0, max_nfev)
+    sol = _solve(obj, th0, model, max_nfev)
+    obj.stop = None  # solved: an evaluation after this (fit's residual at the winner) is wanted
+    return obj, sol, n + sol.nfev
+
+
+def _start_fits(model, runs, sigma, starts: list[Start], max_nfev: int, workers: int):
+    """Each start's (objective, solution, evaluations), in order; with ``workers`` > 1 the next starts
+    already run beside the one awaited, and those still running when the caller closes it are stopped."""
+    if workers <= 1 or len(starts) <= 1:
+        for st in starts:
+            yield _start_fit(model, runs, sigma, st, max_nfev)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    stop = threading.Event()
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(_start_fit, model, runs, sigma, st, max_nfev, stop) for st in starts]
+        try:
+            for fut in futures:
+                yield fut.result()
+        finally:
+            stop.set()
+            for fut in futures:
+                fut.cancel()
 
 
 def at_noise(cost: float, n_data: int, enough_sigmas: float = 3.0) -> bool:

@@ -70,6 +70,7 @@ from worm_pipe.sysid.fit import (
     truncate,
 )
 from worm_pipe.sysid.report import build_report, write_report
+from worm_pipe.sysid.threads import one_blas_thread, parallel_map
 
 MIN_SAMPLES = 200
 JOINT_DRAWS = 16  # parameter sets in calibrated_draws.yaml (worm-design scores on the first --draws of them)
@@ -158,7 +159,7 @@ def fit_base(cfg, known, fit_rd, sigma) -> FitResult:
             if s.kind == "log" and "static_" in s.name:
                 th[i] += math.log(f)
         starts.append(Start(th))
-    return fit(model, fit_rd, sigma, starts)
+    return fit(model, fit_rd, sigma, starts, workers=CANDIDATE_WORKERS)
 
 
 def _refit_at(res: FitResult, values: dict[str, float], fit_rd, sigma, max_nfev: int = STACK_NFEV) -> FitResult:
@@ -178,10 +179,12 @@ def _pattern_search(center: FitResult, u0: tuple[float, float], step: float, ref
     while it beats the centre (at most ``moves`` moves). Returns the centre, its u and every cost tried."""
     u, costs = u0, {u0: center}
     for _ in range(moves):
-        for d in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step)):
-            v = (round(u[0] + d[0], 9), round(u[1] + d[1], 9))
-            if v not in costs:
-                costs[v] = _stack_at(costs[u], v, ref, runs, sigma)
+        around = [(round(u[0] + d[0], 9), round(u[1] + d[1], 9))
+                  for d in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step))]
+        todo = [v for v in around if v not in costs]
+        # the neighbours are independent refits from the same centre: side by side, in this order
+        costs.update(zip(todo, parallel_map(lambda v, c=costs[u]: _stack_at(c, v, ref, runs, sigma), todo,
+                                            CANDIDATE_WORKERS), strict=True))
         best = min(costs, key=lambda k: costs[k].cost)
         if best == u:
             break
@@ -510,7 +513,14 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
 
     Stages: :func:`load_state` (validate, split, voltage estimate), :func:`_fit_base_stage`,
     :func:`_analyse_base`, :func:`_candidates_stage`, :func:`_unmodelled_stage`, :func:`_write`.
+    BLAS runs on one thread throughout (`worm_pipe.sysid.threads.one_blas_thread`: the fits are two
+    threads of their own).
     """
+    with one_blas_thread():
+        return _identify(dataset_dir, out_dir, progress, bootstrap)
+
+
+def _identify(dataset_dir, out_dir, progress: bool, bootstrap: int) -> dict:
     st = load_state(dataset_dir)
     _fit_base_stage(st)
     st.input_floor = input_floor(st.base, st.val_rd, st.vest)

@@ -160,3 +160,52 @@ def test_a_start_stops_the_search_only_at_the_noise(model, monkeypatch, first_rm
     th = model.theta_of({})
     res = fit_mod.fit(model, runs, 1e-8, [th, th + 0.01])
     assert len(calls) == tried and res.cost == pytest.approx(0.5 * n_data)
+
+
+def test_starts_side_by_side_give_the_one_at_a_time_result(model):
+    """``fit(..., workers=2)`` runs the starts in threads and judges them in order: the same winner,
+    cost, evaluations and starts as one at a time (data of another machine, so no start reaches the noise)."""
+    from worm_pipe.sysid import fit as fit_mod
+
+    runs = _runs()
+    th = model.theta_of({})
+    starts = [fit_mod.Start(th, staged=True), th + 0.2, th - 0.2]
+    one = fit_mod.fit(model, runs, 1e-8, starts, max_nfev=6)
+    two = fit_mod.fit(model, runs, 1e-8, starts, max_nfev=6, workers=2)
+    assert one.starts == two.starts == 3
+    assert (one.cost, one.nfev) == (two.cost, two.nfev)
+    np.testing.assert_array_equal(one.theta, two.theta)
+    np.testing.assert_array_equal(one.jac, two.jac)
+
+
+def test_a_start_side_by_side_that_is_not_needed_is_stopped(model, monkeypatch):
+    """Where the first start reaches the noise, the one already running beside it is stopped at its next
+    evaluation and counts nothing: the result is the first start's, as one at a time."""
+    import threading
+    import types
+
+    from worm_pipe.sysid import fit as fit_mod
+
+    runs = _runs()
+    n_data = sum(rd.n_valid for rd in runs)
+    th = model.theta_of({})
+    running, stopped = threading.Event(), threading.Event()
+
+    def fake_solve(obj, th0, model, max_nfev):
+        if th0[0] == th[0]:  # the first start: at the noise, once the second runs beside it
+            assert running.wait(30), "the second start never ran beside the first"
+            return types.SimpleNamespace(x=th0, cost=0.5 * n_data, nfev=3)
+        running.set()
+        assert obj.stop.wait(30), "the second start was never told to stop"
+        try:
+            obj.fun(th0 + 1.0)
+        except fit_mod._Stopped:
+            stopped.set()
+            raise
+        return types.SimpleNamespace(x=th0, cost=0.0, nfev=100)  # never reached: it would win
+
+    monkeypatch.setattr(fit_mod, "_solve", fake_solve)
+    res = fit_mod.fit(model, runs, 1e-8, [th, th + 0.01], workers=2)
+    assert stopped.is_set()
+    assert (res.starts, res.nfev, res.cost) == (1, 3, 0.5 * n_data)
+    np.testing.assert_array_equal(res.theta, np.clip(th, model.lo + 1e-12, model.hi - 1e-12))
