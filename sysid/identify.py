@@ -542,17 +542,23 @@ def load_state(dataset_dir) -> _State:
     floor = check_fittable(ds)
     fit_names, val_names = split_runs([r.name for r in ds.runs])
     commands = {r.name: _command_fit(r) for r in ds.runs if voltage.COMMAND_COLUMN in r.extra}
-    vest, rd = {}, {}
-    for r in ds.runs:
-        cf = commands.get(r.name)
-        if cf is not None and cf.adequate:  # the stack voltage rebuilt from the command: no estimate needed
-            vest[r.name] = voltage.Estimate(cf.volt, cf.noise_v, 0.0, None)
-            rd[r.name] = dataclasses.replace(RunData.from_run(r, cf.volt), sub=cf.sub)
-        else:
-            vest[r.name] = voltage.estimate(r.voltage, r.sensor.get("voltage_noise_std_v"), r.dt)
-            rd[r.name] = RunData.from_run(r, vest[r.name].volt)
+    # each run's estimate is its own (numpy and scipy, which release the GIL): the runs side by side
+    inputs = dict(zip([r.name for r in ds.runs],
+                      parallel_map(lambda r: _run_input(r, commands.get(r.name)), ds.runs, CANDIDATE_WORKERS),
+                      strict=True))
+    vest = {n: e for n, (e, _) in inputs.items()}
+    rd = {n: d for n, (_, d) in inputs.items()}
     return _State(ds, floor, fit_names, val_names, [rd[n] for n in fit_names], [rd[n] for n in val_names],
                   vest, t_start, commands=commands)
+
+
+def _run_input(r, cf: voltage.CommandFit | None) -> tuple[voltage.Estimate, RunData]:
+    """A run's stack-voltage estimate and the run as the fit sees it, driven by that estimate."""
+    if cf is not None and cf.adequate:  # the stack voltage rebuilt from the command: no estimate needed
+        return (voltage.Estimate(cf.volt, cf.noise_v, 0.0, None),
+                dataclasses.replace(RunData.from_run(r, cf.volt), sub=cf.sub))
+    est = voltage.estimate(r.voltage, r.sensor.get("voltage_noise_std_v"), r.dt)
+    return est, RunData.from_run(r, est.volt)
 
 
 def _command_fit(run) -> voltage.CommandFit:
