@@ -24,7 +24,15 @@ import json
 import sys
 from pathlib import Path
 
-from worm_env.cli_common import Parser, add_common_flags, check_output_file, cli_main, positive, print_json
+from worm_env.cli_common import (
+    Parser,
+    add_common_flags,
+    check_output_file,
+    cli_main,
+    machine_spec,
+    positive,
+    print_json,
+)
 from worm_env.errors import InputError
 
 ROBUSTNESS = {  # name -> machine value changes (relative factors, or absolute for terms)
@@ -55,10 +63,10 @@ def build_parser() -> Parser:
     ap.add_argument("--trajopt-budget", type=positive(int, allow_zero=True), default=51200,
                     help="max CMA-ES evaluations for the reference optimum (0: skip it)")
     ap.add_argument("--no-robustness", action="store_true", help="skip the perturbed-machine table")
-    ap.add_argument("--calibrated", default=None,
+    ap.add_argument("--calibrated", type=machine_spec, default=None,
                     help="a calibrated machine (calibrated.yaml of worm-sysid identify, or a preset): adds its row "
                          "to the machine table (the policy's drive against the sine tuned on that machine)")
-    ap.add_argument("--true", default=None,
+    ap.add_argument("--true", type=machine_spec, default=None,
                     help="the true machine, where known (true_machine.yaml of worm-sysid synth): adds its row")
     ap.add_argument("--model", default="model.zip", help="model file inside the run folder")
     add_common_flags(ap, progress=False, overwrite=True)

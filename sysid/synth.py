@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -317,4 +318,9 @@ def run_command(args: argparse.Namespace) -> int:
         print_json({"runs": [str(p) for p in paths], "true_machine": str(out / "true_machine.yaml")})
     else:
         print(f"wrote {len(paths)} runs and true_machine.yaml to {out}")
+    from worm_pipe.sysid.identify import MIN_SAMPLES
+
+    if len(paths) < 2 or args.samples < MIN_SAMPLES:  # written as asked, but say so before identify refuses it
+        print(f"note: worm-sysid identify needs at least 2 runs of {MIN_SAMPLES} samples; this twin has "
+              f"{len(paths)} of {args.samples}", file=sys.stderr)
     return 0

@@ -26,6 +26,7 @@ from worm_env.cli_common import (
     clear_folder,
     cli_main,
     interruptible,
+    machine_spec,
     positive,
     print_json,
 )
@@ -44,7 +45,7 @@ def build_parser() -> Parser:
     ap = Parser(prog="worm-train", description=__doc__.split("\n")[0])
     ap.add_argument("--algo", required=True, choices=["ppo", "sac", "td3"])
     ap.add_argument("--env-config", default=None, help="env options YAML (default configs/env/default.yaml)")
-    ap.add_argument("--machine", default=None,
+    ap.add_argument("--machine", type=machine_spec, default=None,
                     help="machine preset or YAML (e.g. a calibrated.yaml from worm-sysid); overrides the env config's")
     ap.add_argument("--train-config", default=None,
                     help="hyperparameter YAML in rl_zoo3's format (default configs/train/ALGO.yaml)")

@@ -85,6 +85,23 @@ def positive(kind: type = int, allow_zero: bool = False) -> Callable[[str], floa
     return parse
 
 
+def machine_spec(text: str) -> str:
+    """An argparse `type` for a machine option: a shipped preset's name or an existing file, checked
+    before JAX loads (the YAML itself is validated by `worm_env.config.load_machine`, after it)."""
+    from worm_env.resources import config_dir
+
+    presets = sorted(p.stem for p in config_dir("machine").glob("*.yaml"))
+    if text.strip() == "":
+        raise argparse.ArgumentTypeError(f"empty name; expected a preset {presets} or a machine YAML file")
+    if text in presets or Path(text).is_file():
+        return text
+    what = "is a folder, not a machine YAML file" if Path(text).is_dir() else "no such machine file or preset"
+    raise argparse.ArgumentTypeError(f"{text}: {what}; presets are {presets}")
+
+
+machine_spec.__name__ = "machine"
+
+
 def run_main(prog: str, fn: Callable[[], int]) -> int:
     """Run a command body: InputError -> one line + exit 2; Ctrl-C / SIGTERM -> one line + exit 130."""
     # Ctrl-C and SIGTERM raise KeyboardInterrupt even where SIGINT was inherited as ignored (a shell's

@@ -21,6 +21,7 @@ from worm_env.cli_common import (
     add_common_flags,
     check_output_file,
     cli_main,
+    machine_spec,
     positive,
     print_json,
     save_figure,
@@ -47,8 +48,9 @@ def build_parser() -> Parser:
         description="Simulate the bristled in-pipe machine under a periodic drive. "
         "`worm-sim paper --out DIR` reproduces the seed's Figures 6-9 (see `worm-sim paper --help`).",
     )
-    p.add_argument("--machine", default="seed", help="preset name (seed: the seed's rigid machine; round, "
-                   "rectangular, double_round: derived from a bristle geometry; seed_rectangular, linear_motor) "
+    p.add_argument("--machine", type=machine_spec, default="seed",
+                   help="preset name (seed: the seed's rigid machine; round, rectangular, double_round: "
+                   "derived from a bristle geometry; seed_rectangular, linear_motor) "
                    "or a machine YAML file (default: seed)")
     p.add_argument("--waveform", default="sine",
                    help=f"{', '.join(SHAPES)} or a waveform CSV (t,voltage; one period) (default: sine)")

@@ -188,3 +188,17 @@ def test_a_bad_drive_file_is_one_line_and_writes_nothing(tmp_path, capsys):
                  "--drive", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "drive.csv" in err[0] and not out.exists()
+
+
+def test_a_twin_too_small_for_identify_is_written_with_a_note(tmp_path, capsys):
+    """`synth` writes what it is asked for, but a twin identify would refuse says so on stderr."""
+    out = tmp_path / "small"
+    assert main(["synth", "--effect", "none", "--out", str(out), "--runs", "2", "--samples", "150",
+                 "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "identify needs at least 2 runs of 200 samples" in err and "2 of 150" in err
+    assert len(list(out.glob("*.csv"))) == 2
+    big = tmp_path / "big"
+    assert main(["synth", "--effect", "none", "--out", str(big), "--runs", "2", "--samples", "200",
+                 "--no-progress"]) == 0
+    assert "identify needs" not in capsys.readouterr().err

@@ -42,3 +42,22 @@ def test_written_files_follow_the_umask(tmp_path):
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
     assert not list(tmp_path.glob(".a.txt.*"))  # no temporary file left
+
+
+@pytest.mark.parametrize("argv", [
+    ["worm_env.sim_cli", "--machine", "hexagonal"],
+    ["worm_pipe.train.cli", "--algo", "sac", "--out", "OUT", "--machine", "hexagonal"],
+    ["worm_pipe.eval.cli", "--policy", "OUT", "--true", "hexagonal"],
+])
+def test_an_unknown_machine_is_refused_before_jax_loads(tmp_path, argv):
+    """A preset name that does not exist is argparse's one line and exit 2, with JAX never imported
+    (`worm_env.cli_common.machine_spec`)."""
+    import subprocess
+
+    module, *args = [a.replace("OUT", str(tmp_path / "run")) for a in argv]
+    code = (f"import sys\nfrom {module} import main\nrc = main({args!r})\n"
+            "print('exit', rc, 'jax' in sys.modules)\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.stdout.split()[-3:] == ["exit", "2", "False"], (res.stdout, res.stderr)
+    assert "hexagonal: no such machine file or preset" in res.stderr and res.stderr.count("\n") == 1
+    assert not (tmp_path / "run").exists()
