@@ -38,5 +38,6 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/worm-bench --json
 
+# The virtual environment only: runs/ and out/ hold the user's work (trained runs, designs, reports).
 clean:
-	rm -rf $(VENV) runs out
+	rm -rf $(VENV)

@@ -39,10 +39,13 @@ def run(args: argparse.Namespace) -> int:
     if not data.is_dir():
         raise InputError(f"{data}: not a folder of measured runs")
     out = check_out_folder(args.out, "--out", marker=MARKER, overwrite=args.overwrite)
+    from worm_pipe.design import pipeline, report
+    from worm_pipe.sysid.dataset import load_dataset
+    from worm_pipe.sysid.identify import check_fittable, identify
+
+    check_fittable(load_dataset(data))  # the data refused (one line, exit 2) before --overwrite clears anything
     if args.overwrite and out.is_dir():
         clear_folder(out)
-    from worm_pipe.design import pipeline, report
-    from worm_pipe.sysid.identify import identify
 
     budget = pipeline.QUICK if args.quick else pipeline.DEFAULT
     if args.no_learner:

@@ -300,15 +300,32 @@ def _check_voltage(path: Path, v: np.ndarray, cfg: MachineConfig) -> None:
 # ----------------------------------------------------------------------------- json
 
 
+class _DuplicateKey(Exception):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, object]]) -> dict:
+    """json's object hook: an object with a key given twice is an error, as in the YAML reader."""
+    out: dict = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
 def _json_object(path: Path) -> dict:
     from worm_env.files import read_text
 
     if not path.exists():
         raise DatasetError(f"{path}: missing; every run needs <stem>.csv and <stem>.json")
     try:
-        meta = json.loads(read_text(path, "run sidecar JSON", DatasetError))
+        meta = json.loads(read_text(path, "run sidecar JSON", DatasetError), object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except _DuplicateKey as exc:
+        raise DatasetError(f"{path}: duplicate key {exc.args[0]!r} in one object (JSON keeps the last "
+                           "value silently); give each key once") from None
     if not isinstance(meta, dict):
         raise DatasetError(f"{path}: expected a JSON object with keys {', '.join(JSON_KEYS)}")
     for key in meta:
@@ -401,6 +418,11 @@ def load_dataset(path: str | Path) -> Dataset:
     path = Path(path)
     if not path.is_dir():
         raise DatasetError(f"{path}: not a folder; expected a dataset folder of <stem>.csv + <stem>.json runs")
+    odd = sorted(p.name for p in path.iterdir() if p.suffix.lower() in (".csv", ".json") and p.suffix not in
+                 (".csv", ".json"))
+    if odd:  # not read as runs, so refused rather than left out without a word
+        raise DatasetError(f"{path}: {', '.join(odd[:3])}{' ...' if len(odd) > 3 else ''}: run files end in "
+                           "lower-case .csv and .json; rename them")
     csvs = sorted(path.glob("*.csv"))
     if not csvs:
         raise DatasetError(f"{path}: no runs (*.csv with a matching *.json) in the folder")

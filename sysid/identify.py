@@ -508,8 +508,12 @@ class _State:
     timing: dict = dataclasses.field(default_factory=dict)  # s, later stages' fits (report.json timing_s)
 
 
-def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True, bootstrap: int = 0) -> dict:
+def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True, bootstrap: int = 0,
+             clear_out: bool = False) -> dict:
     """Run the whole identification and write the report; returns the report dict.
+
+    ``clear_out``: empty ``out_dir`` first (``--overwrite``), only once the results are there to
+    write: bad data, a failed fit or Ctrl-C leave the previous results as they were.
 
     Stages: :func:`load_state` (validate, split, voltage estimate), :func:`_fit_base_stage`,
     :func:`_analyse_base`, :func:`_candidates_stage`, :func:`_unmodelled_stage`, :func:`_write`.
@@ -517,10 +521,10 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     threads of their own).
     """
     with one_blas_thread():
-        return _identify(dataset_dir, out_dir, progress, bootstrap)
+        return _identify(dataset_dir, out_dir, progress, bootstrap, clear_out)
 
 
-def _identify(dataset_dir, out_dir, progress: bool, bootstrap: int) -> dict:
+def _identify(dataset_dir, out_dir, progress: bool, bootstrap: int, clear_out: bool) -> dict:
     st = load_state(dataset_dir)
     _fit_base_stage(st)
     st.input_floor = input_floor(st.base, st.val_rd, st.vest)
@@ -531,6 +535,10 @@ def _identify(dataset_dir, out_dir, progress: bool, bootstrap: int) -> dict:
     _unmodelled_stage(st)
     st.structure = residual_structure(st.val_rd, st.final_preds, st.eff_floor, st.err_after["rmse_m"],
                                       _second_effect_stage(st, progress))
+    if clear_out and Path(out_dir).is_dir():
+        from worm_env.cli_common import clear_folder
+
+        clear_folder(Path(out_dir))
     return _write(st, Path(out_dir), bootstrap)
 
 
@@ -1005,12 +1013,11 @@ def _plots(out, val_rd, base_preds, final_preds, corr, an_base, r_base, signals,
 def run_command(args: argparse.Namespace) -> int:
     if args.bootstrap < 0:
         raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
-    from worm_env.cli_common import check_out_folder, clear_folder, print_json
+    from worm_env.cli_common import check_out_folder, print_json
 
     out = check_out_folder(args.out, "--out", marker="report.json", overwrite=args.overwrite)
-    if args.overwrite and out.is_dir():
-        clear_folder(out)
-    rep = identify(args.dataset, out, progress=not args.no_progress, bootstrap=args.bootstrap)
+    rep = identify(args.dataset, out, progress=not args.no_progress, bootstrap=args.bootstrap,
+                   clear_out=args.overwrite)
     line = (f"effect: {rep['effect']}; validation nrmse {rep['error_before']['nrmse']:.4g} -> "
             f"{rep['error_after']['nrmse']:.4g}; report: {out / 'report.md'}")
     if args.json:

@@ -222,11 +222,13 @@ def synth_dataset(
     record_command: bool = False,
     drives: Sequence[tuple[str, np.ndarray, float]] = (),
     progress: bool = False,
+    clear: bool = False,
 ) -> list[Path]:
     """Write ``n_runs`` runs, then one per drive of ``drives`` ((name, one period, period in s): a
     waveform file's stem and `load_waveform_csv`), and ``true_machine.yaml`` into ``out``; returns the
     CSV paths. The standard runs do not depend on ``drives``: the noise of a drive's run is drawn after
-    theirs, so adding a drive adds a run and changes none."""
+    theirs, so adding a drive adds a run and changes none. ``clear``: empty ``out`` first
+    (``--overwrite``), once every argument has been checked."""
     if n_runs < 1 or n_samples < 10:
         raise InputError(f"need at least 1 run of 10 samples, got {n_runs} runs of {n_samples}")
     if not 0.0 <= off_nominal < 1.0 or not voltage_noise >= 0 or not math.isfinite(voltage_noise) \
@@ -238,11 +240,18 @@ def synth_dataset(
     if hysteresis not in HYSTERESIS_LAWS or integrator not in INTEGRATORS:
         raise InputError(f"--hysteresis in {HYSTERESIS_LAWS}, --integrator in {INTEGRATORS}")
     parts = effects_of(effect)
+    if hysteresis != "bouc_wen" and "piezo_hysteresis" not in parts:
+        raise InputError(f"--hysteresis {hysteresis} shapes the piezo_hysteresis effect; --effect {effect} has "
+                         "none, so it would be ignored")
     pi = PI_PLAYS if "piezo_hysteresis" in parts and hysteresis == "prandtl_ishlinskii" else None
     truth = true_machine(effect, friction_known, equal_masses, seed=seed, off_nominal=off_nominal)
     if pi:  # the PI stack replaces the Bouc-Wen term of the config
         truth = truth.replace_flat({k: v for k, v in truth.flat.items() if not k.startswith("terms.piezo")})
     out = Path(out)
+    if clear and out.is_dir():
+        from worm_env.cli_common import clear_folder
+
+        clear_folder(out)
     out.mkdir(parents=True, exist_ok=True)
     nom = nominal_machine(equal_masses)
     known = ["m1", "m2", *(FRICTION_KEYS if friction_known else ())]
@@ -300,19 +309,17 @@ def synth_dataset(
 
 def run_command(args: argparse.Namespace) -> int:
     """Refuse a non-empty --out (runs of two twins must never mix) unless --overwrite clears it."""
-    from worm_env.cli_common import check_out_folder, clear_folder, print_json
+    from worm_env.cli_common import check_out_folder, print_json
     from worm_env.waveforms import load_waveform_csv
 
     drives = [(Path(f).stem, *load_waveform_csv(f)) for f in args.drive]  # read before --overwrite clears
     out = check_out_folder(args.out, "--out", marker="true_machine.yaml", overwrite=args.overwrite)
-    if args.overwrite and out.is_dir():
-        clear_folder(out)
     paths = synth_dataset(
         args.effect, args.out, n_runs=args.runs, n_samples=args.samples, seed=args.seed,
         friction_known=args.friction_known, equal_masses=args.equal_masses, integrator=args.integrator,
         voltage_noise=args.voltage_noise, adc_bits=args.adc_bits, amp_bandwidth_hz=args.amp_bandwidth,
         off_nominal=args.off_nominal, hysteresis=args.hysteresis, record_command=args.record_command,
-        drives=drives, progress=not args.no_progress,
+        drives=drives, progress=not args.no_progress, clear=args.overwrite,
     )
     if args.json:
         print_json({"runs": [str(p) for p in paths], "true_machine": str(out / "true_machine.yaml")})

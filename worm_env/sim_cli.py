@@ -11,6 +11,7 @@ Ctrl-C stops a long run between chunks (exit 130).
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from collections.abc import Sequence
@@ -68,7 +69,7 @@ def build_parser() -> Parser:
                    help="regularisation interval (-eps1, eps2) in m/s (regularised integrator only; "
                    "default 1e-5 1e-5)")
     p.add_argument("--float32", action="store_true", help="integrate in float32 (default float64)")
-    p.add_argument("--trace", type=Path, help="write the run as a measured-run pair FILE.csv + FILE.json")
+    p.add_argument("--trace", type=_trace_path, help="write the run as a measured-run pair FILE.csv + FILE.json")
     p.add_argument("--noise", type=positive(float, allow_zero=True), default=0.0,
                    help="Gaussian position noise (m) added to the trace's x1, x2 (default 0: exact; the "
                    f"trace then declares noise_std_m = {TRACE_FLOOR_M:g}, the file's floor)")
@@ -81,6 +82,14 @@ def build_parser() -> Parser:
     return p
 
 
+def _trace_path(text: str) -> Path:
+    """--trace names a file stem; a trailing slash (a folder meant) is refused before Path drops it."""
+    if text.endswith(("/", "\\")):
+        raise argparse.ArgumentTypeError(f"{text} is a folder; give FILE or FILE.csv (FILE.csv + FILE.json "
+                                         "are written)")
+    return Path(text)
+
+
 def check_args(args) -> None:
     """Every check that needs no file and no JAX."""
     if args.cycles < 3:
@@ -91,15 +100,25 @@ def check_args(args) -> None:
         raise UsageError("--eps applies to --integrator regularised only; the stick integrator has no eps")
     if args.noise > 1e-3:
         raise UsageError(f"--noise is in metres; {args.noise:g} m is larger than the machine (wrong units?)")
+    if args.trace is None and (args.noise != 0.0 or args.seed != 0):
+        raise UsageError("--noise and --seed set the noise of the --trace file; without --trace they would be "
+                         "ignored")
     if args.duty is not None and args.waveform == "sine":
         raise UsageError("--duty shapes sawtooth, trapezoid and square; a sine has none")
     if args.trace is not None:
         stem = Path(args.trace)
+        if stem.is_dir():
+            raise UsageError(f"--trace: {args.trace} is a folder; give FILE or FILE.csv (FILE.csv + FILE.json "
+                             "are written)")
         if stem.suffix not in ("", ".csv"):
             raise UsageError(f"--trace: {stem} would be written as {stem.with_suffix('.csv').name} + "
                              f"{stem.with_suffix('.json').name}; give FILE or FILE.csv")
         for suffix in (".csv", ".json"):
             check_output_file(stem.with_suffix(suffix), "--trace", args.overwrite)
+        trace_files = {stem.with_suffix(x).resolve() for x in (".csv", ".json")}
+        if args.plot is not None and Path(args.plot).resolve() in trace_files:
+            raise UsageError(f"--plot {args.plot} is one of the --trace files; --trace and --plot must name "
+                             "different files")
     check_output_file(args.plot, "--plot", args.overwrite)
 
 

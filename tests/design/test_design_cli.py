@@ -156,3 +156,17 @@ def test_discrepancy_is_small_for_the_true_machine_and_large_for_a_wrong_one(tmp
                                        tmp_path, names)
     assert set(right["runs"]) == set(names)
     assert right["relative"] < 0.05 and wrong["relative"] > max(0.1, 3 * right["relative"])
+
+
+def test_overwrite_with_refused_data_keeps_the_old_design(tmp_path, capsys):
+    """`--overwrite` clears OUT only after the dataset is checked: data identify would refuse leave it."""
+    from worm_pipe.design.cli import MARKER
+
+    (tmp_path / "data").mkdir()  # a folder with no runs in it
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / MARKER).write_text("{}")
+    (out / "notes.txt").write_text("mine")
+    assert main([str(tmp_path / "data"), "--out", str(out), "--overwrite"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert (out / "notes.txt").read_text() == "mine" and (out / MARKER).exists()

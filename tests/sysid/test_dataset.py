@@ -220,3 +220,20 @@ def test_cli_bad_dataset_exits_2_with_one_line(ds, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2
     assert err.count("\n") == 1 and "row 13, column t" in err
+
+
+def test_a_key_given_twice_in_a_sidecar_is_refused(ds):
+    """JSON keeps the last of two equal keys without a word; the reader refuses them, as the YAML one does."""
+    j = _csv(ds).with_suffix(".json")
+    text = j.read_text()
+    j.write_text(text.replace('"known":', '"known": ["m1"], "known":', 1))
+    msg = _error(ds)
+    assert j.name in msg and "duplicate key 'known'" in msg
+
+
+def test_run_files_in_upper_case_are_refused_not_dropped(ds):
+    p = _csv(ds)
+    p.rename(p.with_suffix(".CSV"))
+    p.with_suffix(".json").rename(p.with_suffix(".JSON"))
+    msg = _error(ds)
+    assert p.with_suffix(".CSV").name in msg and "lower-case .csv and .json" in msg

@@ -485,3 +485,15 @@ def test_the_pair_rule_fits_nothing_where_the_accepted_model_is_at_the_noise_flo
     else:
         assert sorted(fitted) == sorted(e for e in ident.VOCABULARY if e != "viscous_friction")
         assert len(sel.rows()) == len(fitted)
+
+
+def test_overwrite_keeps_the_old_results_when_the_data_are_refused(small, tmp_path, capsys):
+    """`--overwrite` empties OUT only once there are results to write: refused data leave it as it was."""
+    out = tmp_path / "old_id"
+    out.mkdir()
+    (out / "report.json").write_text("{}")
+    (out / "my_notes.txt").write_text("mine")
+    d = _rewrite(small, tmp_path / "short", lambda lines: lines[:101])
+    assert main(["identify", str(d), "--out", str(out), "--overwrite", "--no-progress"]) == 2
+    assert "too short to fit" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["my_notes.txt", "report.json"]

@@ -131,6 +131,7 @@ def test_synth_json_prints_one_object(tmp_path, capsys):
     (["--amp-bandwidth", "0"], "amp-bandwidth"),
     (["--effect", "none+none"], "each effect once"),
     (["--effect", "viscous_friction+none"], "'none' alone"),
+    (["--effect", "none", "--hysteresis", "prandtl_ishlinskii"], "it would be ignored"),
 ])
 def test_invalid_synth_arguments_are_one_line_and_exit_2(tmp_path, capsys, args, needle):
     argv = ["synth", "--out", str(tmp_path / "d"), "--runs", "1", "--samples", "100", *args]
@@ -202,3 +203,14 @@ def test_a_twin_too_small_for_identify_is_written_with_a_note(tmp_path, capsys):
     assert main(["synth", "--effect", "none", "--out", str(big), "--runs", "2", "--samples", "200",
                  "--no-progress"]) == 0
     assert "identify needs" not in capsys.readouterr().err
+
+
+def test_overwrite_with_a_bad_argument_keeps_the_old_twin(tmp_path, capsys):
+    """`--overwrite` clears OUT only after every argument is checked: a typo leaves the twin as it was."""
+    out = tmp_path / "twin"
+    base = ["synth", "--out", str(out), "--runs", "2", "--samples", "200", "--no-progress"]
+    assert main([*base, "--effect", "none"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert main([*base, "--effect", "bogus", "--overwrite"]) == 2
+    assert "unknown 'bogus'" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before

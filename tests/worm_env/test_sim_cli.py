@@ -80,12 +80,26 @@ def test_trace_is_a_measured_run(capsys, tmp_path):
         (["--waveform", "sawtooth", "--duty", "1.5"], "duty must lie in"),
         (["--waveform", "sine", "--duty", "0.5"], "a sine has none"),
         (["--trace", "run.txt"], "give FILE or FILE.csv"),
+        (["--trace", "newdir/"], "newdir/ is a folder"),
+        (["--noise", "1e-8"], "without --trace they would be ignored"),
+        (["--seed", "3"], "without --trace they would be ignored"),
+        (["--trace", "same.csv", "--plot", "same.csv"], "--trace and --plot must name different files"),
+        (["--trace", "same", "--plot", "same.json"], "--trace and --plot must name different files"),
     ],
 )
-def test_bad_input_exits_2_with_one_line(capsys, argv, message):
+def test_bad_input_exits_2_with_one_line(capsys, tmp_path, monkeypatch, argv, message):
+    monkeypatch.chdir(tmp_path)
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_a_trace_into_an_existing_folder_is_refused(capsys, tmp_path):
+    (tmp_path / "adir").mkdir()
+    assert main(["--trace", str(tmp_path / "adir"), "--cycles", "3"]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir"]
 
 
 def test_help_and_console_script():
