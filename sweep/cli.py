@@ -204,6 +204,11 @@ def run(args: argparse.Namespace) -> int:
     prepare_out(out, spec.resolved(), args.resume, args.overwrite)
     os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "1")  # snapshot the experiment often: resume loses little
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # the legacy output obeys verbose=0: our bar is the display
+    # Ctrl-C / SIGTERM: Tune's own SIGINT handler ends the run quietly and fit() returns as if done (the
+    # table was then built from trials that never wrote their config: a traceback, exit 1); with it off,
+    # the signal is run_main's KeyboardInterrupt, one line and exit 130, and the state saved each
+    # second above is what --resume continues from
+    os.environ.setdefault("TUNE_DISABLE_SIGINT_HANDLER", "1")
     import ray
 
     t0 = time.perf_counter()

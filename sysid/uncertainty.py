@@ -103,19 +103,26 @@ def intervals(res: FitResult, level: float = 0.95) -> tuple[dict[str, float], di
         jv[:, i] = [(vp[n] - v0[n]) / h for n in m.names]
     se_v = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jv, cov, jv), 0.0))
     stderr, interval = {}, {}
-    for i, name in enumerate(m.names):
+    held = {n: float(v) for n, v in m.flat(th).items()}
+    # the ratio parameters last: each is clipped to its static level's interval
+    for i in sorted(range(k), key=lambda i: m.specs[i].kind == "ratio"):
+        name, spec = m.names[i], m.specs[i]
         # within the fit's bounds on theta: where the data barely pin a log parameter its interval
         # would run past them (at 6 x 6000 samples exp() of it overflowed to inf); a bound reached
         # says the runs do not pin it, and values past it are not machines the fit admits
         lo_t, hi_t = th.copy(), th.copy()
-        lo_t[i] = max(th[i] - tq * se_th[i], m.specs[i].lo)
-        hi_t[i] = min(th[i] + tq * se_th[i], m.specs[i].hi)
+        lo_t[i] = max(th[i] - tq * se_th[i], spec.lo)
+        hi_t[i] = min(th[i] + tq * se_th[i], spec.hi)
         a, b = m.values(lo_t)[name], m.values(hi_t)[name]
-        if m.specs[i].kind == "ratio":  # the kinetic level moves with its static level too
-            a, b = v0[name] - tq * se_v[i], v0[name] + tq * se_v[i]
+        if spec.kind == "ratio":  # the kinetic level moves with its static level too (delta method), and
+            # stays inside what the fit admits: its ratio's bounds times its static level's interval (a
+            # barely seen one went to [-127, 127] N on 2 runs x 300 samples)
+            of_lo, of_hi = interval.get(spec.of, [held[spec.of]] * 2)
+            a = max(v0[name] - tq * se_v[i], spec.lo * of_lo)
+            b = min(v0[name] + tq * se_v[i], spec.hi * of_hi)
         stderr[name] = float(se_v[i])
         interval[name] = [float(min(a, b)), float(max(a, b))]
-    return stderr, interval
+    return stderr, {n: interval[n] for n in m.names}
 
 
 def joint_draws(res: FitResult, runs, n: int, seed: int = 0,

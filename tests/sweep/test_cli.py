@@ -248,3 +248,37 @@ def test_resume_keeps_failed_trials_unless_retry_failed(tmp_path, write_spec, ra
     table = pd.read_csv(out / "results.csv", keep_default_na=False)
     assert sorted(table["status"]) == ["error", "ok"] and len(table) == 2
     assert (out / "trials" / "computed.log").read_text().count("\n") == 1  # the good point: computed once
+
+
+@pytest.mark.slow
+def test_ctrl_c_is_one_line_exit_130_and_resume_completes(tmp_path, write_spec):
+    """SIGINT to the sweep (Ctrl-C) after a trial finished: `worm-sweep: interrupted`, exit 130, no
+    traceback, no table; --resume then completes every trial."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    spec = copy.deepcopy(SMALL)
+    spec["grid"] = {"m1": [0.004, 0.005, 0.006, 0.007]}
+    spec["resources"] = {"cpu": 2}  # one trial at a time: the signal lands between trials
+    path, out = write_spec(spec), tmp_path / "out"
+    cmd = [sys.executable, "-m", "worm_pipe.sweep.cli", str(path), "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while not _finished(out) and proc.poll() is None and time.monotonic() - t0 < 300:
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends: the whole foreground group
+    try:
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err[-2000:]
+    assert err.strip().splitlines()[-1] == "worm-sweep: interrupted" and "Traceback" not in err, err[-2000:]
+    assert not (out / "results.csv").exists()
+    done = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    table = pd.read_csv(out / "results.csv")
+    assert len(table) == 4 and set(table["status"]) == {"ok"}

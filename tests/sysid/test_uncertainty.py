@@ -147,3 +147,34 @@ def test_an_interval_the_runs_do_not_close_ends_at_the_fit_bounds():
     assert interval[spec.name] == pytest.approx([spec.ref * np.exp(spec.lo), spec.ref * np.exp(spec.hi)])
     lo, hi = interval["actuator.gain"]
     assert lo < res.values["actuator.gain"] < hi and hi / lo < 1.2
+
+
+def test_a_kinetic_level_interval_stays_inside_what_the_fit_admits():
+    """A kinetic level (a ratio of its static level) the runs barely see: its delta-method interval went
+    negative (2 runs x 300 samples: [-127, 127] N); it ends at its ratio's bounds times its static level's
+    interval, and it still holds the fitted value."""
+    import dataclasses
+
+    from worm_pipe.sysid.effects import base_specs
+    from worm_pipe.sysid.fit import Model
+    from worm_pipe.sysid.synth import DT, nominal_machine
+    from worm_pipe.sysid.uncertainty import intervals
+
+    cfg = nominal_machine().without_terms()
+    model = Model(cfg, base_specs(cfg, ("m1", "m2")), DT)
+    names = [s.name for s in model.specs]
+    weak = names.index("bristles.kinetic_bwd")
+    n = 4000
+    jac = np.random.default_rng(3).normal(size=(n, len(names)))
+    jac[:, weak] *= 1e-3
+    resid = np.random.default_rng(4).normal(size=n)
+    res = FitResult(model, model.theta_of({}), 0.0, float(np.sum(resid**2)) * 1e-16, n, 0, 1, jac=jac,
+                    sigma=1e-8, resid=resid, run_rows=(n,))
+    res = dataclasses.replace(res, held_out_s2=1e4)
+    _, interval = intervals(res)
+    spec = model.specs[weak]
+    lo, hi = interval[spec.name]
+    s_lo, s_hi = interval[spec.of]
+    assert lo >= spec.lo * s_lo > 0 and hi <= spec.hi * s_hi
+    assert lo <= res.values[spec.name] <= hi
+    assert list(interval) == names  # in the model's order
