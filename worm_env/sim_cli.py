@@ -30,6 +30,7 @@ from worm_env.cli_common import (
 from worm_env.errors import InputError
 
 SHAPES = ("sine", "sawtooth", "trapezoid", "square")  # = worm_env.waveforms.SHAPES (tested), without JAX
+DEFAULT_FREQ_HZ = 500.0  # Hz: inside the default machine's trusted band (tested; worm_env.trusted); was 1000
 DEFAULT_MAX_DT = 5e-7  # = worm_env.simulate.DEFAULT_MAX_DT (tested)
 DEFAULT_SAMPLES_PER_CYCLE = 200
 MAX_SUBSTEPS = 200_000_000  # ~20 s at 1.1e7 sub-steps/s (float64, one trajectory, idle machine)
@@ -56,7 +57,8 @@ def build_parser() -> Parser:
     p.add_argument("--waveform", default="sine",
                    help=f"{', '.join(SHAPES)} or a waveform CSV (t,voltage; one period) (default: sine)")
     p.add_argument("--freq", type=positive(float), default=None,
-                   help="drive frequency in Hz (default: 1000; for a CSV waveform: 1 / its period)")
+                   help=f"drive frequency in Hz (default: {DEFAULT_FREQ_HZ:g}, inside the seed machine's trusted band; "
+                   "a run outside its machine's band says so; for a CSV waveform: 1 / its period)")
     p.add_argument("--cycles", type=positive(int), default=20, help="drive periods to simulate (>= 3; default 20)")
     p.add_argument("--duty", type=float, default=None, help="shape parameter of sawtooth/trapezoid/square")
     p.add_argument("--samples-per-cycle", type=positive(int), default=DEFAULT_SAMPLES_PER_CYCLE,
@@ -129,7 +131,7 @@ def _drive(args, cfg):
     v_min, v_max = cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"]
     if args.waveform in SHAPES:
         table = shape_table(args.waveform, v_min, v_max, duty=args.duty)
-        return table, (1000.0 if args.freq is None else args.freq), args.waveform
+        return table, (DEFAULT_FREQ_HZ if args.freq is None else args.freq), args.waveform
     path = Path(args.waveform)
     if not path.suffix == ".csv":
         raise UsageError(f"--waveform: {args.waveform!r} is neither a shape {SHAPES} nor a .csv file")

@@ -45,6 +45,12 @@ def test_other_shapes_run(capsys, shape):
     assert np.isfinite(out["speed_m_s"]) and out["dtype"] == "float32"
 
 
+def test_the_default_run_lies_in_the_default_machine_s_trusted_band(capsys):
+    """`worm-sim` with no options drives the seed machine inside its trusted band (1000 Hz did not)."""
+    out = _json(capsys, "--cycles", "3", "--json")
+    assert out["machine"] == "seed" and out["frequency_hz"] == 500.0 and out["in_trusted_band"] is True
+
+
 def test_waveform_file_sets_the_frequency(capsys, tmp_path):
     path = tmp_path / "w.csv"
     save_waveform_csv(path, shape_table("sine", 0.0, 150.0), period=1.0 / 400.0)
