@@ -53,6 +53,7 @@ MAX_DT = 1e-6  # s, integrator step of the twin (and of the fit)
 AMP_GAIN_ERR = 0.02  # the amplifier's gain is off by up to +-2 % (--record-command) ...
 AMP_OFFSET_V = 0.4  # ... and its offset by up to +-0.4 V
 NOISE_STD = 1e-8
+MAX_VOLTAGE_NOISE = 0.1  # of the drive range: above it the channel is noise, not a measurement
 DRIFT_M = 5e-9  # largest drift over a run
 CROSSTALK = (3e-9, 2e-9)  # m/V, front and rear
 # Prandtl-Ishlinskii stack: play radii (V) and weights; its largest loop is about as wide as the
@@ -231,9 +232,13 @@ def synth_dataset(
     (``--overwrite``), once every argument has been checked."""
     if n_runs < 1 or n_samples < 10:
         raise InputError(f"need at least 1 run of 10 samples, got {n_runs} runs of {n_samples}")
-    if not 0.0 <= off_nominal < 1.0 or not voltage_noise >= 0 or not math.isfinite(voltage_noise) \
-            or not 0 <= adc_bits <= 24:
-        raise InputError("--off-nominal must be in [0, 1), --voltage-noise a finite number >= 0, --adc-bits in 0..24")
+    if not 0.0 <= off_nominal < 1.0:
+        raise InputError(f"--off-nominal must be in [0, 1) (a relative error), got {off_nominal:g}")
+    if not (math.isfinite(voltage_noise) and 0.0 <= voltage_noise <= MAX_VOLTAGE_NOISE):
+        raise InputError(f"--voltage-noise must be a finite number in [0, {MAX_VOLTAGE_NOISE:g}] (a fraction of the "
+                         f"drive range; {VOLTAGE_NOISE:g} is a typical card), got {voltage_noise:g}")
+    if not 0 <= adc_bits <= 24:
+        raise InputError(f"--adc-bits must be in 0..24 (0: no converter), got {adc_bits}")
     if amp_bandwidth_hz is not None and not (math.isfinite(amp_bandwidth_hz) and amp_bandwidth_hz > 0):
         raise InputError(f"--amp-bandwidth must be a finite number of Hz > 0 (leave it out for none), "
                          f"got {amp_bandwidth_hz:g}")

@@ -128,6 +128,9 @@ def test_synth_json_prints_one_object(tmp_path, capsys):
 
 @pytest.mark.parametrize(("args", "needle"), [
     (["--voltage-noise", "nan"], "finite number"),
+    (["--voltage-noise", "5"], "--voltage-noise must be a finite number in [0, 0.1]"),
+    (["--adc-bits=-1"], "--adc-bits must be in 0..24 (0: no converter), got -1"),
+    (["--off-nominal", "2"], "--off-nominal must be in [0, 1) (a relative error), got 2"),
     (["--amp-bandwidth", "0"], "amp-bandwidth"),
     (["--effect", "none+none"], "each effect once"),
     (["--effect", "viscous_friction+none"], "'none' alone"),
