@@ -324,14 +324,15 @@ def span_residual(jac: np.ndarray, k_base: int) -> np.ndarray:
 
 
 def candidate_fit(effect, base: FitResult, fit_rd, val_rd, sigma,
-                  stack0: dict[str, float] | None = None) -> CandidateFit:
+                  stack0: dict[str, float] | None = None, cold_start: bool = True) -> CandidateFit:
     """The effect added to ``base`` and fitted from the warm and the cold start (:func:`_effect_model`;
-    the cold one is skipped where the warm one reaches the noise); the lower cost is kept."""
+    the cold one is skipped where the warm one reaches the noise, or where ``cold_start`` is False);
+    the lower cost is kept."""
     t0 = time.perf_counter()
-    model, warm, cold, cold_start = _effect_model(base, effect, fit_rd, sigma, stack0)
+    model, warm, cold, cold_th = _effect_model(base, effect, fit_rd, sigma, stack0)
     res = fit(model, fit_rd, sigma, [warm])
-    if not at_noise(res.cost, res.n):
-        res_c = fit(cold, fit_rd, sigma, [cold_start])
+    if cold_start and not at_noise(res.cost, res.n):
+        res_c = fit(cold, fit_rd, sigma, [cold_th])
         res = dataclasses.replace(min(res, res_c, key=lambda r: r.cost), nfev=res.nfev + res_c.nfev, starts=2)
     model = res.model
     preds = predictions(model, res.theta, val_rd)
@@ -596,10 +597,11 @@ def _analyse_base(st: _State) -> None:
     st.an_base = residuals.analyse(st.r_base, st.signals, 1.0 / st.fit_rd[0].dt)
 
 
-def _fit_effects(st: _State, on: FitResult, effects, progress: bool, desc: str) -> list:
+def _fit_effects(st: _State, on: FitResult, effects, progress: bool, desc: str, cold_start: bool = True) -> list:
     """Each effect added to the model `on` and fitted (`candidate_fit`), CANDIDATE_WORKERS at a time."""
     stack0 = {n: float(st.ds.machine.flat[n]) for n in HELD_NAMES}  # the cold starts' stack: nominal
-    cands = [Candidate(e, TERMS[e], lambda e=e: candidate_fit(e, on, st.fit_rd, st.val_rd, st.floor, stack0))
+    cands = [Candidate(e, TERMS[e], lambda e=e: candidate_fit(e, on, st.fit_rd, st.val_rd, st.floor, stack0,
+                                                                cold_start))
              for e in effects]
     return fit_candidates(cands, progress=progress, desc=desc, workers=CANDIDATE_WORKERS)
 
@@ -715,6 +717,17 @@ def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
     their own: beside a dominant effect the second may not pay against the base model (measured: viscous
     friction and tether drag at once, the tether alone was not eligible).
 
+    From the accepted model only (each candidate's warm start, no cold one): the question is whether the
+    second term improves on the accepted fit, the nested comparison. The cold start refits both effects
+    from the nominal machine and can leave the accepted model's basin, which says the accepted fit is not
+    its model's best, not that a second effect is there. Measured on the 42-cell 3 x 2000 matrix (33
+    cells fit the rule; session 21): with the cold start 4 single-effect twins were flagged (on
+    the seed-1 bristle twin, 12-bit, bristle + viscous from cold reached a fit cost of 4075 where the
+    accepted bristle model stood at 8.7e4, and bristle + incline 4066: the noise's level, whatever the
+    second term), from the warm start alone 1; on the viscous + tether twins (noisy, seeds 0 and 1, the
+    record alone and with the command) both flag the tether on the same three of four, with the same
+    nrmse (the warm start had found it there too); the four fits take about a sixth of the time.
+
     Not fitted where the accepted model's validation nrmse is no larger than the rule's margin
     (`candidates.selection_margin`, at least the effective noise floor): a second effect would need an
     nrmse of zero or less.
@@ -730,7 +743,7 @@ def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
                          f"(nrmse {acc.nrmse:.4g}, floor {st.floor_nrmse:.4g}), and a second effect must "
                          "lower it by at least the floor")
     others = [e for e in VOCABULARY if e != st.effect]
-    fitted = _fit_effects(st, acc.fit.extra["result"], others, progress, "second effect")
+    fitted = _fit_effects(st, acc.fit.extra["result"], others, progress, "second effect", cold_start=False)
     st.timing.update({f"second.{c.effect}": f.extra["seconds"] for c, f in fitted})
     return select(acc.nrmse, acc.bic, fitted, floor_nrmse=st.floor_nrmse)
 

@@ -470,10 +470,11 @@ def test_the_pair_rule_fits_nothing_where_the_accepted_model_is_at_the_noise_flo
                           fit=CandidateFit(nrmse=0.009, bic=-1000.0, extra={"result": None}))
     st = types.SimpleNamespace(sel=Selection("viscous_friction", [acc], 0.1, 0.0, floor, 0.01, ""),
                                effect="viscous_friction", floor_nrmse=floor, timing={})
-    fitted = []
+    fitted, cold = [], []
 
-    def fake_fits(st_, on, effects, progress, desc):
+    def fake_fits(st_, on, effects, progress, desc, cold_start=True):
         fitted.extend(effects)
+        cold.append(cold_start)
         return [(Candidate(e, (), lambda: None), CandidateFit(nrmse=acc.nrmse, bic=acc.bic, extra={"seconds": 1.0}))
                 for e in effects]
 
@@ -485,6 +486,35 @@ def test_the_pair_rule_fits_nothing_where_the_accepted_model_is_at_the_noise_flo
     else:
         assert sorted(fitted) == sorted(e for e in ident.VOCABULARY if e != "viscous_friction")
         assert len(sel.rows()) == len(fitted)
+        assert cold == [False]  # nested fits from the accepted model only (the stage's docstring)
+
+
+@pytest.mark.parametrize("cold_start", [True, False])
+def test_a_candidate_without_its_cold_start_is_fitted_once_from_the_warm_one(monkeypatch, cold_start):
+    """`candidate_fit(cold_start=False)` (the pair rule's nested fits): the warm start only, even where it
+    stays above the noise; with it, the cold start runs too and the lower cost wins."""
+    import types
+
+    from worm_pipe.sysid import identify as ident
+
+    calls = []
+    warm_m, cold_m = (types.SimpleNamespace(names=["a", "incline.angle"], tag=t) for t in ("warm", "cold"))
+
+    def fake_fit(model, runs, sigma, starts, **kw):
+        calls.append(model.tag)
+        cost = 10.0 if model is warm_m else 5.0  # the warm start stays above the noise (n = 4)
+        return types.SimpleNamespace(cost=cost, n=4, nfev=3, model=model, theta=np.zeros(2),
+                                     jac=np.arange(8.0).reshape(4, 2), values={})
+
+    monkeypatch.setattr(ident, "_effect_model", lambda *a: (warm_m, "warm", cold_m, "cold"))
+    monkeypatch.setattr(ident, "fit", fake_fit)
+    monkeypatch.setattr(ident.dataclasses, "replace", lambda r, **kw: types.SimpleNamespace(**{**vars(r), **kw}))
+    monkeypatch.setattr(ident, "predictions", lambda *a: [])
+    monkeypatch.setattr(ident, "errors", lambda *a: {"nrmse": 0.1, "rmse_m": 1e-8})
+    monkeypatch.setattr(ident, "_bic", lambda res: res.cost)
+    got = ident.candidate_fit("incline", types.SimpleNamespace(k=1), [], [], 1e-8, None, cold_start)
+    assert got.extra["result"].model is (cold_m if cold_start else warm_m)
+    assert calls == (["warm", "cold"] if cold_start else ["warm"])
 
 
 def test_overwrite_keeps_the_old_results_when_the_data_are_refused(small, tmp_path, capsys):
