@@ -243,6 +243,10 @@ def clear_folder(p: Path) -> None:
 
 
 def save_figure(fig, path: str | Path, dpi: int = 110) -> None:
-    """Save a figure atomically (a temporary file beside `path`, then a rename)."""
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=dpi)
+    """Save a figure atomically (a temporary file beside `path`, then a rename), in the format its
+    suffix names where matplotlib writes it (`.pdf`, `.svg`, ...), else PNG."""
+    fmt = Path(path).suffix.lower().lstrip(".")
+    if fmt not in fig.canvas.get_supported_filetypes():
+        fmt = "png"
+    with atomic_path(path, suffix=f".{fmt}") as tmp:
+        fig.savefig(tmp, dpi=dpi, format=fmt)

@@ -61,3 +61,21 @@ def test_an_unknown_machine_is_refused_before_jax_loads(tmp_path, argv):
     assert res.stdout.split()[-3:] == ["exit", "2", "False"], (res.stdout, res.stderr)
     assert "hexagonal: no such machine file or preset" in res.stderr and res.stderr.count("\n") == 1
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("name,magic", [("p.pdf", b"%PDF"), ("p.svg", b"<?xml"), ("p.png", b"\x89PNG"),
+                                        ("p.plot", b"\x89PNG")])
+def test_a_figure_is_written_in_the_format_its_suffix_names(tmp_path, name, magic):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from worm_env.cli_common import save_figure
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    save_figure(fig, tmp_path / name)
+    plt.close(fig)
+    assert (tmp_path / name).read_bytes().startswith(magic)
+    assert [p.name for p in tmp_path.iterdir()] == [name]  # no temporary file left
