@@ -12,6 +12,7 @@ Ctrl-C stops a long run between chunks (exit 130).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -138,6 +139,9 @@ def _drive(args, cfg):
     if args.duty is not None:
         raise UsageError("--duty applies to the named shapes only, not to a waveform file")
     table, period = load_waveform_csv(path)  # rows are uniform in t, so they are the table
+    if args.freq is not None and not math.isclose(args.freq * period, 1.0, rel_tol=1e-9):
+        print(f"note: {path.name} has a period of {period:g} s ({1.0 / period:g} Hz); --freq {args.freq:g} plays "
+              "its shape at that frequency instead", file=sys.stderr)
     return table, (1.0 / period if args.freq is None else args.freq), str(path)
 
 

@@ -58,6 +58,12 @@ def test_waveform_file_sets_the_frequency(capsys, tmp_path):
     builtin = _json(capsys, "--waveform", "sine", "--freq", "400", "--cycles", "6", "--json")
     assert from_file["frequency_hz"] == pytest.approx(400.0)
     assert from_file["advance_per_cycle_m"] == pytest.approx(builtin["advance_per_cycle_m"], rel=1e-6)
+    assert main(["--waveform", str(path), "--freq", "300", "--cycles", "4", "--json"]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out)["frequency_hz"] == 300.0
+    assert "period of 0.0025 s (400 Hz); --freq 300 plays its shape at that frequency" in out.err
+    assert main(["--waveform", str(path), "--freq", "400", "--cycles", "4", "--json"]) == 0
+    assert "plays its shape" not in capsys.readouterr().err  # --freq equal to the file's own: no note
 
 
 def test_trace_is_a_measured_run(capsys, tmp_path):
