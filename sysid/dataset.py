@@ -169,8 +169,10 @@ def _read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray], dict[str, l
 
 def _check_name_case(path: Path, name: str) -> None:
     """`X1` is not `x1`: a column that differs from a known one only in case or spaces is refused
-    (kept as an extra column it would leave that block silently unfitted)."""
-    known = (*REQUIRED_COLUMNS, *POSITION_COLUMNS)
+    (kept as an extra column it would leave that block silently unfitted, or a `Command` unused)."""
+    from worm_pipe.sysid.voltage import COMMAND_COLUMN
+
+    known = (*REQUIRED_COLUMNS, *POSITION_COLUMNS, COMMAND_COLUMN)
     folded = name.replace(" ", "").lower()
     if name not in known and folded in known:
         raise DatasetError(f"{path}: row 1 (header): column {name!r} is not {folded!r}; column names are "

@@ -128,3 +128,12 @@ def test_arbitrary_csv_gives_a_run_or_an_input_error(clean, tmp_path_factory, he
     except InputError:
         return
     assert run.n >= 2 and np.all(np.diff(run.t) > 0)
+
+
+def test_a_command_column_in_another_case_is_refused_not_kept_as_an_extra(run_csv):
+    """`Command` would stay an extra column and the recorded command would go unused without a word."""
+    lines = run_csv.read_text().splitlines()
+    rows = [lines[0] + ",Command", *(ln + ",0.0" for ln in lines[1:])]
+    run_csv.write_text("\n".join(rows) + "\n")
+    with pytest.raises(DatasetError, match="column 'Command' is not 'command'"):
+        load_run(run_csv)
