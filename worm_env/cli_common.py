@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import sys
 import tempfile
@@ -49,7 +50,12 @@ def add_common_flags(p: argparse.ArgumentParser, *, json_flag: bool = True, prog
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse, except that a usage error is one line (`prog: error: ... (see --help)`), exit 2."""
+    """argparse, except that a usage error is one line (`prog: error: ... (see --help)`), exit 2, and a
+    negative number in exponent form (`--noise -1e-8`) is a value, not an unknown option."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
     def error(self, message: str):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {one_line(message)} (see --help)\n")
@@ -76,8 +82,9 @@ def positive(kind: type = int, allow_zero: bool = False) -> Callable[[str], floa
         except (ValueError, OverflowError):
             raise argparse.ArgumentTypeError(
                 f"expected a {'whole ' if kind is int else ''}number, got {text!r}") from None
-        ok = value >= 0 if allow_zero else value > 0
-        if not ok or value != value or value in (float("inf"), float("-inf")):
+        if value != value or value in (float("inf"), float("-inf")):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+        if not (value >= 0 if allow_zero else value > 0):
             raise argparse.ArgumentTypeError(f"must be {'>= 0' if allow_zero else 'positive'}, got {text}")
         return value
 

@@ -79,3 +79,18 @@ def test_a_figure_is_written_in_the_format_its_suffix_names(tmp_path, name, magi
     plt.close(fig)
     assert (tmp_path / name).read_bytes().startswith(magic)
     assert [p.name for p in tmp_path.iterdir()] == [name]  # no temporary file left
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--noise", "-1e-8", "--trace", "T"], "argument --noise: must be >= 0, got -1e-8"),
+    (["--freq", "-.5e2"], "argument --freq: must be positive, got -.5e2"),
+    (["--freq", "inf"], "argument --freq: must be a finite number, got inf"),
+])
+def test_a_negative_or_infinite_number_is_named_as_such(tmp_path, capsys, argv, needle):
+    """`-1e-8` is a negative number, not an unknown option ("expected one argument" was the message)."""
+    from worm_env.sim_cli import main
+
+    argv = [a.replace("T", str(tmp_path / "t")) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1
