@@ -122,7 +122,7 @@ class _Names:
     """Which swept names exist: the machine's schema keys, env options, the drive's options."""
 
     def __init__(self, where: str, machine, drive: Mapping[str, Any]):
-        self.where, self.machine, self.machine_keys = where, machine, methods.machine_keys(machine)
+        self.where, self.machine_keys = where, methods.machine_keys(machine)
         self.env_keys = [k for k in methods.env_options() if k != "machine"]
         self.drive_keys = [k for k, t in methods.DRIVE_OPTIONS[drive["method"]].items() if t != "mapping"]
         self.method = drive["method"]
@@ -166,12 +166,6 @@ def _grid(where: str, raw: Any, names: _Names) -> dict[str, list]:
         if not isinstance(values, list) or not values:
             raise SpecError(f"{where}: grid.{name}: expected a non-empty list of values, got {values!r}")
         out[name] = [_grid_value(where, name, kind, v, names.method) for v in values]
-        if kind == "machine":  # a grid is fixed: its machines are checked now, not in a trial after Ray starts
-            for v in out[name]:
-                try:
-                    methods.with_values(names.machine, {name: v})
-                except InputError as exc:
-                    raise SpecError(f"{where}: grid.{name}: {v!r}: {methods.one_line(exc)}") from None
         if len({repr(v) for v in out[name]}) != len(out[name]):
             raise SpecError(f"{where}: grid.{name}: repeated value in {values!r}")
     return out
