@@ -85,11 +85,13 @@ def build_parser() -> Parser:
     return p
 
 
+TRACE_IS_FOLDER = "is a folder; give FILE or FILE.csv (FILE.csv + FILE.json are written)"
+
+
 def _trace_path(text: str) -> Path:
     """--trace names a file stem; a trailing slash (a folder meant) is refused before Path drops it."""
     if text.endswith(("/", "\\")):
-        raise argparse.ArgumentTypeError(f"{text} is a folder; give FILE or FILE.csv (FILE.csv + FILE.json "
-                                         "are written)")
+        raise argparse.ArgumentTypeError(f"{text} {TRACE_IS_FOLDER}")
     return Path(text)
 
 
@@ -111,8 +113,7 @@ def check_args(args) -> None:
     if args.trace is not None:
         stem = Path(args.trace)
         if stem.is_dir():
-            raise UsageError(f"--trace: {args.trace} is a folder; give FILE or FILE.csv (FILE.csv + FILE.json "
-                             "are written)")
+            raise UsageError(f"--trace: {args.trace} {TRACE_IS_FOLDER}")
         if stem.suffix not in ("", ".csv"):
             raise UsageError(f"--trace: {stem} would be written as {stem.with_suffix('.csv').name} + "
                              f"{stem.with_suffix('.json').name}; give FILE or FILE.csv")
