@@ -121,12 +121,32 @@ def start_out(out: Path, resolved: dict, resume: bool, overwrite: bool) -> None:
     (out / "sweep_spec.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False), encoding="utf-8")
 
 
+PROBE_S = 5.0  # s: how long `--address HOST:PORT` may take to answer a TCP connection
+
+
+def probe_address(address: str, timeout_s: float = PROBE_S) -> None:
+    """Refuse a HOST:PORT where nothing accepts a connection. Why: `ray.init` waits on its own
+    GCS timeout there (over 2 minutes, measured) before it says so; 'auto' and 'local' pass."""
+    import socket
+
+    if address in ("auto", "local"):
+        return
+    host, port = address.removeprefix("ray://").rsplit(":", 1)
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:  # refused, unreachable, unknown host, or no answer within timeout_s
+        reason = f"no answer within {timeout_s:g} s" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
+        raise UsageError(f"--address {address}: nothing accepts a connection there ({reason}); "
+                         "is the Ray head running (`ray start --head`)?") from None
+
+
 def start_ray(address: str | None, num_cpus: int | None) -> None:
     """Local embedded Ray (no server to start), or a connection to a running cluster."""
     import ray
 
     quiet = {"logging_level": logging.ERROR, "log_to_driver": False}
     if address:
+        probe_address(address)
         try:
             ray.init(address=address, **quiet)
         except (ConnectionError, TimeoutError, ValueError, RuntimeError) as exc:  # no cluster there

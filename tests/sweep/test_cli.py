@@ -134,6 +134,47 @@ def test_a_cluster_that_cannot_be_joined_is_one_line(monkeypatch):
         start_ray("auto", None)
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("form", ["127.0.0.1:{}", "ray://127.0.0.1:{}"])
+def test_a_host_port_where_nothing_listens_is_refused_before_ray_init(monkeypatch, form):
+    """ray.init waited on its GCS timeout (over 2 minutes) at a HOST:PORT with no Ray head."""
+    import ray
+
+    from worm_pipe.sweep.cli import start_ray
+    from worm_pipe.sweep.methods import InputError
+
+    monkeypatch.setattr(ray, "init", lambda **kw: pytest.fail("ray.init must not be reached"))
+    address = form.format(_free_port())
+    with pytest.raises(InputError, match=f"--address {address}: nothing accepts a connection there"):
+        start_ray(address, None)
+
+
+def test_a_listening_host_port_goes_on_to_ray_init(monkeypatch):
+    import socket
+
+    import ray
+
+    from worm_pipe.sweep.cli import probe_address, start_ray
+
+    called = {}
+    monkeypatch.setattr(ray, "init", lambda **kw: called.update(kw))
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        address = f"127.0.0.1:{server.getsockname()[1]}"
+        probe_address(address)
+        start_ray(address, None)
+    assert called["address"] == address
+    probe_address("auto")  # no probe: ray.init finds the cluster itself
+
+
 def test_resume_with_another_spec_is_refused(sweep_2x2, tmp_path, capsys):
     _, out = sweep_2x2
     other = copy.deepcopy(SMALL)
