@@ -15,7 +15,8 @@ Where: ``$WORM_PIPE_COMPILE_CACHE`` when set (``off``, ``0``, ``no`` or ``false`
 user set wins over both. At most ``MAX_BYTES`` on disk (JAX evicts the least recently used entries).
 Only compiles of at least a second are kept (JAX's default threshold). The commands turn it on after
 parsing their arguments (`worm_env.cli_common.cli_main`); importing this module changes nothing, and
-the benchmarks that time compiles (`worm-bench`, `benchmarks.trainers`) leave it off.
+the benchmarks that time compiles (`worm-bench`, `benchmarks.trainers`) leave it off
+(`benchmarks.trainers --warm` times a cold and a warm run on a cache of its own).
 
 A leaf module: standard library only (JAX is configured through the environment it reads when it is
 imported, which the processes started from a command inherit, and directly if it is already imported).
