@@ -23,7 +23,16 @@ Selection rule (documented contract, used by every report):
       floors), so between 4x and 21x the floor the 5 % share alone decides, and on the 3 x 2000
       matrix's no-effect twins (seed 0) piezo_hysteresis then took 4 of 5 cells, absorbing base-fit
       error: validation drops of 4-13 % (3-11 nm), each under one floor (10-27 nm), each refused
-      by the linear rule.
+      by the linear rule;
+   c. where its fit reports it (``CandidateFit.significance``), its own extra parameters are told
+      apart from the effect's absence: the largest ``|value| / standard error`` among its ``k``
+      extra parameters reaches ``significance_z(k)``, the two-sided 95 % normal quantile with a
+      Bonferroni share for each of the ``k`` (1.96 for one parameter, 2.24 for two, 2.39 for three;
+      ``scipy.stats.norm``). The test of an added term that stepwise regression makes, on the fit
+      data's standard errors (`worm_pipe.sysid.identify.significance` says which). Why: on the
+      3 x 2000 matrix's no-effect twins (seed 0, noisy and 12-bit) piezo_hysteresis passed a and b
+      (validation error 1.7x and 1.5x lower) with its largest ratio 0.09 and 0.30: a term the data
+      do not see, bending to absorb base-fit error; the true effects' candidates measured 27-114.
 
 2. Among the eligible candidates the one with the lowest BIC is taken (ties: fewer extra
    parameters, then lower nrmse). If none is eligible the effect is ``"none"``.
@@ -57,6 +66,7 @@ class CandidateFit:
     bic: float  # on the fit data
     params: dict[str, float] = field(default_factory=dict)
     predictions: Any = None  # whatever the caller wants to plot later (arrays, dicts)
+    significance: float | None = None  # largest |value| / stderr of the extra parameters (None: not tested)
     extra: dict[str, Any] = field(default_factory=dict)  # other numbers for the report
 
 
@@ -143,6 +153,13 @@ def selection_margin(ref_nrmse: float, floor_nrmse: float, rel_margin: float = 0
     return max(rel_margin * max(ref_nrmse - floor, 0.0), noise_margin * floor)
 
 
+def significance_z(k: int, level: float = 0.95) -> float:
+    """Rule 1c's threshold: the two-sided normal quantile at ``level``, Bonferroni-shared over ``k`` parameters."""
+    from scipy import stats
+
+    return float(stats.norm.ppf(1.0 - (1.0 - level) / (2.0 * max(k, 1))))
+
+
 def select(
     base_nrmse: float,
     base_bic: float,
@@ -169,6 +186,9 @@ def select(
             res.reason = (
                 f"validation nrmse {res.nrmse:.4g} does not beat base {base_nrmse:.4g} by margin {margin:.3g}"
             )
+        elif f.significance is not None and not f.significance >= significance_z(res.n_extra):
+            res.reason = (f"its parameters are within {f.significance:.2g} standard errors of the effect's absence "
+                          f"(needs {significance_z(res.n_extra):.2f})")
         else:
             res.eligible = True
             res.reason = f"eligible: BIC {res.bic - base_bic:+.1f}, nrmse {res.nrmse - base_nrmse:+.4g}"

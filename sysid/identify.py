@@ -321,6 +321,25 @@ def span_residual(jac: np.ndarray, k_base: int) -> np.ndarray:
     return out
 
 
+def significance(res: FitResult, names) -> float:
+    """The largest |value| / standard error among ``names`` (an effect's own parameters; 0 is each one's
+    absence, and for a stiffness the ratio is that of its compliance 1 / k by the delta method): the
+    candidate rule's test that the fit data see the effect (`worm_pipe.sysid.candidates`, rule 1c).
+
+    The standard errors are the in-sample ones of the Wald test: the fit runs' residual variance,
+    inflated for the residual's autocorrelation (`worm_pipe.sysid.uncertainty`), without the report's
+    held-out scale. Why: that scale is the validation error, so it also grows with what the candidate's
+    structure cannot represent; measured on the 3 x 2000 matrix's Prandtl-Ishlinskii twins of seed 1,
+    whose Bouc-Wen candidate lowers the validation error 3x, it put the candidate at 1.8-2.0 standard
+    errors (in-sample: 27-37), while the no-effect twins' false hysteresis candidates stay at 0.01-0.30
+    in-sample. NaN standard errors are skipped; none finite gives NaN (not significant)."""
+    res = dataclasses.replace(res, held_out_s2=0.0)
+    stderr, _ = uncertainty.intervals(res)
+    vals = res.values
+    z = [abs(vals[n]) / stderr[n] if stderr[n] > 0 else math.inf for n in names]
+    return float(np.nanmax(z)) if not np.all(np.isnan(z)) else math.nan
+
+
 def candidate_fit(effect, base: FitResult, fit_rd, val_rd, sigma,
                   stack0: dict[str, float] | None = None, cold_start: bool = True) -> CandidateFit:
     """The effect added to ``base`` and fitted from the warm and the cold start (:func:`_effect_model`;
@@ -342,6 +361,7 @@ def candidate_fit(effect, base: FitResult, fit_rd, val_rd, sigma,
     absorbers = [model.names[i] for i in np.argsort(weight)[::-1][:4] if weight[i] > 0.05 * weight.max()]
     return CandidateFit(
         nrmse=err["nrmse"], bic=_bic(res), params=res.values, predictions=preds,
+        significance=significance(res, TERMS[effect]),
         extra={"result": res, "errors": err, "outside_span": float(outside.max()), "absorbers": absorbers,
                "seconds": time.perf_counter() - t0, "nfev": res.nfev},
     )
@@ -767,7 +787,9 @@ def _evidence(st: _State) -> str:
             f"{acc.nrmse:.3g} and BIC by {st.base_bic - acc.bic:.0f}; before it, {an_base.summary()}"
         )
     else:
-        evidence = f"no candidate lowers BIC and validation nrmse beyond the noise floor; {an_base.summary()}"
+        unseen = [r for r in st.sel.results if r.reason.startswith("its parameters are within")]
+        evidence = "no candidate lowers BIC and validation nrmse beyond the noise floor" + "".join(
+            f" ({r.effect} does, but {r.reason})" for r in unseen) + f"; {an_base.summary()}"
     if st.err_nominal and st.err_nominal["rmse_m"] < st.err_base["rmse_m"]:
         evidence += (
             f"; WARNING: the base fit predicts the validation runs worse than the nominal machine it "

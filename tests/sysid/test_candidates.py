@@ -85,6 +85,25 @@ def test_a_richer_candidate_must_beat_a_smaller_eligible_one_on_validation():
     assert select(0.30, 100.0, fits(0.0470), floor_nrmse=0.004).effect == "e0"  # 0.003 < the floor
 
 
+def test_a_candidate_whose_parameters_the_data_do_not_see_is_not_eligible():
+    """Rule 1c: passing BIC and validation is not enough when every extra parameter lies within the
+    Bonferroni-shared 95 % quantile of its absence; not tested where the fit reports no significance."""
+    from worm_pipe.sysid.candidates import significance_z
+
+    assert significance_z(1) == pytest.approx(1.95996, abs=1e-4)
+    assert significance_z(3) == pytest.approx(2.39398, abs=1e-4) and significance_z(2) < significance_z(3)
+
+    def fits(z, k=3):
+        return [(Candidate("e0", tuple("pqr"[:k]), lambda: None), CandidateFit(nrmse=0.05, bic=50.0, significance=z))]
+
+    unseen = select(0.30, 100.0, fits(0.02), floor_nrmse=0.01)
+    assert unseen.effect == "none" and "within 0.02 standard errors" in unseen.results[0].reason
+    assert select(0.30, 100.0, fits(2.3), floor_nrmse=0.01).effect == "none"  # 2.3 < 2.39 for three
+    assert select(0.30, 100.0, fits(2.3, k=2), floor_nrmse=0.01).effect == "e0"  # 2.3 > 2.24 for two
+    assert select(0.30, 100.0, fits(None), floor_nrmse=0.01).effect == "e0"
+    assert select(0.30, 100.0, fits(float("nan")), floor_nrmse=0.01).effect == "none"
+
+
 def test_nothing_accepted_when_base_is_at_the_noise_floor():
     # improvement 0.004 is smaller than the noise floor itself (0.05)
     sel = select(0.055, 100.0, _fits((0.051, 10.0)), floor_nrmse=0.05)

@@ -29,11 +29,10 @@ from worm_pipe.sysid.synth import CROSSTALK, synth_dataset
 N_RUNS, N_SAMPLES, SEED = 3, 2000, 0
 NOISY = {"voltage_noise": 3e-4, "adc_bits": 0}
 # cell -> what the matrix measured in its noisy / seed-0 row (README): the target not met there
-MISSES: dict[str, str] = {
-    "none": "matrix (sessions 18 and 19, identification of 2b72df0 and 7b00548): named piezo_hysteresis, "
-    "base 8.31e-8 m (8.2x the position noise) -> 4.94e-8, where the true machine scores 3.7x: the Bouc-Wen "
-    "candidate absorbs the voltage estimate's error (with the clean voltage the same twin is none, 7.5x)",
-}  # incline_friction_known was here until the parsimony rule of candidates.select; it passes since (session 8)
+MISSES: dict[str, str] = {}
+# incline_friction_known was here until the parsimony rule of candidates.select; it passes since (session 8).
+# none was here until session 23 (named piezo_hysteresis, base 8.31e-8 m -> 4.94e-8, the Bouc-Wen candidate
+# absorbing the voltage estimate's error); rule 1c of candidates.select refuses that candidate since.
 
 CASES = [  # (synth effect, extra synth options, effect identify must name)
     ("none", {}, "none"),
@@ -104,7 +103,8 @@ def test_identify_names_the_effect(tmp_path, effect, opts, expected):
     if expected == "none":
         assert not any(c["accepted"] for c in rep["candidates"])
         assert after == before
-        assert rep["confidence"]["bic_margin"] > 0
+        if rep["confidence"]["bic_margin"] <= 0:  # a candidate BIC prefers, refused by rule 1c: said so
+            assert "standard errors of the effect's absence" in rep["evidence"], rep["evidence"]
         assert before["nrmse"] < rep["error_nominal"]["nrmse"] / 10
     else:
         assert after["rmse_m"] <= before["rmse_m"] / 3, (before, after)
@@ -421,12 +421,34 @@ def test_a_fit_worse_than_its_nominal_start_is_flagged():
 
     from worm_pipe.sysid.identify import _evidence
 
-    st = SimpleNamespace(sel=SimpleNamespace(accepted=None), an_base=SimpleNamespace(summary=lambda: "flat"),
+    st = SimpleNamespace(sel=SimpleNamespace(accepted=None, results=[]),
+                         an_base=SimpleNamespace(summary=lambda: "flat"),
                          err_base={"rmse_m": 1.6e-7, "nrmse": 0.01}, effect="none", structure={"holds": False},
                          indist=[], err_nominal={"rmse_m": 5.2e-8, "nrmse": 0.003}, base_bic=0.0)
     assert "WARNING: the base fit predicts the validation runs worse than the nominal" in _evidence(st)
     st.err_nominal = {"rmse_m": 3e-7, "nrmse": 0.02}
     assert "WARNING" not in _evidence(st)
+
+
+def test_a_none_that_rule_1c_chose_says_which_candidate_it_refused():
+    """A candidate that beat BIC and the validation margin but whose parameters the data do not see
+    (candidates.select, rule 1c) is named in the evidence of a `none`, with its ratio."""
+    from types import SimpleNamespace
+
+    from worm_pipe.sysid.candidates import Candidate, CandidateFit, select
+    from worm_pipe.sysid.identify import _evidence
+
+    fitted = [(Candidate("piezo_hysteresis", ("a", "b", "c"), lambda: None),
+               CandidateFit(nrmse=0.001, bic=-100.0, significance=0.09)),
+              (Candidate("incline", ("a",), lambda: None), CandidateFit(nrmse=0.0016, bic=1.0, significance=9.0))]
+    sel = select(0.0016, 0.0, fitted, floor_nrmse=0.0002)
+    st = SimpleNamespace(sel=sel, an_base=SimpleNamespace(summary=lambda: "flat"), effect=sel.effect,
+                         err_base={"rmse_m": 8e-8, "nrmse": 0.0016}, structure={"holds": False}, indist=[],
+                         err_nominal={"rmse_m": 8e-6, "nrmse": 0.16}, base_bic=0.0)
+    text = _evidence(st)
+    assert sel.effect == "none"
+    assert ("piezo_hysteresis does, but its parameters are within 0.09 standard errors of the effect's absence "
+            "(needs 2.39)") in text and "incline does" not in text
 
 
 def test_the_cold_start_of_a_candidate_runs_at_the_nominal_stack():
@@ -512,6 +534,7 @@ def test_a_candidate_without_its_cold_start_is_fitted_once_from_the_warm_one(mon
     monkeypatch.setattr(ident, "predictions", lambda *a: [])
     monkeypatch.setattr(ident, "errors", lambda *a: {"nrmse": 0.1, "rmse_m": 1e-8})
     monkeypatch.setattr(ident, "_bic", lambda res: res.cost)
+    monkeypatch.setattr(ident, "significance", lambda res, names: 9.0)  # the stand-in fits have no covariance
     got = ident.candidate_fit("incline", types.SimpleNamespace(k=1), [], [], 1e-8, None, cold_start)
     assert got.extra["result"].model is (cold_m if cold_start else warm_m)
     assert calls == (["warm", "cold"] if cold_start else ["warm"])
