@@ -153,6 +153,9 @@ def selection_margin(ref_nrmse: float, floor_nrmse: float, rel_margin: float = 0
     return max(rel_margin * max(ref_nrmse - floor, 0.0), noise_margin * floor)
 
 
+UNSEEN_REASON = "its parameters are within"  # how rule 1c's refusal reads (the report's evidence quotes it)
+
+
 def significance_z(k: int, level: float = 0.95) -> float:
     """Rule 1c's threshold: the two-sided normal quantile at ``level``, Bonferroni-shared over ``k`` parameters."""
     from scipy import stats
@@ -187,7 +190,7 @@ def select(
                 f"validation nrmse {res.nrmse:.4g} does not beat base {base_nrmse:.4g} by margin {margin:.3g}"
             )
         elif f.significance is not None and not f.significance >= significance_z(res.n_extra):
-            res.reason = (f"its parameters are within {f.significance:.2g} standard errors of the effect's absence "
+            res.reason = (f"{UNSEEN_REASON} {f.significance:.2g} standard errors of the effect's absence "
                           f"(needs {significance_z(res.n_extra):.2f})")
         else:
             res.eligible = True

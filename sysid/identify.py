@@ -48,7 +48,15 @@ from worm_env.config import TERMS, save_machine
 from worm_env.errors import InputError
 from worm_env.simulate import substeps_for
 from worm_pipe.sysid import metrics, residuals, uncertainty, voltage
-from worm_pipe.sysid.candidates import Candidate, CandidateFit, Selection, fit_candidates, select, selection_margin
+from worm_pipe.sysid.candidates import (
+    UNSEEN_REASON,
+    Candidate,
+    CandidateFit,
+    Selection,
+    fit_candidates,
+    select,
+    selection_margin,
+)
 from worm_pipe.sysid.dataset import Dataset, load_dataset
 from worm_pipe.sysid.effects import HELD_NAMES, PRIORS, VOCABULARY, base_specs, effect_specs
 from worm_pipe.sysid.fit import (
@@ -336,7 +344,8 @@ def significance(res: FitResult, names) -> float:
     res = dataclasses.replace(res, held_out_s2=0.0)
     stderr, _ = uncertainty.intervals(res)
     vals = res.values
-    z = [abs(vals[n]) / stderr[n] if stderr[n] > 0 else math.inf for n in names]
+    with np.errstate(divide="ignore", invalid="ignore"):  # x / 0 -> inf, 0 / 0 and NaN -> NaN
+        z = np.abs([vals[n] for n in names]) / np.asarray([stderr[n] for n in names], float)
     return float(np.nanmax(z)) if not np.all(np.isnan(z)) else math.nan
 
 
@@ -787,7 +796,7 @@ def _evidence(st: _State) -> str:
             f"{acc.nrmse:.3g} and BIC by {st.base_bic - acc.bic:.0f}; before it, {an_base.summary()}"
         )
     else:
-        unseen = [r for r in st.sel.results if r.reason.startswith("its parameters are within")]
+        unseen = [r for r in st.sel.results if r.reason.startswith(UNSEEN_REASON)]
         evidence = "no candidate lowers BIC and validation nrmse beyond the noise floor" + "".join(
             f" ({r.effect} does, but {r.reason})" for r in unseen) + f"; {an_base.summary()}"
     if st.err_nominal and st.err_nominal["rmse_m"] < st.err_base["rmse_m"]:
