@@ -143,3 +143,44 @@ def test_per_substep_input_and_early_stop(round_cfg):
         assert (np.asarray(d.x)[150:] == np.asarray(d.x)[149]).all()
         with pytest.raises(ValueError, match="one column per sub-step"):
             rollout(p, s0, jnp.asarray(sub[:, :5]), dt, n_sub=n_sub)
+
+
+def _bristles_per_direction(b, z, slip, v_new, dt):
+    """The compliant-bristle law as first written: a Stribeck level per direction (two exps)."""
+    from worm_env.physics.friction import held_damping, stribeck_level
+
+    z_trial = z + v_new * dt
+    lev_f = stribeck_level(b.fs_f, b.fk_f, b.inv_vs, jnp.maximum(v_new, 0.0))
+    lev_b = stribeck_level(b.fs_b, b.fk_b, b.inv_vs, jnp.maximum(-v_new, 0.0))
+    force = b.kb * z_trial + held_damping(b, slip) * v_new
+    brk_f = jnp.where(slip > 0, v_new > 0.0, force >= b.fs_f)
+    brk_b = jnp.where(slip < 0, v_new < 0.0, force <= -b.fs_b)
+    slip = jnp.where(brk_f, 1.0, jnp.where(brk_b, -1.0, 0.0)).astype(z.dtype)
+    return jnp.where(brk_f, lev_f / b.kb, jnp.where(brk_b, -lev_b / b.kb, z_trial)), slip
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_one_exp_bristle_law_gives_the_numbers_of_a_level_per_direction(dtype):
+    """`compliant_bristles` takes both directions' Stribeck factor from one exp (the direction the
+    block does not move in sits at speed 0, factor 1): bit for bit the law with a level per direction,
+    values and derivatives, at rest, at both signs, held and sliding, in both precisions."""
+    from worm_env.physics.friction import Block, compliant_bristles
+
+    with float64():
+        rng = np.random.default_rng(0)
+        n = 4000
+        arr = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+        b = Block(m=arr(0.005), fs_f=arr(0.012), fk_f=arr(0.009), fs_b=arr(0.12), fk_b=arr(0.1), visc=arr(0.0),
+                  inv_vs=arr(1 / 6e-4), kb=arr(3e4), cb=arr(2.0), f_ext=arr(0.0))
+        v = rng.normal(0.0, 1e-3, n) * rng.choice([0.0, 1e-3, 1.0, 10.0], n)  # a quarter exactly 0
+        z = arr(rng.normal(0.0, 4e-6, n))
+        slip = arr(rng.choice([-1.0, 0.0, 1.0], n))
+        dt = arr(1e-6)
+        new, old = jax.jit(compliant_bristles), jax.jit(_bristles_per_direction)
+        for a, b_ in zip(new(b, z, slip, arr(v), dt), old(b, z, slip, arr(v), dt), strict=True):
+            assert np.array_equal(np.asarray(a), np.asarray(b_))
+        assert 0 < int(np.sum(np.asarray(new(b, z, slip, arr(v), dt)[1]) == 0)) < n  # both held and sliding met
+        # the Stribeck velocity's derivative (sysid fits it): the same through both
+        dz = [jax.jit(jax.vmap(jax.grad(lambda iv, zi, si, vi, f=f: f(b._replace(inv_vs=iv), zi, si, vi, dt)[0]),
+                               in_axes=(None, 0, 0, 0)))(b.inv_vs, z, slip, arr(v)) for f in (new, old)]
+        assert np.array_equal(np.asarray(dz[0]), np.asarray(dz[1]))

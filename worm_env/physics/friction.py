@@ -106,13 +106,16 @@ def compliant_bristles(b: Block, z, slip, v_new, dt):
     and the identification candidate (`worm_pipe.sysid.oracle` is the independent check).
     """
     z_trial = z + v_new * dt
-    lev_f = stribeck_level(b.fs_f, b.fk_f, b.inv_vs, jnp.maximum(v_new, 0.0))
-    lev_b = stribeck_level(b.fs_b, b.fk_b, b.inv_vs, jnp.maximum(-v_new, 0.0))
+    # the Stribeck factor of both directions from one exp: a direction the block does not move in
+    # sits at speed 0, factor exactly 1 (the same numbers as a level per direction, half the exps)
+    decay = jnp.exp(-jnp.square(jnp.abs(v_new) * b.inv_vs))
+    lev_f = b.fk_f + (b.fs_f - b.fk_f) * jnp.where(v_new > 0.0, decay, 1.0)
+    lev_b = b.fk_b + (b.fs_b - b.fk_b) * jnp.where(v_new < 0.0, decay, 1.0)
     force = b.kb * z_trial + held_damping(b, slip) * v_new
     # a sliding tip keeps sliding until the block turns back (a rising Stribeck level while the
     # block slows down does not re-hold it); a held tip breaks away when its force leaves the band
     brk_f = jnp.where(slip > 0, v_new > 0.0, force >= b.fs_f)
     brk_b = jnp.where(slip < 0, v_new < 0.0, force <= -b.fs_b)
     slip = jnp.where(brk_f, 1.0, jnp.where(brk_b, -1.0, 0.0)).astype(z.dtype)
-    z = jnp.where(brk_f, lev_f / b.kb, jnp.where(brk_b, -lev_b / b.kb, z_trial))
+    z = jnp.where(brk_f | brk_b, jnp.where(brk_f, lev_f, -lev_b) / b.kb, z_trial)
     return z, slip
