@@ -59,7 +59,8 @@ def build_parser() -> Parser:
     ap.add_argument("--n-envs", type=positive(int), default=None, help="parallel envs (default: the YAML's)")
     ap.add_argument("--eval-freq", type=positive(int, allow_zero=True), default=2000,
                     help="env steps between evaluations (0: none)")
-    ap.add_argument("--checkpoint-freq", type=positive(int), default=5000, help="env steps between checkpoints")
+    ap.add_argument("--checkpoint-freq", type=positive(int, allow_zero=True), default=5000,
+                    help="env steps between checkpoints (0: none)")
     ap.add_argument("--resume", action="store_true",
                     help="continue OUT's run (its config, model, replay buffer and step count)")
     ap.add_argument("--threads", type=positive(int), default=1, help="torch threads (2 cores are shared)")
@@ -150,8 +151,10 @@ def _resumed_model(args, plan: dict, venv, out: Path):
 
     model = load_model(plan["algo"], out / "model.zip", env=venv)
     if plan["timesteps"] <= model.num_timesteps:
-        raise UsageError(f"--resume: {out} already has {model.num_timesteps} steps; --timesteps "
-                         f"{plan['timesteps']} must be larger (it is the total)")
+        given = (f"--timesteps {plan['timesteps']}" if args.timesteps is not None
+                 else f"its recorded total of {plan['timesteps']} steps")
+        raise UsageError(f"--resume: {out} already has {model.num_timesteps} steps and {given} is no more; "
+                         f"pass --timesteps N with N above {model.num_timesteps} (it is the total)")
     model.tensorboard_log = str(out / "tb")
     buffer = out / "replay_buffer.pkl"
     if plan["algo"] in OFF_POLICY:
@@ -203,9 +206,11 @@ def _callbacks(args, plan: dict, eval_env, out: Path):
     from worm_pipe.agents.sb3 import OFF_POLICY
 
     n_envs = plan["n_envs"]
-    callbacks = [CheckpointCallback(max(1, args.checkpoint_freq // n_envs), str(out / "checkpoints"),
-                                    name_prefix=plan["algo"], save_vecnormalize=True,
-                                    save_replay_buffer=plan["algo"] in OFF_POLICY)]
+    callbacks = []
+    if args.checkpoint_freq > 0:
+        callbacks.append(CheckpointCallback(max(1, args.checkpoint_freq // n_envs), str(out / "checkpoints"),
+                                            name_prefix=plan["algo"], save_vecnormalize=True,
+                                            save_replay_buffer=plan["algo"] in OFF_POLICY))
     if args.eval_freq > 0:
         callbacks.append(EvalCallback(eval_env, n_eval_episodes=1, eval_freq=max(1, args.eval_freq // n_envs),
                                       log_path=str(out / "eval"), best_model_save_path=str(out / "eval"),

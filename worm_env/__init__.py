@@ -5,8 +5,10 @@ Importing the package has no side effects on JAX (float64 is chosen per call, se
 
 Registration of `WormPipe-v0` (Gymnasium 1.4 has no plugin entry points): `worm_env.env` always
 registers it, and `import worm_env` registers it when Gymnasium is already imported. So
-`import gymnasium as gym; import worm_env; gym.make("WormPipe-v0")`, `gym.make("worm_env:WormPipe-v0")`
-and rl_zoo3's `--gym-packages worm_env` (which imports Gymnasium first) all work.
+`import gymnasium as gym; import worm_env; gym.make("WormPipe-v0")`, `gym.make("worm_env.env:WormPipe-v0")`
+and rl_zoo3's `--gym-packages worm_env` (which imports Gymnasium first) all work. `gym.make("worm_env:...")`
+works only where `worm_env` was not imported before Gymnasium: Gymnasium's import of an already loaded
+module runs nothing.
 """
 
 import sys

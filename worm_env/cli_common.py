@@ -110,14 +110,20 @@ seed_value.__name__ = "seed"
 
 def machine_spec(text: str) -> str:
     """An argparse `type` for a machine option: a shipped preset's name or an existing file, checked
-    before JAX loads (the YAML itself is validated by `worm_env.config.load_machine`, after it)."""
+    before JAX loads (the YAML itself is validated by `worm_env.config.load_machine`, after it).
+
+    A file comes back as its absolute path: a run folder that records the machine (worm-train's
+    config.yaml) then names the same file from any working directory (a relative path broke
+    worm-eval and --resume run from elsewhere)."""
     from worm_env.resources import shipped_names
 
     presets = shipped_names("machine")
     if text.strip() == "":
         raise argparse.ArgumentTypeError(f"empty name; expected a preset {presets} or a machine YAML file")
-    if text in presets or Path(text).is_file():
+    if text in presets:
         return text
+    if Path(text).is_file():
+        return str(Path(text).resolve())
     what = "is a folder, not a machine YAML file" if Path(text).is_dir() else "no such machine file or preset"
     raise argparse.ArgumentTypeError(f"{text}: {what}; presets are {presets}")
 

@@ -52,7 +52,7 @@ class WormPipeEnv(gym.Env):
     equally spaced in phase, mapped linearly to [v_min, v_max] with periodic linear interpolation
     (`worm_env.waveforms.knots_table`). With `freq_action=True` one more entry sets the frequency,
     log-scaled within `freq_bounds`: by default ("trusted") the machine's trusted band
-    (`worm_env.trusted.trusted_band_hz`, 50-524 Hz for `round`); explicit bounds outside it are
+    (`worm_env.trusted.trusted_band_hz`: 50-706 Hz for `round`, 50-524 Hz for `seed`); explicit bounds outside it are
     refused unless `allow_untrusted_freq=True`. Each step drives `cycles_per_step` periods.
     `action_mode="voltage"`: `Box(-1, 1, (1,))`, the voltage command held for one control period
     (1 / `control_rate_hz`). In both modes the amplifier's slew limit applies (the model's), and
@@ -83,10 +83,13 @@ class WormPipeEnv(gym.Env):
     ## Episode End
     No termination. Truncation after `max_episode_steps` (default 16 waveform steps, 400 voltage
     steps = 20 ms at 20 kHz) when constructed directly; through `gym.make` the registered TimeLimit
-    truncates instead (`gym.make("WormPipe-v0", max_episode_steps=N)`, default 16 in both modes).
+    truncates instead (`gym.make("WormPipe-v0", max_episode_steps=N)`, default 16 in both modes: for
+    the voltage mode's 20 ms episode, the one `JaxVecEnv` and `worm-train` run, pass
+    `max_episode_steps=400`).
 
     ## Arguments
-    `machine` ("round" | "rectangular" | "double_round" | "linear_motor" | YAML path | MachineConfig),
+    `machine` ("round", the default | "rectangular" | "double_round" | "linear_motor" | "seed" |
+    "seed_rectangular" | YAML path | MachineConfig),
     `action_mode`, `n_knots` (16, >= 2), `frequency_hz` (500), `freq_action` (False), `freq_bounds`
     ("trusted", or (low, high) Hz inside the band), `allow_untrusted_freq` (False), `cycles_per_step` (4),
     `samples_per_cycle` (64, >= 2), `control_rate_hz` (20000),

@@ -19,7 +19,7 @@ def test_help_exits_zero():
     (["--algo", "a2c", "--out", "x"], "invalid choice"),
     (["--algo", "sac", "--out", "x", "--env-config", "/nonexistent.yaml"], "nonexistent"),
     (["--algo", "sac", "--out", "x", "--timesteps", "-5"], "--timesteps"),
-    (["--algo", "sac", "--out", "x", "--checkpoint-freq", "0"], "--checkpoint-freq: must be positive"),
+    (["--algo", "sac", "--out", "x", "--checkpoint-freq", "-1"], "--checkpoint-freq: must be >= 0"),
     (["--algo", "sac", "--out", "x", "--env-config", "/"], "is a folder"),
 ])
 def test_bad_input_exits_two_with_one_line(argv, needle, capsys, tmp_path):
@@ -67,11 +67,18 @@ def test_short_train_then_resume(tmp_path):
     assert json.loads((out / "train.json").read_text())["timesteps"] >= 300
 
 
-def test_ppo_normalises_and_saves_stats(tmp_path):
+def test_ppo_normalises_and_saves_stats(tmp_path, capsys):
     out = tmp_path / "ppo"
-    assert cli.main(["--algo", "ppo", "--out", str(out), "--timesteps", "256", "--n-envs", "4",
-                     "--no-progress", "--eval-freq", "0"]) == 0
+    args = ["--algo", "ppo", "--out", str(out), "--timesteps", "256", "--n-envs", "4", "--no-progress",
+            "--eval-freq", "0", "--checkpoint-freq", "0"]
+    assert cli.main(args) == 0
     assert (out / "vecnormalize.pkl").exists()
+    assert not (out / "checkpoints").exists() and not (out / "eval").exists()  # 0: none, not an empty folder
+    # a resume with nothing left to do names the total it read from the run, not a flag the user did not pass
+    capsys.readouterr()
+    assert cli.main(["--algo", "ppo", "--out", str(out), "--resume", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "its recorded total of 256 steps" in err[0] and "pass --timesteps N" in err[0]
 
 
 def test_ctrl_c_leaves_a_usable_model(tmp_path, monkeypatch):

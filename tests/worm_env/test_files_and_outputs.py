@@ -63,6 +63,18 @@ def test_an_unknown_machine_is_refused_before_jax_loads(tmp_path, argv):
     assert not (tmp_path / "run").exists()
 
 
+def test_a_machine_file_is_recorded_by_its_absolute_path(tmp_path, monkeypatch):
+    """`machine_spec` keeps a preset's name and turns a file into its absolute path, so a run folder
+    that records it works from any working directory (a new user's audit, session 24)."""
+    from worm_env.cli_common import machine_spec
+
+    (tmp_path / "mine.yaml").write_text("name: mine\n")
+    monkeypatch.chdir(tmp_path)
+    assert machine_spec("mine.yaml") == str(tmp_path / "mine.yaml")
+    assert machine_spec("./mine.yaml") == str(tmp_path / "mine.yaml")
+    assert machine_spec("seed") == "seed"
+
+
 @pytest.mark.parametrize("name,magic", [("p.pdf", b"%PDF"), ("p.svg", b"<?xml"), ("p.png", b"\x89PNG"),
                                         ("p.plot", b"\x89PNG")])
 def test_a_figure_is_written_in_the_format_its_suffix_names(tmp_path, name, magic):
