@@ -26,25 +26,32 @@ def test_stuck_blocks_stay_exactly_still(seed_cfg):
 
 
 def test_batch_matches_single_runs_and_compiles_once(seed_cfg):
+    """A vmapped batch of machines is each machine run alone, to float64 rounding (1e-12).
+
+    In float64, not float32: float32's own error on this stick-slip path is 1e-6 to 4e-5 of the travel
+    (against float64, batched or single alike), and the batched and the single program fuse the
+    sub-step differently, so a float32 comparison at 1e-5 would test XLA's fusion choices, not the
+    batching. Measured (session 25, pairs layout): float64 batch vs single 5e-14, float32 1.9e-5."""
     cfgs = [seed_cfg, load_machine("seed_rectangular"), seed_cfg.with_values({"m1": 0.006})]
-    p = stack_params([c.to_params(jnp.float32) for c in cfgs])
-    freqs = jnp.array([300.0, 500.0, 800.0], jnp.float32)
     spc, cycles = 50, 4
+    with float64():
+        p = stack_params([c.to_params(jnp.float64) for c in cfgs])
+        freqs = jnp.array([300.0, 500.0, 800.0], jnp.float64)
 
-    def one(pi, f):
-        dt = 1.0 / (f * spc)
-        v = sample_table(jnp.asarray(SINE, jnp.float32), f, dt, spc * cycles)
-        s, _ = rollout(pi, initial_state(pi, v[0]), v, dt, n_sub=20, record=False)
-        return s.pos - s.pos_c
+        def one(pi, f):
+            dt = 1.0 / (f * spc)
+            v = sample_table(jnp.asarray(SINE, jnp.float64), f, dt, spc * cycles)
+            s, _ = rollout(pi, initial_state(pi, v[0]), v, dt, n_sub=20, record=False)
+            return s.pos - s.pos_c
 
-    batched = jax.jit(jax.vmap(one))
-    out = np.asarray(batched(p, freqs))
-    for i, cfg in enumerate(cfgs):
-        single = np.asarray(one(cfg.to_params(jnp.float32), freqs[i]))
-        np.testing.assert_allclose(out[i], single, rtol=1e-5, atol=1e-12)
-    size = batched._cache_size()
-    batched(jax.tree_util.tree_map(lambda x: x * 1.01, p), freqs * 1.1)  # new values, same shapes
-    assert batched._cache_size() == size
+        batched = jax.jit(jax.vmap(one))
+        out = np.asarray(batched(p, freqs))
+        for i, cfg in enumerate(cfgs):
+            single = np.asarray(one(cfg.to_params(jnp.float64), freqs[i]))
+            np.testing.assert_allclose(out[i], single, rtol=1e-12, atol=1e-18)
+        size = batched._cache_size()
+        batched(jax.tree_util.tree_map(lambda x: x * 1.01, p), freqs * 1.1)  # new values, same shapes
+        assert batched._cache_size() == size
 
 
 def test_rollout_does_not_recompile_for_new_values(seed_cfg):

@@ -96,41 +96,45 @@ def backward_travel(s: MachineState) -> jax.Array:
     return s.back - s.back_c
 
 
-def _blocks(p: MachineParams) -> tuple[Block, Block]:
-    """Split per-block parameters so each block's quantities live in their own arrays."""
-    inv_vs = 1.0 / p.vs
-    kb = jnp.where(p.kb > 0, p.kb, 1.0)
+def _blocks(p: MachineParams) -> Block:
+    """Both blocks' constants as (..., 2) arrays (index 0 front, 1 rear), as the state holds them.
 
-    def one(i):
-        return Block(
-            p.m[..., i], p.fs_f[..., i], p.fk_f[..., i], p.fs_b[..., i], p.fk_b[..., i],
-            p.visc[..., i], inv_vs[..., i], kb[..., i], p.cb[..., i], p.f_ext[..., i],
-        )
-
-    return one(0), one(1)
+    Why pairs and not an array per block: XLA's CPU backend runs each fusion of the sub-step loop's
+    body as its own kernel, ~10^4-10^5 times a rollout; where the arrays are narrow (an identification
+    fit: runs x Jacobian tangents) the body's kernel count, not its arithmetic, sets the cost. Measured
+    (session 24): 13 fusions and 7 copies a sub-step with an array per block, 8 and 4 with pairs; one
+    residual + Jacobian of 4 runs x 6000 samples 0.093-0.104 -> 0.068-0.070 s; the env's 512-wide
+    float32 step unchanged. The rigid path's numbers are bit for bit those of the per-block layout.
+    """
+    return Block(p.m, p.fs_f, p.fk_f, p.fs_b, p.fk_b, p.visc, 1.0 / p.vs, jnp.where(p.kb > 0, p.kb, 1.0), p.cb,
+                 p.f_ext)
 
 
 class _Carry(NamedTuple):
-    """In-sample state, one array per block quantity; dx*/bk* count from the sample start."""
+    """In-sample state; per-block quantities are (..., 2) pairs; dx/bk count from the sample start."""
 
     d: jax.Array
-    v1: jax.Array
-    v2: jax.Array
+    v: jax.Array
     volt: jax.Array
     h: jax.Array
-    z1: jax.Array
-    z2: jax.Array
-    s1: jax.Array
-    s2: jax.Array
-    dx1: jax.Array
-    dx2: jax.Array
-    bk1: jax.Array
-    bk2: jax.Array
-    imp1: jax.Array
-    imp2: jax.Array
+    z: jax.Array
+    s: jax.Array
+    dx: jax.Array
+    bk: jax.Array
+    imp: jax.Array
 
 
-def _substep(p: MachineParams, b1: Block, b2: Block, c: _Carry, v_cmd, dt, integrator, eps, origin2, record):
+def _pair(front, rear) -> jax.Array:
+    return jnp.stack([front, rear], axis=-1)
+
+
+def _held_block(b: Block, v, f, z, slip, dt):
+    """One block held by its compliant bristles: (velocity, deflection, slip) after the sub-step."""
+    v = (v + dt / b.m * (f - b.kb * z)) / (1.0 + dt * (b.visc + held_damping(b, slip)) / b.m)
+    return (v, *compliant_bristles(b, z, slip, v, dt))
+
+
+def _substep(p: MachineParams, b: Block, c: _Carry, v_cmd, dt, integrator, eps, origin2, record):
     """One sub-step of length dt; `origin2` is the rear block's position at the sample start."""
     vc = jnp.clip(v_cmd, p.v_min, p.v_max)
     dv = jnp.clip(vc - c.volt, -p.slew * dt, p.slew * dt)
@@ -138,48 +142,30 @@ def _substep(p: MachineParams, b1: Block, b2: Block, c: _Carry, v_cmd, dt, integ
     h = c.h
     if p.hysteresis:  # Bouc-Wen: dh = alpha g dV - beta |dV| h - gamma dV |h|
         h = h + p.hyst_alpha * p.g * dv - p.hyst_beta * jnp.abs(dv) * h - p.hyst_gamma * dv * jnp.abs(h)
-    fa = p.k * (p.g * volt - h - c.d) - p.c * (c.v1 - c.v2)
-    f1 = fa + b1.f_ext
-    f2 = -fa + b2.f_ext
+    fa = p.k * (p.g * volt - h - c.d) - p.c * (c.v[..., 0] - c.v[..., 1])
+    f2 = -fa + b.f_ext[..., 1]
     if p.tether:  # the cable pays out behind the rear block and pulls it back
-        f2 = f2 - (p.tether_force + p.tether_per_metre * jnp.maximum(origin2 + c.dx2, 0.0))
-    z1, z2, s1, s2 = c.z1, c.z2, c.s1, c.s2
+        f2 = f2 - (p.tether_force + p.tether_per_metre * jnp.maximum(origin2 + c.dx[..., 1], 0.0))
+    f = _pair(fa + b.f_ext[..., 0], f2)
+    z, s = c.z, c.s
     if p.compliance:
-        # the block is a free mass held by its deflected (damped) bristles; damping implicit
-        v1 = (c.v1 + dt / b1.m * (f1 - b1.kb * c.z1)) / (1.0 + dt * (b1.visc + held_damping(b1, c.s1)) / b1.m)
-        v2 = (c.v2 + dt / b2.m * (f2 - b2.kb * c.z2)) / (1.0 + dt * (b2.visc + held_damping(b2, c.s2)) / b2.m)
-        z1, s1 = compliant_bristles(b1, c.z1, c.s1, v1, dt)
-        z2, s2 = compliant_bristles(b2, c.z2, c.s2, v2, dt)
+        # the block is a free mass held by its deflected (damped) bristles; damping implicit. Block by
+        # block: in pairs XLA fuses this law differently and its results move by rounding (1e-12), which
+        # moves fragile fits (the seed-1 bristle twin's candidate); the rigid path is the same in pairs
+        one = [jax.tree_util.tree_map(lambda a, i=i: a[..., i], b) for i in (0, 1)]
+        vz = [_held_block(bi, c.v[..., i], f[..., i], c.z[..., i], c.s[..., i], dt) for i, bi in enumerate(one)]
+        v, z, s = (_pair(vz[0][k], vz[1][k]) for k in range(3))
     elif integrator == "stick":
-        v1 = stick_slip_velocity(b1, c.v1, f1, dt)
-        v2 = stick_slip_velocity(b2, c.v2, f2, dt)
+        v = stick_slip_velocity(b, c.v, f, dt)
     else:
-        fr1, sl1 = regularised_friction(b1, c.v1, eps[0], eps[1])
-        fr2, sl2 = regularised_friction(b2, c.v2, eps[0], eps[1])
-        v1 = c.v1 + (dt / b1.m) * (f1 - fr1) / (1.0 + dt * sl1 / b1.m)
-        v2 = c.v2 + (dt / b2.m) * (f2 - fr2) / (1.0 + dt * sl2 / b2.m)
-    imp1, imp2 = c.imp1, c.imp2
+        fr, sl = regularised_friction(b, c.v, eps[0], eps[1])
+        v = c.v + (dt / b.m) * (f - fr) / (1.0 + dt * sl / b.m)
+    imp = c.imp
     if record:  # friction actually applied, from momentum: m (v_new - v) = (f_app - ft) dt
-        imp1 = imp1 + f1 - b1.m * (v1 - c.v1) / dt
-        imp2 = imp2 + f2 - b2.m * (v2 - c.v2) / dt
-    e1, e2 = v1 * dt, v2 * dt
-    return _Carry(
-        d=c.d + (e1 - e2),
-        v1=v1,
-        v2=v2,
-        volt=volt,
-        h=h,
-        z1=z1,
-        z2=z2,
-        s1=s1,
-        s2=s2,
-        dx1=c.dx1 + e1,
-        dx2=c.dx2 + e2,
-        bk1=c.bk1 + jnp.maximum(-e1, 0.0),
-        bk2=c.bk2 + jnp.maximum(-e2, 0.0),
-        imp1=imp1,
-        imp2=imp2,
-    )
+        imp = imp + f - b.m * (v - c.v) / dt
+    e = v * dt
+    return _Carry(d=c.d + (e[..., 0] - e[..., 1]), v=v, volt=volt, h=h, z=z, s=s, dx=c.dx + e,
+                  bk=c.bk + jnp.maximum(-e, 0.0), imp=imp)
 
 
 @partial(jax.jit, static_argnames=("n_sub", "integrator", "record"))
@@ -213,41 +199,29 @@ def rollout(
     v_cmd = jnp.asarray(v_cmd, dtype)
     fracs = (jnp.arange(n_sub, dtype=dtype) + 0.5) / n_sub
 
-    b1, b2 = _blocks(p)
+    b = _blocks(p)
 
     def sample(s: MachineState, cmd):
-        zero = jnp.zeros_like(s.d)
-        carry = _Carry(
-            s.d, s.v[..., 0], s.v[..., 1], s.volt, s.h, s.z[..., 0], s.z[..., 1],
-            s.slip[..., 0], s.slip[..., 1], zero, zero, zero, zero, zero, zero,
-        )
+        zero2 = jnp.zeros_like(s.v)
+        carry = _Carry(s.d, s.v, s.volt, s.h, s.z, s.slip, zero2, zero2, zero2)
         origin2 = s.pos[..., 1] - s.pos_c[..., 1]
 
         def body(i, c: _Carry) -> _Carry:
             vi = cmd[i] if per_substep else cmd[0] + (cmd[1] - cmd[0]) * fracs[i]
-            return _substep(p, b1, b2, c, vi, dt, integrator, eps, origin2, record)
+            return _substep(p, b, c, vi, dt, integrator, eps, origin2, record)
 
         # unroll=1 on purpose: unrolled sub-steps make XLA duplicate work inside one fusion (measured
         # 3x-1000x slower on CPU)
         c = lax.fori_loop(0, n_sub, body, carry)
-        pair = lambda a, b: jnp.stack([a, b], axis=-1)  # noqa: E731
-        pos, pos_c = _kahan_add(s.pos, s.pos_c, pair(c.dx1, c.dx2))
-        back, back_c = _kahan_add(s.back, s.back_c, pair(c.bk1, c.bk2))
-        out = MachineState(
-            d=c.d, v=pair(c.v1, c.v2), volt=c.volt, h=c.h, z=pair(c.z1, c.z2), slip=pair(c.s1, c.s2),
-            pos=pos, pos_c=pos_c, back=back, back_c=back_c,
-        )
+        pos, pos_c = _kahan_add(s.pos, s.pos_c, c.dx)
+        back, back_c = _kahan_add(s.back, s.back_c, c.bk)
+        out = MachineState(d=c.d, v=c.v, volt=c.volt, h=c.h, z=c.z, slip=c.s, pos=pos, pos_c=pos_c, back=back,
+                           back_c=back_c)
         if not record:
             return out, None
-        fa = p.k * (p.g * c.volt - c.h - c.d) - p.c * (c.v1 - c.v2)
-        rec = Trace(
-            x=position(out),
-            v=out.v,
-            volt=out.volt,
-            force=fa,
-            friction=pair(c.imp1, c.imp2) / n_sub,
-            back=backward_travel(out),
-        )
+        fa = p.k * (p.g * c.volt - c.h - c.d) - p.c * (c.v[..., 0] - c.v[..., 1])
+        rec = Trace(x=position(out), v=out.v, volt=out.volt, force=fa, friction=c.imp / n_sub,
+                    back=backward_travel(out))
         return out, rec
 
     def hold(s: MachineState, cmd):
