@@ -544,7 +544,9 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     write: bad data, a failed fit or Ctrl-C leave the previous results as they were.
 
     Stages: :func:`load_state` (validate, split, voltage estimate), :func:`_fit_base_stage`,
-    :func:`_analyse_base`, :func:`_candidates_stage`, :func:`_unmodelled_stage`, :func:`_write`.
+    :func:`_analyse_base`, :func:`_candidates_stage`, then side by side :func:`_accepted_stages` (the
+    accepted model's stack search and second-effect fits) and :func:`_correction_fit`, then
+    :func:`_unmodelled_stage`, :func:`_write`.
     BLAS runs on one thread throughout (`worm_pipe.sysid.threads.one_blas_thread`: the fits are two
     threads of their own).
     """
@@ -559,10 +561,15 @@ def _identify(dataset_dir, out_dir, progress: bool, bootstrap: int, clear_out: b
     st.eff_floor = float(np.hypot(st.floor, st.input_floor))
     _analyse_base(st)
     _candidates_stage(st, progress)
-    _stack_effect_stage(st)
-    _unmodelled_stage(st)
-    st.structure = residual_structure(st.val_rd, st.final_preds, st.eff_floor, st.err_after["rmse_m"],
-                                      _second_effect_stage(st, progress))
+    # the correction's fit needs only the base model: it runs beside the accepted model's stack search
+    # and second-effect fits (_correction_fit), and is used only where the stages in order would fit it
+    best_named = _best_named_rmse(st)  # before the search changes the accepted candidate's errors
+    corr, second = parallel_map(lambda job: job(), [lambda: _correction_fit(st, best_named),
+                                                    lambda: _accepted_stages(st, progress)], 2)
+    _unmodelled_stage(st, corr)
+    if st.effect == "unmodelled":
+        second = None  # the pair rule asks about a named model (_second_effect_stage)
+    st.structure = residual_structure(st.val_rd, st.final_preds, st.eff_floor, st.err_after["rmse_m"], second)
     if clear_out and Path(out_dir).is_dir():
         from worm_env.cli_common import clear_folder
 
@@ -681,15 +688,44 @@ def _stack_effect_stage(st: _State) -> None:
     st.rows = st.sel.rows()
 
 
-def _unmodelled_stage(st: _State) -> None:
-    """When every named model leaves structure above the noise: a sparse data-driven correction,
-    through the same :func:`worm_pipe.sysid.candidates.select` rule, against the best model so far (the
-    accepted named one, else the base; its nrmse no better than the best named one's)."""
+def _best_named_rmse(st: _State) -> float:
+    """The lowest validation error of the base model and every fitted candidate."""
+    return min([st.err_base["rmse_m"], *[f.extra["errors"]["rmse_m"] for _, f in st.fitted]])
+
+
+def _correction_fit(st: _State, best_named_rmse: float) -> Correction | None:
+    """The unmodelled correction's fit (:func:`fit_correction`) where the best named model so far leaves
+    structure above the noise (``UNMODELLED_FACTOR``), else None.
+
+    Run beside :func:`_accepted_stages`, on the best named error from before the accepted model's stack
+    search. That search is kept only where it predicts the validation runs no worse
+    (:func:`held_out_check`), so the error after it is no larger: wherever :func:`_unmodelled_stage`
+    needs the correction, it was fitted here; where the search brought the error under the factor, it is
+    not used. Measured on the 6 x 6000 noisy Prandtl-Ishlinskii twin (seed 0): the correction's fit took
+    20.6 s, after the search and before the second-effect fits."""
+    if best_named_rmse <= UNMODELLED_FACTOR * st.eff_floor:
+        return None
+    t0 = time.perf_counter()
+    corr = fit_correction(st.base, st.fit_rd, st.val_rd, st.floor)
+    st.timing["unmodelled"] = time.perf_counter() - t0
+    return corr
+
+
+def _accepted_stages(st: _State, progress: bool) -> Selection | None:
+    """The accepted model's stack search, then the pair rule's second-effect fits on it."""
+    _stack_effect_stage(st)
+    return _second_effect_stage(st, progress)
+
+
+def _unmodelled_stage(st: _State, corr: Correction | None) -> None:
+    """When every named model leaves structure above the noise: a sparse data-driven correction
+    (``corr``, from :func:`_correction_fit`), through the same :func:`worm_pipe.sysid.candidates.select`
+    rule, against the best model so far (the accepted named one, else the base; its nrmse no better than
+    the best named one's)."""
     fitted, acc = st.fitted, st.sel.accepted
-    st.best_named_rmse = min([st.err_base["rmse_m"], *[f.extra["errors"]["rmse_m"] for _, f in fitted]])
+    st.best_named_rmse = _best_named_rmse(st)
     if st.best_named_rmse <= UNMODELLED_FACTOR * st.eff_floor:
         return
-    corr = fit_correction(st.base, st.fit_rd, st.val_rd, st.floor)
     err_corr = errors(st.val_rd, corr.preds)
     bic_corr = _bic(corr.res)
     best_named_nrmse = min([st.err_base["nrmse"], *[f.nrmse for _, f in fitted]])

@@ -21,6 +21,7 @@ import yaml
 
 import worm_env  # noqa: F401  (float64)
 from worm_env.config import load_machine
+from worm_pipe.sysid import identify as identify_module
 from worm_pipe.sysid.cli import InputError, main
 from worm_pipe.sysid.identify import identify, split_runs
 from worm_pipe.sysid.report import REPORT_KEYS
@@ -214,6 +215,27 @@ def test_pair_names_the_dominant_effect_and_flags_the_rest(tmp_path, record_comm
     other = ({"viscous_friction", "tether_drag"} - {dominant}).pop()
     assert rep["residual_structure"]["second_effect"] == other, rep["residual_structure"]
     assert "still holds structure" in rep["evidence"]
+
+
+@pytest.mark.slow
+def test_the_correction_fitted_beside_the_accepted_stages_changes_no_number(tmp_path, monkeypatch):
+    """identify fits the unmodelled correction beside the accepted model's stack search and second-effect
+    fits (`identify._correction_fit`, threads). Run with those jobs one at a time, the accepted model's
+    first (the order before session 25), the report is the same to the last digit, timing aside. On the
+    noisy Prandtl-Ishlinskii twin of the slice, where the named models leave structure and the
+    correction is fitted."""
+    data = tmp_path / "data"
+    synth_dataset("piezo_hysteresis", data, n_runs=N_RUNS, n_samples=N_SAMPLES, seed=SEED,
+                  hysteresis="prandtl_ishlinskii", **NOISY)
+    side_by_side = identify(data, tmp_path / "threads", progress=False)
+    assert "unmodelled" in side_by_side["timing_s"], "the correction was not fitted: the test proves nothing"
+    monkeypatch.setattr(identify_module, "parallel_map",
+                        lambda fn, items, workers: [fn(x) for x in reversed(list(items))][::-1])
+    in_order = identify(data, tmp_path / "in_order", progress=False)
+    for rep in (side_by_side, in_order):  # the clock's numbers
+        del rep["timing_s"], rep["joint_draws"]["seconds"]
+    differ = sorted(k for k in side_by_side.keys() | in_order.keys() if side_by_side.get(k) != in_order.get(k))
+    assert not differ, differ
 
 
 @pytest.mark.slow
