@@ -102,9 +102,10 @@ def _blocks(p: MachineParams) -> Block:
     Why pairs and not an array per block: XLA's CPU backend runs each fusion of the sub-step loop's
     body as its own kernel, ~10^4-10^5 times a rollout; where the arrays are narrow (an identification
     fit: runs x Jacobian tangents) the body's kernel count, not its arithmetic, sets the cost. Measured
-    (session 24): 13 fusions and 7 copies a sub-step with an array per block, 8 and 4 with pairs; one
-    residual + Jacobian of 4 runs x 6000 samples 0.093-0.104 -> 0.068-0.070 s; the env's 512-wide
-    float32 step unchanged. The rigid path's numbers are bit for bit those of the per-block layout.
+    (sessions 24-25): the sysid residual + Jacobian's sub-step body 28 kernels with an array per block,
+    17 with pairs; one evaluation of 4 runs x 6000 samples 0.093-0.104 -> 0.068-0.070 s; identify on the
+    6 x 6000 bristle twin 113.8 -> 89.4 s. The rigid path's numbers are bit for bit the per-block ones;
+    the compliant law's move by rounding (1e-12 relative).
     """
     return Block(p.m, p.fs_f, p.fk_f, p.fs_b, p.fk_b, p.visc, 1.0 / p.vs, jnp.where(p.kb > 0, p.kb, 1.0), p.cb,
                  p.f_ext)
@@ -128,12 +129,6 @@ def _pair(front, rear) -> jax.Array:
     return jnp.stack([front, rear], axis=-1)
 
 
-def _held_block(b: Block, v, f, z, slip, dt):
-    """One block held by its compliant bristles: (velocity, deflection, slip) after the sub-step."""
-    v = (v + dt / b.m * (f - b.kb * z)) / (1.0 + dt * (b.visc + held_damping(b, slip)) / b.m)
-    return (v, *compliant_bristles(b, z, slip, v, dt))
-
-
 def _substep(p: MachineParams, b: Block, c: _Carry, v_cmd, dt, integrator, eps, origin2, record):
     """One sub-step of length dt; `origin2` is the rear block's position at the sample start."""
     vc = jnp.clip(v_cmd, p.v_min, p.v_max)
@@ -149,12 +144,9 @@ def _substep(p: MachineParams, b: Block, c: _Carry, v_cmd, dt, integrator, eps, 
     f = _pair(fa + b.f_ext[..., 0], f2)
     z, s = c.z, c.s
     if p.compliance:
-        # the block is a free mass held by its deflected (damped) bristles; damping implicit. Block by
-        # block: in pairs XLA fuses this law differently and its results move by rounding (1e-12), which
-        # moves fragile fits (the seed-1 bristle twin's candidate); the rigid path is the same in pairs
-        one = [jax.tree_util.tree_map(lambda a, i=i: a[..., i], b) for i in (0, 1)]
-        vz = [_held_block(bi, c.v[..., i], f[..., i], c.z[..., i], c.s[..., i], dt) for i, bi in enumerate(one)]
-        v, z, s = (_pair(vz[0][k], vz[1][k]) for k in range(3))
+        # the block is a free mass held by its deflected (damped) bristles; damping implicit
+        v = (c.v + dt / b.m * (f - b.kb * c.z)) / (1.0 + dt * (b.visc + held_damping(b, c.s)) / b.m)
+        z, s = compliant_bristles(b, c.z, c.s, v, dt)
     elif integrator == "stick":
         v = stick_slip_velocity(b, c.v, f, dt)
     else:
