@@ -125,8 +125,9 @@ class _Carry(NamedTuple):
     imp: jax.Array
 
 
-def _pair(front, rear) -> jax.Array:
-    return jnp.stack([front, rear], axis=-1)
+def _stack_force(p: MachineParams, volt, h, d, v) -> jax.Array:
+    """The stack's force on the front block (the rear feels its negative): spring and damper."""
+    return p.k * (p.g * volt - h - d) - p.c * (v[..., 0] - v[..., 1])
 
 
 def _substep(p: MachineParams, b: Block, c: _Carry, v_cmd, dt, integrator, eps, origin2, record):
@@ -137,11 +138,11 @@ def _substep(p: MachineParams, b: Block, c: _Carry, v_cmd, dt, integrator, eps, 
     h = c.h
     if p.hysteresis:  # Bouc-Wen: dh = alpha g dV - beta |dV| h - gamma dV |h|
         h = h + p.hyst_alpha * p.g * dv - p.hyst_beta * jnp.abs(dv) * h - p.hyst_gamma * dv * jnp.abs(h)
-    fa = p.k * (p.g * volt - h - c.d) - p.c * (c.v[..., 0] - c.v[..., 1])
+    fa = _stack_force(p, volt, h, c.d, c.v)
     f2 = -fa + b.f_ext[..., 1]
     if p.tether:  # the cable pays out behind the rear block and pulls it back
         f2 = f2 - (p.tether_force + p.tether_per_metre * jnp.maximum(origin2 + c.dx[..., 1], 0.0))
-    f = _pair(fa + b.f_ext[..., 0], f2)
+    f = jnp.stack([fa + b.f_ext[..., 0], f2], axis=-1)
     z, s = c.z, c.s
     if p.compliance:
         # the block is a free mass held by its deflected (damped) bristles; damping implicit
@@ -211,7 +212,7 @@ def rollout(
                            back_c=back_c)
         if not record:
             return out, None
-        fa = p.k * (p.g * c.volt - c.h - c.d) - p.c * (c.v[..., 0] - c.v[..., 1])
+        fa = _stack_force(p, c.volt, c.h, c.d, c.v)
         rec = Trace(x=position(out), v=out.v, volt=out.volt, force=fa, friction=c.imp / n_sub,
                     back=backward_travel(out))
         return out, rec
