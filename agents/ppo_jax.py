@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, fields, replace
 from functools import partial
 from pathlib import Path
@@ -101,7 +102,7 @@ def _orthogonal(rng: np.random.Generator, n_in: int, n_out: int, gain: float) ->
 
 def _mlp_init(rng: np.random.Generator, sizes: tuple[int, ...], out_gain: float) -> list[dict]:
     gains = [np.sqrt(2.0)] * (len(sizes) - 2) + [out_gain]
-    return [{"w": jnp.asarray(_orthogonal(rng, a, b, g)), "b": jnp.zeros(b, jnp.float32)}
+    return [{"w": _orthogonal(rng, a, b, g), "b": np.zeros(b, np.float32)}
             for a, b, g in zip(sizes[:-1], sizes[1:], gains, strict=True)]
 
 
@@ -115,9 +116,10 @@ def init_policy(key, obs_dim: int, act_dim: int, cfg: PPOConfig) -> dict:
     """Float32 weights from `key` (a JAX PRNG key; the draws are NumPy's, seeded by it)."""
     rng = np.random.default_rng(np.asarray(jax.random.key_data(key)))
     hidden = tuple(cfg.net_arch)
-    return {"pi": _mlp_init(rng, (obs_dim, *hidden, act_dim), 0.01),
-            "vf": _mlp_init(rng, (obs_dim, *hidden, 1), 1.0),
-            "log_std": jnp.full(act_dim, cfg.log_std_init, jnp.float32)}  # not weak-typed: no recompile
+    policy = {"pi": _mlp_init(rng, (obs_dim, *hidden, act_dim), 0.01),
+              "vf": _mlp_init(rng, (obs_dim, *hidden, 1), 1.0),
+              "log_std": np.full(act_dim, cfg.log_std_init, np.float32)}  # not weak-typed: no recompile
+    return jax.tree_util.tree_map(jax.device_put, policy)  # from NumPy: jnp.asarray would compile per shape
 
 
 def policy_mean(policy: dict, obs):
@@ -247,8 +249,6 @@ def compile_update(params: core.EnvParams, cfg: PPOConfig, r: Runner,
     (session 8). Their outputs are placed as their
     inputs (the envs split over the devices, `shard_envs`), so neither compiles again.
     """
-    from concurrent.futures import ThreadPoolExecutor
-
     placed = jax.tree_util.tree_map(lambda a: a.sharding, r)
     by_env, whole = r.obs.sharding, r.key.sharding
     collect = jax.jit(lambda p, run: _collect(p, cfg, run), out_shardings=(placed, by_env)).lower(params, r)
@@ -289,25 +289,47 @@ def init_runner(params: core.EnvParams, cfg: PPOConfig, key) -> Runner:
 # ---------------------------------------------------------------- host side
 
 
-def shard_envs(r: Runner, n_envs: int) -> Runner:
-    """The envs split over the host's devices (when there are several and they divide n_envs).
-
-    Every env-batched leaf is sharded on its leading axis, the rest replicated; jit then runs each
-    device's envs on its own core (XLA's CPU backend runs one device's while-loop on one thread).
-    """
+def _placement(r: Runner, n_envs: int) -> Runner | None:
+    """Where each leaf of a runner shaped like `r` goes: None on one device (or when the host's devices
+    do not divide n_envs); else every env-batched leaf split on its leading axis, the rest replicated."""
     devices = jax.local_devices()
     if len(devices) < 2 or n_envs % len(devices):
-        return r
+        return None
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     mesh = Mesh(np.asarray(devices), ("env",))
     by_env, whole = NamedSharding(mesh, PartitionSpec("env")), NamedSharding(mesh, PartitionSpec())
     # empty leaves (e.g. no position history) stay replicated, as jit returns them: the second call
     # then sees the first one's shardings and does not compile again
-    env_state = jax.tree_util.tree_map(lambda a: jax.device_put(a, by_env if a.size else whole), r.env_state)
-    return r._replace(env_state=env_state, obs=jax.device_put(r.obs, by_env),
-                      policy=jax.device_put(r.policy, whole), opt_state=jax.device_put(r.opt_state, whole),
-                      key=jax.device_put(r.key, whole))
+    everywhere = partial(jax.tree_util.tree_map, lambda _: whole)
+    return r._replace(env_state=jax.tree_util.tree_map(lambda a: by_env if np.prod(a.shape) else whole,
+                                                       r.env_state),
+                      obs=by_env, policy=everywhere(r.policy), opt_state=everywhere(r.opt_state), key=whole)
+
+
+def shard_envs(r: Runner, n_envs: int) -> Runner:
+    """The envs split over the host's devices (when there are several and they divide n_envs).
+
+    Every env-batched leaf is sharded on its leading axis, the rest replicated; jit then runs each
+    device's envs on its own core (XLA's CPU backend runs one device's while-loop on one thread).
+    """
+    where = _placement(r, n_envs)
+    if where is None:
+        return r
+    # split from host copies: a split from one device to several compiles a slicing program per leaf
+    # shape (~45 ms each at start-up)
+    return jax.tree_util.tree_map(lambda a, s: jax.device_put(a if s.is_fully_replicated else np.asarray(a), s),
+                                  r, where)
+
+
+def _abstract_runner(params: core.EnvParams, cfg: PPOConfig, policy: dict, key, n_envs: int) -> Runner:
+    """The shapes, types and placement `shard_envs(_start(...))` will have, without computing it."""
+    shapes = jax.eval_shape(lambda p, pol, k: _start(p, cfg, pol, k), params, policy, key)
+    where = _placement(shapes, n_envs)
+    if where is None:
+        one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+        where = jax.tree_util.tree_map(lambda _: one, shapes)
+    return jax.tree_util.tree_map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), shapes, where)
 
 
 @dataclass
@@ -331,16 +353,22 @@ def train(
     3x slower that drove its machine backward (README, session 10).
     """
     cfg = load_config() if cfg is None else cfg
+    t0 = time.perf_counter()  # the env's construction counts, as it does in the benchmark's SB3 time
     params = core.make_env_params(**env_options)
     if params.spec.dtype != "float32":
         raise core.EnvOptionError("the JAX PPO trainer runs float32 envs (dtype='float32')")
     per_update = cfg.n_envs * cfg.n_steps
     n_updates = max(1, total_timesteps // per_update)
-    t0 = time.perf_counter()
-    r = shard_envs(init_runner(params, cfg, jax.random.PRNGKey(seed)), cfg.n_envs)
+    key = jax.random.PRNGKey(seed)
+    policy = init_policy(key, params.spec.obs_dim, params.spec.act_dim, cfg)
+    # the envs are reset (and their program compiled) on a second thread while this one traces the
+    # update's two halves for the runner's shapes: XLA compiles without Python's lock
+    with ThreadPoolExecutor(1) as pool:
+        started = pool.submit(lambda: shard_envs(_start(params, cfg, policy, key), cfg.n_envs))
+        update = compile_update(params, cfg, _abstract_runner(params, cfg, policy, key, cfg.n_envs), n_updates)
+        r = started.result()
     result = PPOResult(policy=r.policy)
     done = 0
-    update = compile_update(params, cfg, r, n_updates)
     while done < n_updates:
         for _ in range(min(chunk_updates, n_updates - done)):
             r, reward = update(r)

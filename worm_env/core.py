@@ -363,7 +363,7 @@ def env_params(opts: Mapping[str, Any], cfg: MachineConfig) -> EnvParams:
     ranges = check_randomise(opts["randomise"], cfg)
     spec = make_spec(opts, cfg, ranges)
     dtype = jnp.dtype(spec.dtype)
-    flat = {k: jnp.asarray(v, dtype) for k, v in cfg.flat.items()}
+    flat = {k: jax.device_put(np.asarray(v, dtype)) for k, v in cfg.flat.items()}  # jnp.asarray would compile
     return EnvParams(machine=make_params(cfg.flat, cfg.kind, dtype), flat=flat, spec=spec)
 
 

@@ -41,15 +41,16 @@ def test_time_to_reward_uses_a_running_mean():
 
 
 def test_shipped_config_poses_the_sb3_problem():
-    """Same discount, GAE, epochs, minibatch and transitions per update as SB3's PPO; only the env
-    batch shape and the step size differ (configs/train/ppo_jax.yaml says why)."""
+    """Same discount, GAE, epochs and transitions per update as SB3's PPO; only the env batch shape,
+    the step size and the minibatch differ (configs/train/ppo_jax.yaml says why, and that SB3 gains
+    nothing in wall-clock from the smaller minibatch)."""
     from worm_pipe.agents.ppo_jax import load_config
     from worm_pipe.agents.sb3 import load_hyperparams
 
     hp, cfg = load_hyperparams("ppo"), load_config()
     assert cfg.n_envs * cfg.n_steps == hp["n_envs"] * hp["n_steps"]
-    assert (cfg.gamma, cfg.gae_lambda, cfg.n_epochs, cfg.batch_size, cfg.clip_range) == (
-        hp["gamma"], hp["gae_lambda"], hp["n_epochs"], hp["batch_size"], hp["clip_range"])
+    assert (cfg.gamma, cfg.gae_lambda, cfg.n_epochs, cfg.clip_range) == (
+        hp["gamma"], hp["gae_lambda"], hp["n_epochs"], hp["clip_range"])
     assert cfg.net_arch == tuple(hp["policy_kwargs"]["net_arch"])
 
 
@@ -91,6 +92,10 @@ out0, rew0 = two(r0)
 out1, rew1 = two(r1)
 assert len(out1.obs.sharding.device_set) == 2  # the envs stay split over the devices
 np.testing.assert_allclose(rew1, rew0, rtol=1e-4)
+# train() compiles the update for the runner's shapes and placement before the envs are reset (on a
+# second thread): the same numbers as the steps taken by hand
+hist = P.train({"cycles_per_step": 1, "samples_per_cycle": 16}, cfg, 2 * 16, seed=0, chunk_updates=1).history
+assert [h[2] for h in hist] == rew1, (hist, rew1)
 print("ok")
 """
 
@@ -104,6 +109,28 @@ def test_envs_split_over_host_devices_give_the_same_training():
     out = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().endswith("ok")
+
+
+def test_train_gives_the_numbers_of_the_update_taken_by_hand():
+    """One device: `train` (the update compiled for the runner's abstract shapes while the envs are reset
+    on another thread) against init_runner + compile_update step by step."""
+    import jax
+
+    from worm_env import core
+    from worm_pipe.agents.ppo_jax import compile_update, init_runner
+
+    cfg = PPOConfig(n_envs=8, n_steps=2, batch_size=8)
+    opts = {"cycles_per_step": 1, "samples_per_cycle": 16}
+    params = core.make_env_params(**opts)
+    r = init_runner(params, cfg, jax.random.PRNGKey(3))
+    update, by_hand = compile_update(params, cfg, r, n_updates=3), []
+    for _ in range(3):
+        r, reward = update(r)
+        by_hand.append(float(reward))
+    res = train(opts, cfg, 3 * 16, seed=3, chunk_updates=1)
+    assert [h[2] for h in res.history] == by_hand
+    leaves = zip(jax.tree_util.tree_leaves(res.policy), jax.tree_util.tree_leaves(r.policy), strict=True)
+    assert all(np.array_equal(a, b) for a, b in leaves)
 
 
 def test_policy_round_trips_through_npz(tmp_path):

@@ -3,7 +3,8 @@
 The YAML config (see `worm_env.config`) is flattened to canonical dotted names
 (`m1`, `actuator.stiffness`, `bristles.static_fwd`, `front.kinetic_bwd`, `terms.incline.angle_deg`, ...).
 `make_params` maps such a flat mapping to the effective quantities the integrator uses. It is written
-with `jnp` only, so a system-identification fit can differentiate through it.
+against the array namespace of its inputs: `jnp` where a value is traced, so a system-identification fit
+can differentiate through it; NumPy where every value is concrete, so building a machine compiles nothing.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass, field, fields
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from worm_env.physics.actuator import effective_actuator
 
@@ -91,9 +93,11 @@ def make_params(flat: Mapping[str, object], kind: str = "piezo", dtype=jnp.float
 
     if jnp.dtype(dtype) == jnp.float64 and not jax.config.jax_enable_x64:  # JAX would truncate silently
         raise RuntimeError("float64 parameters need JAX's x64 mode: compute inside worm_env.precision.float64()")
+    traced = any(isinstance(v, jax.core.Tracer) for v in flat.values())
+    xp = jnp if traced else np  # eager jnp would compile each operation once per process (~20 ms each)
 
     def arr(x):
-        return jnp.asarray(x, dtype=dtype)
+        return xp.asarray(x, dtype=dtype)
 
     def per_block(key: str, scale_by_count: bool = True):
         vals = []
@@ -102,22 +106,22 @@ def make_params(flat: Mapping[str, object], kind: str = "piezo", dtype=jnp.float
             if scale_by_count:
                 v = v * arr(_block_value(flat, block, "count"))
             vals.append(v)
-        return jnp.stack(vals)
+        return xp.stack(vals)
 
-    m = jnp.stack([arr(flat["m1"]), arr(flat["m2"])])
+    m = xp.stack([arr(flat["m1"]), arr(flat["m2"])])
     act = effective_actuator(flat, kind)
     compliance = "terms.bristle_compliance.stiffness" in flat
     if compliance:
         kb_one = arr(flat["terms.bristle_compliance.stiffness"])
-        counts = jnp.stack([arr(_block_value(flat, b, "count")) for b in ("front", "rear")])
+        counts = xp.stack([arr(_block_value(flat, b, "count")) for b in ("front", "rear")])
         kb = kb_one * counts
         cb = arr(flat.get("terms.bristle_compliance.damping", 0.0)) * counts
     else:
-        kb = jnp.zeros(2, dtype)
-        cb = jnp.zeros(2, dtype)
-    angle = arr(flat.get("terms.incline.angle_deg", 0.0)) * (jnp.pi / 180.0)
-    f_ext = -m * GRAVITY * jnp.sin(angle)
-    return MachineParams(
+        kb = xp.zeros(2, dtype)
+        cb = xp.zeros(2, dtype)
+    angle = arr(flat.get("terms.incline.angle_deg", 0.0)) * (np.pi / 180.0)
+    f_ext = -m * GRAVITY * xp.sin(angle)
+    params = MachineParams(
         m=m,
         k=arr(act["k"]),
         g=arr(act["g"]),
@@ -143,6 +147,7 @@ def make_params(flat: Mapping[str, object], kind: str = "piezo", dtype=jnp.float
         hysteresis="terms.piezo_hysteresis.alpha" in flat,
         tether="terms.tether_drag.force" in flat,
     )
+    return params if traced else jax.tree_util.tree_map(jax.device_put, params)  # device_put compiles nothing
 
 
 def stack_params(params: list[MachineParams]) -> MachineParams:
