@@ -289,12 +289,12 @@ def init_runner(params: core.EnvParams, cfg: PPOConfig, key) -> Runner:
 # ---------------------------------------------------------------- host side
 
 
-def _placement(r: Runner, n_envs: int) -> Runner | None:
-    """Where each leaf of a runner shaped like `r` goes: None on one device (or when the host's devices
-    do not divide n_envs); else every env-batched leaf split on its leading axis, the rest replicated."""
+def _placement(r: Runner, n_envs: int) -> Runner:
+    """Where each leaf of a runner shaped like `r` goes: all on the first device when the host has one (or its
+    devices do not divide n_envs); else every env-batched leaf split on its leading axis, the rest replicated."""
     devices = jax.local_devices()
     if len(devices) < 2 or n_envs % len(devices):
-        return None
+        return jax.tree_util.tree_map(lambda _: jax.sharding.SingleDeviceSharding(devices[0]), r)
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     mesh = Mesh(np.asarray(devices), ("env",))
@@ -313,23 +313,17 @@ def shard_envs(r: Runner, n_envs: int) -> Runner:
     Every env-batched leaf is sharded on its leading axis, the rest replicated; jit then runs each
     device's envs on its own core (XLA's CPU backend runs one device's while-loop on one thread).
     """
-    where = _placement(r, n_envs)
-    if where is None:
-        return r
     # split from host copies: a split from one device to several compiles a slicing program per leaf
     # shape (~45 ms each at start-up)
     return jax.tree_util.tree_map(lambda a, s: jax.device_put(a if s.is_fully_replicated else np.asarray(a), s),
-                                  r, where)
+                                  r, _placement(r, n_envs))
 
 
 def _abstract_runner(params: core.EnvParams, cfg: PPOConfig, policy: dict, key, n_envs: int) -> Runner:
     """The shapes, types and placement `shard_envs(_start(...))` will have, without computing it."""
     shapes = jax.eval_shape(lambda p, pol, k: _start(p, cfg, pol, k), params, policy, key)
-    where = _placement(shapes, n_envs)
-    if where is None:
-        one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-        where = jax.tree_util.tree_map(lambda _: one, shapes)
-    return jax.tree_util.tree_map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), shapes, where)
+    return jax.tree_util.tree_map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), shapes,
+                                  _placement(shapes, n_envs))
 
 
 @dataclass
