@@ -215,12 +215,37 @@ def _compiled(model: Model):
         fns = _COMPILED.pop(key, None)
         if fns is None:
             batched = jax.vmap(model._res, in_axes=(None, None, 0, 0, 0, 0, None, 0, None))
-            fns = (jax.jit(jax.jacfwd(batched, has_aux=True)),
-                   jax.jit(jax.vmap(model._simulate, in_axes=(None, None, 0, 0, None))))
+            resjac = jax.jacfwd(batched, has_aux=True) if model.corr_active is None else _split_jacobian(model, batched)
+            fns = (jax.jit(resjac), jax.jit(jax.vmap(model._simulate, in_axes=(None, None, 0, 0, None))))
             while len(_COMPILED) >= COMPILED_MODELS:
                 _COMPILED.pop(next(iter(_COMPILED)))
         _COMPILED[key] = fns  # most recently used last
     return fns
+
+
+def _split_jacobian(model: Model, batched):
+    """Residual + Jacobian of a model with an output correction (``corr_active``): the rollout's tangents
+    for the physical parameters only, the correction's columns from the correction alone.
+
+    Why: the correction is linear in its coefficients and the rollout does not depend on them, so
+    ``jacfwd`` over the whole theta pushes one identically zero tangent per coefficient through every
+    sub-step. Measured on the 6 x 6000 Bouc-Wen twin's fit runs (4 x 6000 samples, 6 physical parameters
+    and 8 coefficients): one evaluation 0.155-0.187 s -> 0.071-0.083 s. The same numbers to rounding
+    (the rollout vectorised over fewer tangents: 5e-10 relative at most there; tested)."""
+    k = model.n_phys
+
+    def resjac(theta, held, volt, drive, meas, mask, sigma, lib, n_active):
+        phys, coef = theta[:k], theta[k:]
+        j_phys, r = jax.jacfwd(lambda tp: batched(jnp.concatenate([tp, coef]), held, volt, drive, meas, mask,
+                                                  sigma, lib, n_active), has_aux=True)(phys)
+
+        def correction_residual(c):  # the correction's part of the residual, run by run
+            full = jnp.concatenate([phys, c])
+            return jax.vmap(lambda lb, mk: (-demean(model.correction(full, lb), mk) * mk / sigma).ravel())(lib, mask)
+
+        return jnp.concatenate([j_phys, jax.jacfwd(correction_residual)(coef)], axis=-1), r
+
+    return resjac
 
 
 @dataclass

@@ -39,6 +39,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
+import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -544,9 +547,9 @@ def identify(dataset_dir: str | Path, out_dir: str | Path, progress: bool = True
     write: bad data, a failed fit or Ctrl-C leave the previous results as they were.
 
     Stages: :func:`load_state` (validate, split, voltage estimate), :func:`_fit_base_stage`,
-    :func:`_analyse_base`, :func:`_candidates_stage`, then side by side :func:`_accepted_stages` (the
-    accepted model's stack search and second-effect fits) and :func:`_correction_fit`, then
-    :func:`_unmodelled_stage`, :func:`_write`.
+    :func:`_analyse_base`, :func:`_candidates_stage`, then :func:`_final_stages` (side by side: the
+    accepted model's stack search and second-effect fits; the correction's fit, :func:`_unmodelled_stage`
+    and the report's :func:`_products`), then :func:`_write`.
     BLAS runs on one thread throughout (`worm_pipe.sysid.threads.one_blas_thread`: the fits are two
     threads of their own).
     """
@@ -561,20 +564,51 @@ def _identify(dataset_dir, out_dir, progress: bool, bootstrap: int, clear_out: b
     st.eff_floor = float(np.hypot(st.floor, st.input_floor))
     _analyse_base(st)
     _candidates_stage(st, progress)
-    # the correction's fit needs only the base model: it runs beside the accepted model's stack search
-    # and second-effect fits (_correction_fit), and is used only where the stages in order would fit it
-    best_named = _best_named_rmse(st)  # before the search changes the accepted candidate's errors
-    corr, second = parallel_map(lambda job: job(), [lambda: _correction_fit(st, best_named),
-                                                    lambda: _accepted_stages(st, progress)], 2)
-    _unmodelled_stage(st, corr)
-    if st.effect == "unmodelled":
-        second = None  # the pair rule asks about a named model (_second_effect_stage)
-    st.structure = residual_structure(st.val_rd, st.final_preds, st.eff_floor, st.err_after["rmse_m"], second)
-    if clear_out and Path(out_dir).is_dir():
-        from worm_env.cli_common import clear_folder
+    with tempfile.TemporaryDirectory(prefix="worm_identify_") as staging:  # the plots, until they are written
+        second, products = _final_stages(st, progress, bootstrap, Path(staging))
+        st.structure = residual_structure(st.val_rd, st.final_preds, st.eff_floor, st.err_after["rmse_m"], second)
+        if clear_out and Path(out_dir).is_dir():
+            from worm_env.cli_common import clear_folder
 
-        clear_folder(Path(out_dir), REPORT_OUTPUTS)
-    return _write(st, Path(out_dir), bootstrap)
+            clear_folder(Path(out_dir), REPORT_OUTPUTS)
+        return _write(st, Path(out_dir), products)
+
+
+def _final_stages(st: _State, progress: bool, bootstrap: int, staging: Path) -> tuple[Selection | None, _Products]:
+    """After the candidates, two jobs side by side (threads); returns the pair rule's selection and the
+    report's products.
+
+    - the accepted model's stack search (:func:`_stack_effect_stage`), then the pair rule's fits on it
+      (:func:`_second_effect_stage`);
+    - the unmodelled correction's fit (:func:`_correction_fit`: it needs only the base model), then,
+      once the search is done, the unmodelled decision (:func:`_unmodelled_stage`) and the report's
+      products on the final model (:func:`_products`: intervals, joint draws, plots into ``staging``).
+
+    The pair rule's fits do not change the final model (they say only whether the residual holds
+    structure), so the products are made beside them; where the correction wins, their answer is
+    dropped (the rule asks about a named model). Run one after the other in this order, the jobs give
+    the same report (a slow test). Why side by side: on the 6 x 6000 noisy Bouc-Wen twin (seed 0) the
+    products took 9.8 s on one core after the pair rule's four fits, whose last one ran alone for ~10 s.
+    """
+    best_named = _best_named_rmse(st)  # before the search changes the accepted candidate's errors
+    named = st.effect  # the unmodelled decision may change st.effect while the pair rule's fits run
+    searched = threading.Event()
+
+    def accepted() -> Selection | None:
+        try:
+            _stack_effect_stage(st)
+        finally:
+            searched.set()
+        return _second_effect_stage(st, progress, named)
+
+    def final() -> _Products:
+        corr = _correction_fit(st, best_named)
+        searched.wait()  # the decision compares with the searched accepted model
+        _unmodelled_stage(st, corr)
+        return _products(st, bootstrap, staging)
+
+    second, products = parallel_map(lambda job: job(), [accepted, final], 2)
+    return (None if st.effect == "unmodelled" else second), products
 
 
 def load_state(dataset_dir) -> _State:
@@ -697,8 +731,8 @@ def _correction_fit(st: _State, best_named_rmse: float) -> Correction | None:
     """The unmodelled correction's fit (:func:`fit_correction`) where the best named model so far leaves
     structure above the noise (``UNMODELLED_FACTOR``), else None.
 
-    Run beside :func:`_accepted_stages`, on the best named error from before the accepted model's stack
-    search. That search is kept only where it predicts the validation runs no worse
+    Run beside the accepted model's stack search (:func:`_final_stages`), on the best named error from
+    before it. That search is kept only where it predicts the validation runs no worse
     (:func:`held_out_check`), so the error after it is no larger: wherever :func:`_unmodelled_stage`
     needs the correction, it was fitted here; where the search brought the error under the factor, it is
     not used. Measured on the 6 x 6000 noisy Prandtl-Ishlinskii twin (seed 0): the correction's fit took
@@ -709,12 +743,6 @@ def _correction_fit(st: _State, best_named_rmse: float) -> Correction | None:
     corr = fit_correction(st.base, st.fit_rd, st.val_rd, st.floor)
     st.timing["unmodelled"] = time.perf_counter() - t0
     return corr
-
-
-def _accepted_stages(st: _State, progress: bool) -> Selection | None:
-    """The accepted model's stack search, then the pair rule's second-effect fits on it."""
-    _stack_effect_stage(st)
-    return _second_effect_stage(st, progress)
 
 
 def _unmodelled_stage(st: _State, corr: Correction | None) -> None:
@@ -768,7 +796,7 @@ def _stack_correction(st: _State, corr: Correction, err: dict) -> tuple[Correcti
                                named=_named_correction(kept.model, kept.theta, corr.scale)), err
 
 
-def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
+def _second_effect_stage(st: _State, progress: bool, effect: str) -> Selection | None:
     """The pair rule's fit: every other effect of the vocabulary, added to the accepted model, through
     the same :func:`worm_pipe.sysid.candidates.select` rule with the accepted model as the reference
     (None when no named effect was accepted).
@@ -795,9 +823,11 @@ def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
     (`candidates.selection_margin`, at least the effective noise floor): a second effect would need an
     nrmse of zero or less.
     The answer is the same without the fits (four nested fits, 26-50 s each on 6 x 6000 samples).
+    ``effect``: the accepted named effect (not ``st.effect``, which the unmodelled decision beside this
+    stage may change, :func:`_final_stages`).
     """
     acc = st.sel.accepted
-    if acc is None or st.effect == "unmodelled":
+    if acc is None or effect == "unmodelled":
         return None
     margin = selection_margin(acc.nrmse, st.floor_nrmse)
     if acc.nrmse <= margin:  # no fit could pass (it would need nrmse <= 0): the docstring's last paragraph
@@ -805,7 +835,7 @@ def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
                          f"not fitted: the accepted model's validation error is at the noise floor "
                          f"(nrmse {acc.nrmse:.4g}, floor {st.floor_nrmse:.4g}), and a second effect must "
                          "lower it by at least the floor")
-    others = [e for e in VOCABULARY if e != st.effect]
+    others = [e for e in VOCABULARY if e != effect]
     fitted = _fit_effects(st, acc.fit.extra["result"], others, progress, "second effect", cold_start=False)
     st.timing.update({f"second.{c.effect}": f.extra["seconds"] for c, f in fitted})
     return select(acc.nrmse, acc.bic, fitted, floor_nrmse=st.floor_nrmse)
@@ -857,20 +887,25 @@ def _evidence(st: _State) -> str:
     return evidence
 
 
-def _write(st: _State, out: Path, bootstrap: int) -> dict:
-    """calibrated.yaml, calibrated_uncertainty.yaml, report.json and report.md with plots."""
-    ds, effect, final_res, base = st.ds, st.effect, st.final_res, st.base
-    out.mkdir(parents=True, exist_ok=True)
-    final_cfg = dataclasses.replace(final_res.model.config(final_res.theta), name=f"calibrated_{ds.path.name}")
-    header = (
-        f"Calibrated by worm-sysid identify from {ds.path} (effect: {effect}).\n"
-        f"Validation nrmse {st.err_base['nrmse']:.4g} (base fit) -> {st.err_after['nrmse']:.4g}."
-    )
-    if effect == "unmodelled":
-        header += "\nThe data-driven output correction of report.json is not part of this machine."
-    save_machine(final_cfg, out / "calibrated.yaml", header=header)
+@dataclasses.dataclass
+class _Products:
+    """The slow part of the report, made on the final model (:func:`_products`) before anything is written."""
+
+    final_res: FitResult  # the final fit with the validation runs' residual variance (``held_out_s2``)
+    stderr: dict
+    interval: dict
+    boot: dict | None
+    draws: list
+    draws_summary: dict
+    plots: list  # (caption, path in the staging folder)
+
+
+def _products(st: _State, bootstrap: int, staging: Path) -> _Products:
+    """The final model's standard errors and intervals (the stack's from its search), the bootstrap if
+    asked, the joint draws and the plots (written into ``staging``)."""
+    effect, base = st.effect, st.base
     # the validation runs' error sets the residual variance where it exceeds the fit runs' (uncertainty doc)
-    final_res = _with_held_out(final_res, st.err_after, st.floor)
+    final_res = _with_held_out(st.final_res, st.err_after, st.floor)
     stderr, interval = uncertainty.intervals(final_res)
     # the search's curvature is the cost of the model it ran on, so its scale is that model's (fit and held-out)
     stack_scale = uncertainty.noise_scale(final_res if st.stack_on != "base" else
@@ -879,10 +914,31 @@ def _write(st: _State, out: Path, bootstrap: int) -> dict:
     stderr.update({n: v["stderr"] for n, v in stack_se.items()})
     interval.update({n: v["interval"] for n, v in stack_se.items()})
     boot = _bootstrap(final_res, st.fit_rd, st.floor, bootstrap) if bootstrap and effect != "unmodelled" else None
+    draws, draws_summary = _joint_draws(final_res, st, stack_se)
+    plots = _plots(staging, st.val_rd, st.base_preds, st.final_preds, None, st.an_base, st.r_base, st.signals,
+                   final_res)
+    return _Products(final_res, stderr, interval, boot, draws, draws_summary, plots)
+
+
+def _write(st: _State, out: Path, pr: _Products) -> dict:
+    """calibrated.yaml, calibrated_uncertainty.yaml, calibrated_draws.yaml, report.json and report.md with
+    the plots (moved from the staging folder)."""
+    ds, effect, base = st.ds, st.effect, st.base
+    out.mkdir(parents=True, exist_ok=True)
+    final_cfg = dataclasses.replace(st.final_res.model.config(st.final_res.theta), name=f"calibrated_{ds.path.name}")
+    header = (
+        f"Calibrated by worm-sysid identify from {ds.path} (effect: {effect}).\n"
+        f"Validation nrmse {st.err_base['nrmse']:.4g} (base fit) -> {st.err_after['nrmse']:.4g}."
+    )
+    if effect == "unmodelled":
+        header += "\nThe data-driven output correction of report.json is not part of this machine."
+    save_machine(final_cfg, out / "calibrated.yaml", header=header)
+    final_res, stderr, interval, boot = pr.final_res, pr.stderr, pr.interval, pr.boot
     _write_intervals(out / "calibrated_uncertainty.yaml", interval, effect)
-    draws_summary = _joint_draws_stage(final_res, st, out, effect, stack_se)
+    _write_draws(out / "calibrated_draws.yaml", pr.draws, effect)
+    draws_summary = pr.draws_summary
     nominal = ds.machine
-    plots = _plots(out, st.val_rd, st.base_preds, st.final_preds, None, st.an_base, st.r_base, st.signals, final_res)
+    plots = [(caption, Path(shutil.move(str(path), str(out / Path(path).name)))) for caption, path in pr.plots]
     rep = build_report(
         dataset=str(ds.path),
         fit_runs=st.fit_names,
@@ -1039,16 +1095,13 @@ def _with_held_out(res: FitResult, err: dict[str, float], sigma: float) -> FitRe
     return dataclasses.replace(res, held_out_s2=(err["rmse_m"] / sigma) ** 2)
 
 
-def _joint_draws_stage(final_res: FitResult, st: _State, out: Path, effect: str, stack_se: dict) -> dict:
-    """calibrated_draws.yaml: machines over the joint uncertainty, checked against the fit runs, with the
-    profiled stack values drawn over their own intervals."""
+def _joint_draws(final_res: FitResult, st: _State, stack_se: dict) -> tuple[list[dict[str, float]], dict]:
+    """Machines over the joint uncertainty, checked against the fit runs, with the profiled stack values
+    drawn over their own intervals (for calibrated_draws.yaml), and their summary."""
     if final_res.model.corr_active is not None:  # an output correction is not a machine
-        draws, summary = [], {"drawn": 0, "why": "the accepted model is a data-driven correction"}
-    else:
-        draws, summary = uncertainty.joint_draws(final_res, st.fit_rd, JOINT_DRAWS)
-        draws = uncertainty.with_profiled(draws, stack_se)
-    _write_draws(out / "calibrated_draws.yaml", draws, effect)
-    return summary
+        return [], {"drawn": 0, "why": "the accepted model is a data-driven correction"}
+    draws, summary = uncertainty.joint_draws(final_res, st.fit_rd, JOINT_DRAWS)
+    return uncertainty.with_profiled(draws, stack_se), summary
 
 
 def _write_draws(path: Path, draws: list[dict[str, float]], effect: str) -> None:

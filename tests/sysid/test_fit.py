@@ -46,6 +46,31 @@ def test_batched_residual_equals_each_run_alone(model):
     assert r_all.size == sum(rd.meas.size for rd in runs) + model.prior_idx.size
 
 
+def test_the_correction_columns_come_without_the_rollout(model):
+    """A model with an output correction gets its Jacobian in two parts (`fit._split_jacobian`): the
+    rollout's tangents for the physical parameters, the correction's linear columns on their own. The
+    same numbers as `jacfwd` over the whole theta, to rounding (the rollout's vectorisation differs)."""
+    import jax
+    import jax.numpy as jnp
+
+    from worm_pipe.sysid.fit import Batch
+
+    rng = np.random.default_rng(1)
+    runs = [dataclasses.replace(rd, lib=rng.normal(size=(rd.volt.size, 3))) for rd in _runs()]
+    active = np.array([[True, False], [True, True], [False, True]])
+    cm = Model(model.cfg, model.specs, DT, corr_active=active)
+    th = np.concatenate([model.theta_of({}) + 0.05, [2.0, -1.0, 0.5, 3.0]])
+    b = Batch.of(runs, cm.n_sub)
+    args = (jnp.asarray(th), cm.held, b.volt, b.drive, b.meas, b.mask, jnp.asarray(1e-8), b.lib, b.n_active)
+    whole = jax.jit(jax.jacfwd(jax.vmap(cm._res, in_axes=(None, None, 0, 0, 0, 0, None, 0, None)), has_aux=True))
+    j_whole, r_whole = whole(*args)
+    j_split, r_split = cm._resjac(*args)
+    np.testing.assert_allclose(r_split, r_whole, rtol=1e-12, atol=1e-12 * float(np.abs(r_whole).max()))
+    assert j_split.shape == j_whole.shape == (2, 2 * 900, th.size)
+    assert np.abs(j_whole[..., cm.n_phys:]).max() > 0  # the correction's columns are there and compared
+    np.testing.assert_allclose(j_split, j_whole, rtol=1e-9, atol=1e-9 * float(np.abs(j_whole).max()))
+
+
 def test_parameters_are_traced_not_compiled_in(model):
     """A new parameter set (another start, another candidate's step) reuses the compiled residual;
     only a new batch shape compiles (a short horizon: once)."""

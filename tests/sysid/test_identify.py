@@ -219,18 +219,17 @@ def test_pair_names_the_dominant_effect_and_flags_the_rest(tmp_path, record_comm
 
 @pytest.mark.slow
 def test_the_correction_fitted_beside_the_accepted_stages_changes_no_number(tmp_path, monkeypatch):
-    """identify fits the unmodelled correction beside the accepted model's stack search and second-effect
-    fits (`identify._correction_fit`, threads). Run with those jobs one at a time, the accepted model's
-    first (the order before session 25), the report is the same to the last digit, timing aside. On the
-    noisy Prandtl-Ishlinskii twin of the slice, where the named models leave structure and the
-    correction is fitted."""
+    """identify fits the unmodelled correction, decides on it and makes the report's products beside the
+    accepted model's stack search and second-effect fits (`identify._final_stages`, threads). Run with
+    those jobs one at a time, the accepted model's first (the order before session 25), the report is
+    the same to the last digit, timing aside. On the noisy Prandtl-Ishlinskii twin of the slice, where
+    the named models leave structure and the correction is fitted."""
     data = tmp_path / "data"
     synth_dataset("piezo_hysteresis", data, n_runs=N_RUNS, n_samples=N_SAMPLES, seed=SEED,
                   hysteresis="prandtl_ishlinskii", **NOISY)
     side_by_side = identify(data, tmp_path / "threads", progress=False)
     assert "unmodelled" in side_by_side["timing_s"], "the correction was not fitted: the test proves nothing"
-    monkeypatch.setattr(identify_module, "parallel_map",
-                        lambda fn, items, workers: [fn(x) for x in reversed(list(items))][::-1])
+    monkeypatch.setattr(identify_module, "parallel_map", lambda fn, items, workers: [fn(x) for x in items])
     in_order = identify(data, tmp_path / "in_order", progress=False)
     for rep in (side_by_side, in_order):  # the clock's numbers
         del rep["timing_s"], rep["joint_draws"]["seconds"]
@@ -531,7 +530,7 @@ def test_the_pair_rule_fits_nothing_where_the_accepted_model_is_at_the_noise_flo
                 for e in effects]
 
     monkeypatch.setattr(ident, "_fit_effects", fake_fits)
-    sel = ident._second_effect_stage(st, progress=False)
+    sel = ident._second_effect_stage(st, progress=False, effect="viscous_friction")
     assert sel.effect == "none"
     if at_floor:
         assert fitted == [] and sel.rows() == [] and "at the noise floor" in sel.reason

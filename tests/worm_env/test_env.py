@@ -29,6 +29,26 @@ def test_make_and_episode_truncates():
     assert set(info) >= {"advance_m", "regress_m", "energy_j", "speed_m_s", "reward_speed_m_s"}
 
 
+def test_the_voltage_id_runs_the_voltage_mode_for_its_20_ms():
+    """`WormPipeVoltage-v0`: the voltage mode with its own TimeLimit of 400 control steps (20 ms at
+    20 kHz), where `gym.make("WormPipe-v0", action_mode="voltage")` truncates at the waveform mode's 16."""
+    from worm_env.core import VOLTAGE_EPISODE_STEPS
+
+    env = gym.make("WormPipeVoltage-v0")
+    assert env.unwrapped.options["action_mode"] == "voltage" and env.action_space.shape == (1,)
+    assert env.spec.max_episode_steps == VOLTAGE_EPISODE_STEPS == 400
+    env.reset(seed=0)
+    steps, trunc = 0, False
+    while not trunc:
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        assert term is False
+        steps += 1
+    assert steps == 400
+    assert gym.make("WormPipe-v0", action_mode="voltage").spec.max_episode_steps == 16
+    vec = gym.make_vec("WormPipeVoltage-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    assert vec.single_action_space.shape == (1,)
+
+
 def test_reward_is_metrics_definition():
     env = WormPipeEnv(regress_weight=2.0)
     env.reset(seed=0)
