@@ -83,9 +83,8 @@ class WormPipeEnv(gym.Env):
     ## Episode End
     No termination. Truncation after `max_episode_steps` (default 16 waveform steps, 400 voltage
     steps = 20 ms at 20 kHz) when constructed directly; through `gym.make` the registered TimeLimit
-    truncates instead (`gym.make("WormPipe-v0", max_episode_steps=N)`, default 16 in both modes: for
-    the voltage mode's 20 ms episode, the one `JaxVecEnv` and `worm-train` run, pass
-    `max_episode_steps=400`).
+    truncates instead (`gym.make(ID, max_episode_steps=N)`): `WormPipe-v0` 16 steps in either mode,
+    `WormPipeVoltage-v0` (the voltage mode) 400, the 20 ms episode `JaxVecEnv` and `worm-train` run.
 
     ## Arguments
     `machine` ("round", the default | "rectangular" | "double_round" | "linear_motor" | "seed" |
