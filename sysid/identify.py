@@ -591,7 +591,6 @@ def _final_stages(st: _State, progress: bool, bootstrap: int, staging: Path) -> 
     products took 9.8 s on one core after the pair rule's four fits, whose last one ran alone for ~10 s.
     """
     best_named = _best_named_rmse(st)  # before the search changes the accepted candidate's errors
-    named = st.effect  # the unmodelled decision may change st.effect while the pair rule's fits run
     searched = threading.Event()
 
     def accepted() -> Selection | None:
@@ -599,7 +598,7 @@ def _final_stages(st: _State, progress: bool, bootstrap: int, staging: Path) -> 
             _stack_effect_stage(st)
         finally:
             searched.set()
-        return _second_effect_stage(st, progress, named)
+        return _second_effect_stage(st, progress)
 
     def final() -> _Products:
         corr = _correction_fit(st, best_named)
@@ -796,7 +795,7 @@ def _stack_correction(st: _State, corr: Correction, err: dict) -> tuple[Correcti
                                named=_named_correction(kept.model, kept.theta, corr.scale)), err
 
 
-def _second_effect_stage(st: _State, progress: bool, effect: str) -> Selection | None:
+def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
     """The pair rule's fit: every other effect of the vocabulary, added to the accepted model, through
     the same :func:`worm_pipe.sysid.candidates.select` rule with the accepted model as the reference
     (None when no named effect was accepted).
@@ -823,11 +822,11 @@ def _second_effect_stage(st: _State, progress: bool, effect: str) -> Selection |
     (`candidates.selection_margin`, at least the effective noise floor): a second effect would need an
     nrmse of zero or less.
     The answer is the same without the fits (four nested fits, 26-50 s each on 6 x 6000 samples).
-    ``effect``: the accepted named effect (not ``st.effect``, which the unmodelled decision beside this
-    stage may change, :func:`_final_stages`).
+    The effect is the accepted candidate's own (not ``st.effect``, which the unmodelled decision beside
+    this stage may change, :func:`_final_stages`).
     """
     acc = st.sel.accepted
-    if acc is None or effect == "unmodelled":
+    if acc is None:
         return None
     margin = selection_margin(acc.nrmse, st.floor_nrmse)
     if acc.nrmse <= margin:  # no fit could pass (it would need nrmse <= 0): the docstring's last paragraph
@@ -835,7 +834,7 @@ def _second_effect_stage(st: _State, progress: bool, effect: str) -> Selection |
                          f"not fitted: the accepted model's validation error is at the noise floor "
                          f"(nrmse {acc.nrmse:.4g}, floor {st.floor_nrmse:.4g}), and a second effect must "
                          "lower it by at least the floor")
-    others = [e for e in VOCABULARY if e != effect]
+    others = [e for e in VOCABULARY if e != acc.effect]
     fitted = _fit_effects(st, acc.fit.extra["result"], others, progress, "second effect", cold_start=False)
     st.timing.update({f"second.{c.effect}": f.extra["seconds"] for c, f in fitted})
     return select(acc.nrmse, acc.bic, fitted, floor_nrmse=st.floor_nrmse)
@@ -933,10 +932,9 @@ def _write(st: _State, out: Path, pr: _Products) -> dict:
     if effect == "unmodelled":
         header += "\nThe data-driven output correction of report.json is not part of this machine."
     save_machine(final_cfg, out / "calibrated.yaml", header=header)
-    final_res, stderr, interval, boot = pr.final_res, pr.stderr, pr.interval, pr.boot
-    _write_intervals(out / "calibrated_uncertainty.yaml", interval, effect)
+    final_res = pr.final_res
+    _write_intervals(out / "calibrated_uncertainty.yaml", pr.interval, effect)
     _write_draws(out / "calibrated_draws.yaml", pr.draws, effect)
-    draws_summary = pr.draws_summary
     nominal = ds.machine
     plots = [(caption, Path(shutil.move(str(path), str(out / Path(path).name)))) for caption, path in pr.plots]
     rep = build_report(
@@ -952,8 +950,8 @@ def _write(st: _State, out: Path, pr: _Products) -> dict:
         params_before={**{s.name: float(nominal.flat.get(s.name, 0.0)) for s in final_res.model.specs},
                        **{n: float(nominal.flat[n]) for n in st.stack}},
         params_after={**final_res.values, **{n: v["value"] for n, v in st.stack.items()}, **st.correction},
-        params_stderr=stderr,
-        params_interval=interval,
+        params_stderr=pr.stderr,
+        params_interval=pr.interval,
         confidence=_confidence(st.rows, effect, st.err_base, st.base_bic),
         voltage_noise_std_v=float(np.sqrt(np.mean([v.noise_v ** 2 for v in st.vest.values()]))),
         voltage_noise_declared=all("voltage_noise_std_v" in r.sensor for r in ds.runs),
@@ -965,7 +963,7 @@ def _write(st: _State, out: Path, pr: _Products) -> dict:
                           "source": {n: "command" if n in st.commands and st.commands[n].adequate else "record"
                                      for n in st.vest},
                           "command": {n: cf.summary() for n, cf in st.commands.items()}},
-        params_bootstrap_interval=boot,
+        params_bootstrap_interval=pr.boot,
         input_noise_floor_m=st.input_floor,
         effective_floor_m=st.eff_floor,
         residual_structure=st.structure,
@@ -974,7 +972,7 @@ def _write(st: _State, out: Path, pr: _Products) -> dict:
         held_at_nominal={k: v for k, v in nominal.flat.items() if k not in base.model.names
                          and k not in ds.known and k not in st.stack and not k.startswith("terms.")},
         stack_profile={n: {**v, "model": st.stack_on} for n, v in st.stack.items()},
-        joint_draws=draws_summary,
+        joint_draws=pr.draws_summary,
         uncertainty_scale=uncertainty.scale_summary(final_res),
         known=list(ds.known),
         indistinguishable=st.indist,

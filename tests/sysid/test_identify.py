@@ -530,7 +530,7 @@ def test_the_pair_rule_fits_nothing_where_the_accepted_model_is_at_the_noise_flo
                 for e in effects]
 
     monkeypatch.setattr(ident, "_fit_effects", fake_fits)
-    sel = ident._second_effect_stage(st, progress=False, effect="viscous_friction")
+    sel = ident._second_effect_stage(st, progress=False)
     assert sel.effect == "none"
     if at_floor:
         assert fitted == [] and sel.rows() == [] and "at the noise floor" in sel.reason
