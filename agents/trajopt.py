@@ -25,6 +25,7 @@ from worm_env.errors import InputError
 from worm_env.metrics import MICRO, reward_um
 from worm_env.precision import with_dtype_scope
 from worm_env.trusted import check_band, in_band, trusted_band_hz
+from worm_env.waveforms import band_limited
 from worm_pipe.agents.baselines import evaluate_table, table_rates
 
 # The search scores a candidate as the evaluator does (its settle, window and sample step; float32
@@ -35,7 +36,8 @@ from worm_pipe.agents.baselines import evaluate_table, table_rates
 # (session 9, README "worm-design on twins of every effect"). It costs about 1.7x the time.
 
 
-def _bounds_in_band(machine: MachineConfig, freq, freq_bounds, band) -> tuple[float, float]:
+def _bounds_in_band(machine: MachineConfig, freq, freq_bounds, band) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(the frequency bounds searched, the band they were checked against)."""
     given = band is not None
     band = check_band(band, "optimise_knots: band") if given else trusted_band_hz(machine)
     bounds = band if freq_bounds is None else check_band(freq_bounds, "optimise_knots: freq_bounds")
@@ -44,7 +46,7 @@ def _bounds_in_band(machine: MachineConfig, freq, freq_bounds, band) -> tuple[fl
             raise InputError(f"optimise_knots: {f:g} Hz is outside the band [{band[0]:.4g}, {band[1]:.4g}] Hz "
                              f"({'given' if given else 'trusted'} for machine {machine.name}); "
                              "pass band= to opt out")
-    return bounds
+    return bounds, band
 
 
 @dataclass
@@ -55,10 +57,11 @@ class TrajoptResult:
     evaluations: int
     history: list = field(default_factory=list)  # (evaluations, best reward speed m/s) per doubling
     seconds: float = 0.0
+    band_hi: float | None = None  # harmonics above this were cut from every drive searched (`band_limit`)
 
     def table(self, machine: MachineConfig) -> np.ndarray:
         spec = action_spec(machine, len(self.knots), self.frequency_hz)
-        return drives(spec, machine, self.knots[None])[0][0]
+        return drives(spec, machine, self.knots[None], band_hi=self.band_hi)[0][0]
 
 
 def action_spec(machine: MachineConfig, n_knots: int, freq: float | None,
@@ -90,20 +93,24 @@ def action_of(spec: core.EnvSpec, machine: MachineConfig, table, freq: float) ->
 
 
 @with_dtype_scope
-def drives(spec: core.EnvSpec, machine: MachineConfig, X, dtype=jnp.float64) -> tuple[np.ndarray, np.ndarray]:
-    """(tables, frequencies) of a batch of actions, mapped exactly as the env maps them."""
+def drives(spec: core.EnvSpec, machine: MachineConfig, X, dtype=jnp.float64,
+           band_hi: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(tables, frequencies) of a batch of actions, mapped exactly as the env maps them; with
+    `band_hi`, every harmonic above it cut (`worm_env.waveforms.band_limited`)."""
     v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
     to_drive = jax.vmap(partial(core.action_to_drive, spec), in_axes=(0, None, None))
     tables, freqs = to_drive(jnp.asarray(X, dtype), v_min, v_max)
+    if band_hi is not None:
+        tables = band_limited(tables, freqs, band_hi, v_min, v_max)
     return np.asarray(tables, float), np.asarray(freqs, float)
 
 
 def search_score(spec: core.EnvSpec, machine: MachineConfig, p, X: np.ndarray,
-                 regress_weight: float = 1.0) -> np.ndarray:
+                 regress_weight: float = 1.0, band_hi: float | None = None) -> np.ndarray:
     """Reward speed (m/s) of a batch of actions as the search sees it: `table_rates` with the evaluator's
     own defaults (settle, window, step), in float32 (`p`: the machine's float32 parameters, made once
     per search)."""
-    tables, fr = drives(spec, machine, X, jnp.float32)
+    tables, fr = drives(spec, machine, X, jnp.float32, band_hi)
     adv, reg = table_rates(p, tables, fr)
     return reward_um(adv, reg, regress_weight) / MICRO
 
@@ -123,17 +130,23 @@ def optimise_knots(
     seed: int = 0,
     sigma0: float = 0.5,
     x0=None,
+    band_limit: bool = False,
 ) -> TrajoptResult:
     """CMA-ES from a flat waveform (or `x0`); `freq=None` optimises the frequency too, in `freq_bounds`.
 
     `band` (default: the machine's trusted band, `worm_env.trusted`) bounds every frequency it may
     return: `freq_bounds` (default: the band) and a fixed `freq` outside it are an InputError.
+    `band_limit` bounds the drive's other harmonics by the band's top too (every candidate is cut,
+    `worm_env.waveforms.band_limited`): the band's rule holds for every component of a drive, and
+    without the cut the optimum can hide its power in harmonics above the band (README).
     """
     t0 = time.perf_counter()
-    freq_bounds = _bounds_in_band(machine, freq, freq_bounds, band)
+    freq_bounds, band = _bounds_in_band(machine, freq, freq_bounds, band)
+    band_hi = float(band[1]) if band_limit else None
     spec = action_spec(machine, n_knots, freq, freq_bounds)
     dim = spec.act_dim
-    score = partial(search_score, spec, machine, machine.to_params(jnp.float32), regress_weight=regress_weight)
+    score = partial(search_score, spec, machine, machine.to_params(jnp.float32), regress_weight=regress_weight,
+                    band_hi=band_hi)
 
     start = np.zeros(dim) if x0 is None else np.asarray(x0, float)
     es = cma.CMAEvolutionStrategy(start, sigma0, {"popsize": popsize, "bounds": [-1, 1], "seed": seed + 1,
@@ -155,8 +168,8 @@ def optimise_knots(
         if gain < tol * abs(history[-2][1] if len(history) >= 2 else 0.0) or budget >= max_budget:
             break
         budget *= 2
-    tables, freqs = drives(spec, machine, best_x[None])
+    tables, freqs = drives(spec, machine, best_x[None], band_hi=band_hi)
     f_best = float(freqs[0])
     metrics = evaluate_table(machine, tables[0], f_best, regress_weight=regress_weight)
     knots = best_x[:n_knots]
-    return TrajoptResult(knots, f_best, metrics, evals, history, time.perf_counter() - t0)
+    return TrajoptResult(knots, f_best, metrics, evals, history, time.perf_counter() - t0, band_hi)

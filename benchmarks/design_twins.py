@@ -4,11 +4,13 @@ Per effect cell (the vocabulary of :mod:`worm_pipe.sysid.matrix`, noisy voltage 
 and seed: ``worm-sysid synth`` (the independent oracle integrator) and ``worm-design --quick`` as
 subprocesses, exactly as a user types them; the same design stages on the dataset's NOMINAL machine (same budget, no
 identification); on the twin's TRUE machine (``true_machine.yaml``, which the design never sees) the
-tuned sine and the CMA-ES trajectory optimum. Every drive is scored on the true machine by the
-project's evaluator (``worm_pipe.agents.baselines.evaluate_tables``); the written drive and the true
-machine's tuned sine are confirmed by the oracle integrator too. A Prandtl-Ishlinskii twin's stack
-has no config term, so its true machine exists only in the oracle: there the drives are scored by the
-oracle alone and the sine is tuned by the oracle on a coarse grid (no true trajectory optimum).
+tuned sine and the CMA-ES trajectory optimum (scored against the faster of that and the store's
+fastest drive known on the same true machine, `best_known`: the search is stochastic). Every drive is
+scored on the true machine by the project's evaluator (``worm_pipe.agents.baselines.evaluate_tables``);
+the written drive and the true machine's tuned sine are confirmed by the oracle integrator too. A
+Prandtl-Ishlinskii twin's stack has no config term, so its true machine exists only in the oracle:
+there the drives are scored by the oracle alone and the sine is tuned by the oracle on a coarse grid
+(no true trajectory optimum).
 
 ``--rounds 2``: the loop's next turn. Each written drive is measured on the twin's true machine (a
 run of it by the oracle, ``worm-sysid synth --drive``) and the design runs again on all the runs;
@@ -27,7 +29,8 @@ import sys
 import time
 from pathlib import Path
 
-from worm_pipe.sysid.matrix import CONDITIONS, EFFECT_CELLS, cell_commands
+from worm_pipe.benchmarks import best_known
+from worm_pipe.sysid.matrix import CONDITIONS, EFFECT_CELLS, cell_commands, pi_plays
 
 CONDITION = "noisy"  # the sysid matrix's noisy voltage column
 TARGETS = {"vs_sine_true": 0.95, "vs_optimum_true": 0.9, "within_prediction": 0.2, "vs_nominal_design": 1.5}
@@ -125,12 +128,6 @@ def oracle_rates(truth, table, freq: float, pi=None) -> dict:
             "reward_speed_m_s": float(reward_um(advance, regress)) / MICRO / t}
 
 
-def _pi_of(cell: str):
-    from worm_pipe.sysid.synth import PI_PLAYS
-
-    return PI_PLAYS if "prandtl_ishlinskii" in EFFECT_CELLS[cell][1] else None
-
-
 def _drive_dict(d) -> dict:
     return {"method": d.method, "frequency_hz": d.frequency_hz, "table": [float(v) for v in d.table]}
 
@@ -146,7 +143,7 @@ def true_references(data: Path, cell: str, budget, seed: int) -> dict:
 
     true = load_machine(data / "true_machine.yaml")
     band = trusted_band_hz(true)
-    pi = _pi_of(cell)
+    pi = pi_plays(cell)
     if pi is None:
         sine = pipeline.tuned_sine(true, band, budget.sine_grid)
         opt = pipeline.trajectory_optimum(true, band, budget.trajopt_evals, seed, [sine], budget.trajopt_starts)
@@ -239,7 +236,7 @@ def _on_true(data: Path, cell: str, drives: dict, oracle: tuple[str, ...]) -> di
     from worm_pipe.agents.baselines import evaluate_table
 
     true = load_machine(data / "true_machine.yaml")
-    pi = _pi_of(cell)
+    pi = pi_plays(cell)
     out = {}
     for name, d in drives.items():
         if d is None:
@@ -255,6 +252,31 @@ def _on_true(data: Path, cell: str, drives: dict, oracle: tuple[str, ...]) -> di
                 row["oracle"], row["oracle_error"] = None, str(exc)
         out[name] = row
     return out
+
+
+def _out_of_band(drives: dict, hi: float) -> dict:
+    """Each drive's swing power above the true band's top (`worm_env.waveforms.out_of_band_fraction`):
+    the designs and optima of earlier code were not cut to the band."""
+    from worm_env.waveforms import out_of_band_fraction
+
+    return {k: out_of_band_fraction(d["table"], d["frequency_hz"], hi) for k, d in drives.items() if d}
+
+
+def _stored_on_true(data: Path) -> dict | None:
+    """The store's fastest known drive for this twin's true machine (`best_known`), scored on it now by
+    the evaluator; None when the store has none for this machine."""
+    import numpy as np
+
+    from worm_env.config import load_machine
+    from worm_pipe.agents.baselines import evaluate_table
+
+    true = load_machine(data / "true_machine.yaml")
+    entry = best_known.stored_drive(best_known.load_store(), true.flat)
+    if entry is None:
+        return None
+    speed = evaluate_table(true, np.asarray(entry["table"], float), entry["frequency_hz"])["reward_speed_m_s"]
+    return {"frequency_hz": entry["frequency_hz"], "evaluator": speed, "found_by": entry["found_by"],
+            "found": entry["found"]}
 
 
 def held_diagnosis(design_dir: Path, data: Path, designed: dict) -> dict:
@@ -297,7 +319,7 @@ def drive_fidelity(data: Path, cell: str, drive_csv: Path, n_samples: int) -> di
     from worm_pipe.sysid.oracle import simulate_event_driven
     from worm_pipe.sysid.synth import DT, MAX_DT, played
 
-    if _pi_of(cell) is not None:
+    if pi_plays(cell) is not None:
         return {"skipped": "the Prandtl-Ishlinskii stack has no term in the fit's model"}
     true = load_machine(data / "true_machine.yaml")
     cmd = played(*load_waveform_csv(drive_csv), n_samples, true.flat["actuator.v_min"], true.flat["actuator.v_max"])
@@ -373,17 +395,21 @@ def _run_round(ps: dict, first: dict, cell: str, seed: int, quick: bool, collect
     held = _stage(ps["held"], lambda: held_diagnosis(ps["design"], ps["data"], designed))
     if measured is not None:  # the newest measured design: could the fit's model reproduce it?
         row["fit_model_on_drive"] = _stage(ps["fidelity"], lambda: drive_fidelity(ps["data"], cell, measured, samples))
-    key = "oracle" if _pi_of(cell) is not None else "evaluator"
+    key = "oracle" if pi_plays(cell) is not None else "evaluator"
     get = lambda name: speeds[name][key] if name in speeds else None  # noqa: E731
+    stored = _stored_on_true(ps["data"]) if key == "evaluator" else None  # scored afresh: the store grows
+    optimum, optimum_from = best_known.reference_optimum(get("optimum_true"), stored and stored["evaluator"])
     interval = _combined_interval(js, disc)
     row.update(
         identified=js["effect"], method=js["method"], frequency_hz=js["frequency_hz"], scored_by=key,
         predicted_m_s=js["predicted_reward_speed_m_s"], interval_m_s=interval, discrepancy=disc["relative"],
         interval_parameters_m_s=js.get("predicted_interval_parameters_m_s", js["predicted_interval_m_s"]),
         on_true=speeds, band_true_hz=true["band"], calibrated_with_true_held=held,
+        best_known_true=stored, optimum_reference={"m_s": optimum, "from": optimum_from},
+        out_of_band_power=_out_of_band(drives, true["band"][1]),
         oracle_vs_sine_true=_ratio(speeds["designed"].get("oracle"), speeds["sine_true"].get("oracle"),
                                    TARGETS["vs_sine_true"]),
-        targets=score_twin(get("designed"), get("sine_true"), get("optimum_true"), get("nominal_design"),
+        targets=score_twin(get("designed"), get("sine_true"), optimum, get("nominal_design"),
                            js["predicted_reward_speed_m_s"], interval, effect),
         seconds=time.perf_counter() - t0, design_s=js.get("seconds"),
     )
@@ -418,6 +444,12 @@ def _fidelity(f: dict | None) -> str:
     return f"{1e9 * f['rmse_m_fit_step']:.0f} / {1e9 * f['rmse_m_quarter_step']:.0f}{own}"
 
 
+def _stored_mark(r: dict) -> str:
+    """Marks a twin scored against the store's drive (`best_known`) rather than its own run's search."""
+    ref = r.get("optimum_reference") or {}
+    return f" (stored {_mm(ref['m_s'])})" if ref.get("from") == "stored" else ""
+
+
 def table(rows: list[dict]) -> str:
     lines = ["| twin | identified | written | designed on true (mm/s) | oracle (mm/s) | predicted [interval] (mm/s) | "
              "discrepancy | calibrated, held values true (mm/s) | true / predicted - 1 | vs true sine (>= 0.95) | "
@@ -439,7 +471,7 @@ def table(rows: list[dict]) -> str:
             f"{_mm(d.get('evaluator'))} | {oracle} | {_mm(r['predicted_m_s'])} [{_mm(lo)}, {_mm(hi)}] | "
             f"{100 * r['discrepancy']:.2f} % | {_mm(r['calibrated_with_true_held']['reward_speed_m_s'])} | "
             f"{100 * pred['relative_error']:+.0f} % {'yes' if pred['met'] else 'NO'} | {_fmt(t['vs_sine_true'])} | "
-            f"{_fmt(t['vs_optimum_true'])} | {_fmt(t.get('vs_nominal_design'))} | "
+            f"{_fmt(t['vs_optimum_true'])}{_stored_mark(r)} | {_fmt(t.get('vs_nominal_design'))} | "
             f"{_fmt((t.get('vs_nominal_design') or {}).get('best_known'))} | "
             f"{_fidelity(r.get('fit_model_on_drive'))} |")
     return "\n".join(lines)

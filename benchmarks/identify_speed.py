@@ -32,30 +32,33 @@ def _cli(*args: str) -> list[str]:
 
 def run(data: Path, runs: int, samples: int, effect: str, seed: int, warm: bool = False) -> dict:
     """Synthesize (unless ``data`` holds a twin already) and time one identify on an empty compilation
-    cache; with ``warm``, a second one on the cache the first filled (under ``"warm"``)."""
+    cache; with ``warm``, a second one on the cache the first filled (under ``"warm"``). The cache and
+    identify's outputs live in temporary folders removed on return (94 of them had piled up in /tmp)."""
     if not (data / "true_machine.yaml").exists():
         subprocess.run(_cli("synth", "--effect", effect, "--out", str(data), "--runs", str(runs), "--samples",
                             str(samples), "--seed", str(seed), "--no-progress"), check=True, capture_output=True)
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
-    env["WORM_PIPE_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="identify_bench_cache_")
-    res = _timed_identify(data, env)
-    if warm:
-        res["warm"] = _timed_identify(data, env)
+    with tempfile.TemporaryDirectory(prefix="identify_bench_cache_") as cache:
+        env["WORM_PIPE_COMPILE_CACHE"] = cache
+        res = _timed_identify(data, env)
+        if warm:
+            res["warm"] = _timed_identify(data, env)
     return res
 
 
 def _timed_identify(data: Path, env: dict) -> dict:
-    out = Path(tempfile.mkdtemp(prefix="identify_bench_")) / "id"
-    load0 = os.getloadavg()
-    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    cmd = _cli("identify", str(data), "--out", str(out), "--no-progress")
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    wall = time.perf_counter() - t0
-    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if proc.returncode != 0:
-        raise SystemExit(f"identify bench: identify failed: {proc.stderr.strip().splitlines()[-1:]}")
-    rep = json.loads((out / "report.json").read_text())
+    with tempfile.TemporaryDirectory(prefix="identify_bench_") as tmp:
+        out = Path(tmp) / "id"
+        load0 = os.getloadavg()
+        cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        cmd = _cli("identify", str(data), "--out", str(out), "--no-progress")
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        wall = time.perf_counter() - t0
+        cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        if proc.returncode != 0:
+            raise SystemExit(f"identify bench: identify failed: {proc.stderr.strip().splitlines()[-1:]}")
+        rep = json.loads((out / "report.json").read_text())
     return {
         "data": str(data), "identify_wall_s": round(wall, 1),
         "identify_cpu_s": round((cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime), 1),
@@ -69,7 +72,8 @@ def _timed_identify(data: Path, env: dict) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m worm_pipe.benchmarks.identify_speed",
                                  description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", type=Path, default=None, help="twin folder (made if missing; default: a temporary one)")
+    ap.add_argument("--data", type=Path, default=None,
+                    help="twin folder (made if missing, and kept; default: a temporary one, removed after)")
     ap.add_argument("--runs", type=int, default=6, help="runs (default 6)")
     ap.add_argument("--samples", type=int, default=6000, help="samples per run (default 6000)")
     ap.add_argument("--effect", default="none", help="the twin's effect (default none)")
@@ -90,8 +94,9 @@ def main(argv: list[str] | None = None) -> int:
             check_folder_creatable(args.data, "--data")
         except InputError as exc:
             ap.error(str(exc))
-    data = args.data or Path(tempfile.mkdtemp(prefix="identify_twin_")) / "twin"
-    res = run(data, args.runs, args.samples, args.effect, args.seed, warm=args.warm)
+    with tempfile.TemporaryDirectory(prefix="identify_twin_") as tmp:  # the twin, unless --data keeps it
+        data = args.data or Path(tmp) / "twin"
+        res = run(data, args.runs, args.samples, args.effect, args.seed, warm=args.warm)
     if args.json:
         print(json.dumps(res))
         return 0

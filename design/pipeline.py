@@ -22,7 +22,7 @@ from worm_env.config import MachineConfig, load_machine
 from worm_env.errors import InputError
 from worm_env.files import load_yaml
 from worm_env.trusted import trusted_band_hz
-from worm_env.waveforms import shape_table
+from worm_env.waveforms import band_limited, shape_table
 from worm_pipe.agents.baselines import best_tuned, evaluate_tables
 from worm_pipe.agents.trajopt import action_of, action_spec, optimise_knots
 
@@ -166,12 +166,15 @@ def trajectory_optimum(cfg: MachineConfig, band: tuple[float, float], evals: int
     `worm_pipe.agents.trajopt.action_of`), the flat waveform past the list. Why several: on a compliant
     twin six seeds of 3200 evaluations from the flat waveform ended at 15.2-24.2 mm/s, one stuck at
     15.2 whatever the budget (README, "worm-design on twins of every effect"). Why from a drive: a
-    start from the tuned sine gives CMA-ES the sine to beat instead of finding it again.
+    start from the tuned sine gives CMA-ES the sine to beat instead of finding it again. Every
+    candidate keeps its harmonics inside the band (`band_limit`): on a bristle twin the optimum
+    without the cut held 96 % of its power above the band, and cut it did 0.2 mm/s (README).
     """
     spec = action_spec(cfg, N_KNOTS, None, band)
     x0s = [action_of(spec, cfg, x.table, x.frequency_hz) if isinstance(x, Drive) else x for x in x0s]
     runs = [optimise_knots(cfg, N_KNOTS, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals,
-                           seed=seed + i, x0=x0s[i] if i < len(x0s) else None) for i in range(max(starts, 1))]
+                           seed=seed + i, x0=x0s[i] if i < len(x0s) else None, band_limit=True)
+            for i in range(max(starts, 1))]
     res = max(runs, key=lambda r: r.metrics["reward_speed_m_s"])
     return Drive("trajopt", res.table(cfg), float(res.frequency_hz))
 
@@ -182,7 +185,8 @@ def learned(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], ba
     with the trainer's tuned config (`ppo_jax.load_config`: its 1024 envs run side by side, where the
     dataclass's SB3 shape, 16 x 64, steps 64 times in sequence at a width of 16).
 
-    Returns the policy's deterministic drive after an episode (its last action) and that action.
+    Returns the policy's deterministic drive after an episode (its last action), its harmonics above
+    the band cut as every candidate's are (the env does not cut them), and that action.
     """
     import jax
     import jax.numpy as jnp
@@ -201,7 +205,9 @@ def learned(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], ba
     for _ in range(params.spec.max_episode_steps):
         action = jnp.clip(ppo_jax.policy_mean(result.policy, obs), -1.0, 1.0)
         obs, state, _, _, _ = core.step(params, state, action, jax.random.PRNGKey(0))
-    table, freq = core.action_to_drive(params.spec, action, cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"])
+    v_min, v_max = cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"]
+    table, freq = core.action_to_drive(params.spec, action, v_min, v_max)
+    table = band_limited(table, freq, band[1], v_min, v_max)  # the env does not cut harmonics; the design does
     return Drive("ppo_jax", np.asarray(table, float), float(freq)), np.asarray(action, float)
 
 

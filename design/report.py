@@ -10,7 +10,7 @@ import numpy as np
 
 from worm_env.config import MachineConfig
 from worm_env.measured_run import atomic_write_text
-from worm_env.waveforms import save_waveform_csv
+from worm_env.waveforms import out_of_band_fraction, save_waveform_csv
 from worm_pipe.design.pipeline import speed_drivers
 
 PLOT_CYCLES = 12
@@ -26,6 +26,8 @@ def drive_json(cfg: MachineConfig, result: dict, rep: dict, out: Path, seconds: 
         **predicted,  # reward_speed_m_s, speed_m_s, interval_m_s, interval_parameters_m_s, mean_over_uncertainty_m_s
         "model_discrepancy": result.get("discrepancy", {"relative": best.discrepancy, "runs": {}}),
         "trusted_band_hz": [float(result["band"][0]), float(result["band"][1])],
+        # the written drive's swing power above the band's top: every candidate is cut to the band (0 up to rounding)
+        "out_of_band_power": out_of_band_fraction(best.table, best.frequency_hz, float(result["band"][1])),
         "method": best.method,
         "baselines": {"sine_tuned": by["sine_tuned"].summary(), "optimum": (opt or best).summary()},
         "candidates": {d.method: d.summary() for d in result["candidates"]},
@@ -84,7 +86,7 @@ def _markdown(summary: Mapping, result: dict, figs: list[tuple[str, str]]) -> st
         "# worm-design report", "",
         f"Identified effect: `{summary['effect']}`; calibrated machine `{summary['machine']}`; "
         f"trusted band {summary['trusted_band_hz'][0]:.0f}-{summary['trusted_band_hz'][1]:.0f} Hz "
-        "(docs/bristle_model.md); "
+        "(docs/bristle_model.md), for the fundamental and every harmonic of every candidate; "
         f"{summary['uncertainty_draws']} machines drawn over the identified uncertainty ("
         + ("joint draws of identify, correlations kept" if summary["uncertainty_sampling"] == "joint"
            else "a Latin hypercube over the 95 % intervals' box") + ").", "",

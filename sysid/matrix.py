@@ -51,6 +51,16 @@ CONDITIONS = {
 DEFAULT_CONDITIONS = ("clean", "noisy", "adc12")  # the issue's three columns: what a record alone gives
 
 
+def pi_plays(cell: str):
+    """The Prandtl-Ishlinskii plays of a cell's stack (`synth.PI_PLAYS`), or None. Such a stack has no
+    config term, so that cell's true machine exists only in the oracle integrator."""
+    if "prandtl_ishlinskii" not in EFFECT_CELLS[cell][1]:
+        return None
+    from worm_pipe.sysid.synth import PI_PLAYS
+
+    return PI_PLAYS
+
+
 def cell_commands(out: Path, cell: str, cond: str, seed: int, runs: int, samples: int) -> tuple[list[str], list[str]]:
     effect, extra, _ = EFFECT_CELLS[cell]
     data = out / f"{cell}__{cond}__s{seed}"

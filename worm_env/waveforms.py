@@ -70,6 +70,39 @@ def knots_table(knots, v_min, v_max, n: int = TABLE_SIZE):
     return v_min + (v_max - v_min) * 0.5 * (u + 1.0)
 
 
+def band_limited(table, freq, hi, v_min, v_max):
+    """One period `table` of a drive at `freq` Hz with every harmonic above `hi` Hz removed, then its
+    swing about its mean scaled down just enough to stay inside [v_min, v_max] (the cut's overshoot);
+    jnp, vmappable over tables and frequencies.
+
+    Why: the trusted band (`worm_env.trusted`) bounds a drive's fundamental by half the lowest mode
+    the model idealises, and the same reason bounds every other component of the drive. Without the
+    cut, CMA-ES with 32 knots on a bristle twin found 46 mm/s "at 688 Hz" with 99 % of the drive's
+    power in harmonics 2-8 (1.4-5.5 kHz, the bristles' unmodelled bending mode and above). Scaling,
+    not clipping: a clipped drive would carry harmonics above `hi` again.
+    """
+    table = jnp.asarray(table)
+    n = table.shape[-1]
+    k = jnp.arange(n // 2 + 1)
+    keep = k * jnp.asarray(freq, table.dtype)[..., None] <= hi * (1.0 + 1e-9)
+    cut = jnp.fft.irfft(jnp.fft.rfft(table, axis=-1) * keep, n=n, axis=-1).astype(table.dtype)
+    mean = jnp.mean(cut, axis=-1, keepdims=True)
+    up = jnp.max(cut, axis=-1, keepdims=True) - mean
+    down = mean - jnp.min(cut, axis=-1, keepdims=True)
+    tiny = jnp.finfo(table.dtype).tiny
+    scale = jnp.minimum((v_max - mean) / jnp.maximum(up, tiny), (mean - v_min) / jnp.maximum(down, tiny))
+    return mean + jnp.clip(scale, 0.0, 1.0) * (cut - mean)
+
+
+def out_of_band_fraction(table, freq: float, hi: float) -> float:
+    """The share of a drive's swing power (its harmonics' power, the mean left out) above `hi` Hz:
+    0 for a drive inside the trusted band, 0.99 for the 46 mm/s drive in `band_limited`'s note."""
+    power = np.abs(np.fft.rfft(np.asarray(table, float)))[1:] ** 2
+    k = np.arange(1, power.size + 1)
+    total = power.sum()
+    return float(power[k * float(freq) > hi * (1.0 + 1e-9)].sum() / total) if total > 0 else 0.0
+
+
 def log_frequency(u, lo: float, hi: float):
     """u in [-1, 1] -> a frequency in [lo, hi] on a log scale (octaves equally likely); jnp or NumPy in."""
     return lo * (hi / lo) ** (0.5 * (jnp.clip(u, -1.0, 1.0) + 1.0))

@@ -81,3 +81,21 @@ def test_action_of_inverts_the_action_mapping():
     a = action_of(spec, machine, sine, 10 * band[1])
     assert a[-1] == 1.0  # the frequency, clipped to the band's top
     assert a[0] == pytest.approx(-1.0) and a[8] == pytest.approx(1.0)  # the sine's trough and crest
+
+
+def test_a_band_limited_search_returns_a_drive_with_nothing_above_the_band():
+    """With `band_limit` every candidate is cut to the trusted band's top (the fundamental AND its
+    harmonics); the result's table and its score are those of the cut drive, and at a frequency where
+    harmonics above the band are possible the unlimited search's drive holds some."""
+    from worm_env.waveforms import out_of_band_fraction
+
+    m = load_machine("round")
+    hi = trusted_band_hz(m)[1]
+    common = {"n_knots": 8, "freq": 300.0, "popsize": 8, "first_budget": 64, "max_budget": 64, "seed": 1}
+    cut = optimise_knots(m, band_limit=True, **common)
+    free = optimise_knots(m, **common)
+    assert cut.band_hi == hi and free.band_hi is None
+    assert out_of_band_fraction(cut.table(m), 300.0, hi) < 1e-12
+    assert out_of_band_fraction(free.table(m), 300.0, hi) > 1e-3
+    again = evaluate_table(m, cut.table(m), 300.0)["reward_speed_m_s"]
+    assert cut.metrics["reward_speed_m_s"] == pytest.approx(again, rel=1e-12)

@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-MODULES = ["bench", "closed_loop", "design_twins", "identify_speed", "sweep_scaling", "trainers", "vec_env",
-           "voltage_channels"]
+MODULES = ["bench", "best_known", "closed_loop", "design_twins", "identify_speed", "sweep_scaling", "trainers",
+           "vec_env", "voltage_channels"]
 
 
 @pytest.mark.parametrize("name", MODULES)

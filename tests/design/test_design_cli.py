@@ -94,6 +94,7 @@ def test_designed_drive_holds_on_the_true_machine(tmp_path):
         assert key in rep
     lo, hi = rep["trusted_band_hz"]
     assert lo <= rep["frequency_hz"] <= hi
+    assert rep["out_of_band_power"] < 1e-9  # every harmonic of the written drive inside the band too
     table, period = load_waveform_csv(out / "drive.csv")
     assert table.size >= 256 and abs(1.0 / period - rep["frequency_hz"]) < 1e-6 * rep["frequency_hz"]
     # the oracle: the twin's true machine, which the design never saw
@@ -119,6 +120,10 @@ def test_drive_json_carries_the_contract_keys(seed_cfg, tmp_path, monkeypatch):
     assert lo <= js["predicted_mean_over_uncertainty_m_s"] <= hi
     assert js["baselines"]["sine_tuned"]["frequency_hz"] == 300.0 and js["method"] == "trajopt"
     assert js["trusted_band_hz"] == [50.0, 500.0]
+    # a ramp at 400 Hz has harmonics above 500 Hz: the report says how much (the design cuts its candidates)
+    from worm_env.waveforms import out_of_band_fraction
+
+    assert js["out_of_band_power"] == out_of_band_fraction(table, 400.0, 500.0) and js["out_of_band_power"] > 0.1
 
 
 def test_interval_adds_the_model_discrepancy_to_the_parameter_interval():

@@ -12,7 +12,7 @@ from worm_pipe.design import pipeline
 def test_the_optimum_of_several_starts_is_the_fastest_start():
     cfg = load_machine("round")
     band = trusted_band_hz(cfg)
-    single = [optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=64, max_budget=64, seed=s)
+    single = [optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=64, max_budget=64, seed=s, band_limit=True)
               for s in (3, 4, 5)]
     speeds = [r.metrics["reward_speed_m_s"] for r in single]
     best = pipeline.trajectory_optimum(cfg, band, 64, seed=3, starts=3)
@@ -20,6 +20,17 @@ def test_the_optimum_of_several_starts_is_the_fastest_start():
     assert got == pytest.approx(max(speeds), rel=1e-9)
     # the starts differ, so keeping the best is a choice (not the first start by another name)
     assert len({round(v, 12) for v in speeds}) == 3
+
+
+def test_every_candidate_of_the_design_is_cut_to_the_trusted_band():
+    """The optimum's drive holds no harmonic above the band's top (the band's rule holds for every
+    component of a drive, not only the fundamental)."""
+    from worm_env.waveforms import out_of_band_fraction
+
+    cfg = load_machine("round")
+    band = trusted_band_hz(cfg)
+    best = pipeline.trajectory_optimum(cfg, (band[0], band[1] / 4), 32, seed=0, starts=1)
+    assert out_of_band_fraction(best.table, best.frequency_hz, band[1]) < 1e-12
 
 
 def test_a_start_from_the_tuned_sine_never_ends_below_the_sine():

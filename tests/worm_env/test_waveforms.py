@@ -86,3 +86,32 @@ def test_waveform_with_a_1000_s_period_loads_but_its_cost_is_known(tmp_path):
     save_waveform_csv(tmp_path / "w.csv", shape_table("sine", 0.0, 150.0), period=1000.0)
     _, period = load_waveform_csv(tmp_path / "w.csv")
     assert run_cost(1.0 / period, 20, 200)["substeps"] > 1e10  # what worm-sim refuses up front
+
+
+@given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=32), st.floats(50.0, 2000.0))
+def test_a_band_limited_drive_has_no_harmonic_above_the_band_and_stays_in_range(knots, freq):
+    """The cut leaves nothing above the band's top, keeps the mean, and scales (never clips) the swing
+    into [v_min, v_max]; a drive already inside the band comes back unchanged."""
+    from worm_env.waveforms import band_limited, out_of_band_fraction
+
+    table = np.asarray(knots_table(np.asarray(knots), 0.0, 150.0), float)
+    hi = 706.0
+    cut = np.asarray(band_limited(table, freq, hi, 0.0, 150.0))
+    assert cut.min() >= -1e-9 and cut.max() <= 150.0 + 1e-9
+    assert cut.mean() == pytest.approx(table.mean(), abs=1e-9)
+    assert out_of_band_fraction(cut, freq, hi) < 1e-12
+    if freq > hi:  # not even the fundamental is trusted: a constant drive
+        assert np.ptp(cut) < 1e-9
+    again = np.asarray(band_limited(cut, freq, hi, 0.0, 150.0))
+    np.testing.assert_allclose(again, cut, atol=1e-9)
+
+
+def test_the_out_of_band_share_of_a_square_wave_follows_its_odd_harmonics():
+    """A square wave's k-th odd harmonic carries power 1/k^2: at 100 Hz with the band's top at 706 Hz,
+    the harmonics 9, 11, ... hold 1 - (1 + 1/9 + 1/25 + 1/49) / (pi^2 / 8) of it."""
+    from worm_env.waveforms import out_of_band_fraction
+
+    expected = 1.0 - (1 + 1 / 9 + 1 / 25 + 1 / 49) / (np.pi**2 / 8)
+    square = shape_table("square", 0.0, 150.0, n=4096)
+    assert out_of_band_fraction(square, 100.0, 706.0) == pytest.approx(expected, rel=2e-3)
+    assert out_of_band_fraction(shape_table("sine", 0.0, 150.0), 700.0, 706.0) < 1e-20
