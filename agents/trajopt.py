@@ -25,7 +25,6 @@ from worm_env.errors import InputError
 from worm_env.metrics import MICRO, reward_um
 from worm_env.precision import with_dtype_scope
 from worm_env.trusted import check_band, in_band, trusted_band_hz
-from worm_env.waveforms import band_limited
 from worm_pipe.agents.baselines import evaluate_table, table_rates
 
 # The search scores a candidate as the evaluator does (its settle, window and sample step; float32
@@ -60,18 +59,20 @@ class TrajoptResult:
     band_hi: float | None = None  # harmonics above this were cut from every drive searched (`band_limit`)
 
     def table(self, machine: MachineConfig) -> np.ndarray:
-        spec = action_spec(machine, len(self.knots), self.frequency_hz)
-        return drives(spec, machine, self.knots[None], band_hi=self.band_hi)[0][0]
+        spec = action_spec(machine, len(self.knots), self.frequency_hz, band_hi=self.band_hi)
+        return drives(spec, machine, self.knots[None])[0][0]
 
 
 def action_spec(machine: MachineConfig, n_knots: int, freq: float | None,
-                freq_bounds: tuple[float, float] | str = core.TRUSTED) -> core.EnvSpec:
-    """The `WormPipe-v0` spec whose waveform action the optimiser searches (frequency free if None).
+                freq_bounds: tuple[float, float] | str = core.TRUSTED, band_hi: float | None = None) -> core.EnvSpec:
+    """The `WormPipe-v0` spec whose waveform action the optimiser searches (frequency free if None;
+    with `band_hi`, the env's `band_limit` at that frequency: every harmonic above it cut).
 
     The bounds are the optimiser's, already checked against its band (`_bounds_in_band`), so the
     env's own trusted-band check is not repeated here.
     """
-    opts = {"machine": machine, "n_knots": n_knots, "freq_action": freq is None, "allow_untrusted_freq": True}
+    opts = {"machine": machine, "n_knots": n_knots, "freq_action": freq is None, "allow_untrusted_freq": True,
+            "band_limit": float(band_hi) if band_hi else False}
     if freq is None:
         opts["freq_bounds"] = freq_bounds
     else:  # a fixed frequency: the bounds play no part in the action mapping
@@ -93,24 +94,21 @@ def action_of(spec: core.EnvSpec, machine: MachineConfig, table, freq: float) ->
 
 
 @with_dtype_scope
-def drives(spec: core.EnvSpec, machine: MachineConfig, X, dtype=jnp.float64,
-           band_hi: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(tables, frequencies) of a batch of actions, mapped exactly as the env maps them; with
-    `band_hi`, every harmonic above it cut (`worm_env.waveforms.band_limited`)."""
+def drives(spec: core.EnvSpec, machine: MachineConfig, X, dtype=jnp.float64) -> tuple[np.ndarray, np.ndarray]:
+    """(tables, frequencies) of a batch of actions, mapped exactly as the env maps them (its
+    `band_limit` cut included)."""
     v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
     to_drive = jax.vmap(partial(core.action_to_drive, spec), in_axes=(0, None, None))
     tables, freqs = to_drive(jnp.asarray(X, dtype), v_min, v_max)
-    if band_hi is not None:
-        tables = band_limited(tables, freqs, band_hi, v_min, v_max)
     return np.asarray(tables, float), np.asarray(freqs, float)
 
 
 def search_score(spec: core.EnvSpec, machine: MachineConfig, p, X: np.ndarray,
-                 regress_weight: float = 1.0, band_hi: float | None = None) -> np.ndarray:
+                 regress_weight: float = 1.0) -> np.ndarray:
     """Reward speed (m/s) of a batch of actions as the search sees it: `table_rates` with the evaluator's
     own defaults (settle, window, step), in float32 (`p`: the machine's float32 parameters, made once
     per search)."""
-    tables, fr = drives(spec, machine, X, jnp.float32, band_hi)
+    tables, fr = drives(spec, machine, X, jnp.float32)
     adv, reg = table_rates(p, tables, fr)
     return reward_um(adv, reg, regress_weight) / MICRO
 
@@ -136,17 +134,17 @@ def optimise_knots(
 
     `band` (default: the machine's trusted band, `worm_env.trusted`) bounds every frequency it may
     return: `freq_bounds` (default: the band) and a fixed `freq` outside it are an InputError.
-    `band_limit` bounds the drive's other harmonics by the band's top too (every candidate is cut,
-    `worm_env.waveforms.band_limited`): the band's rule holds for every component of a drive, and
-    without the cut the optimum can hide its power in harmonics above the band (README).
+    `band_limit` bounds the drive's other harmonics by the band's top too (the env's `band_limit`:
+    every candidate is cut, `worm_env.waveforms.band_limited`): the band's rule holds for every
+    component of a drive, and without the cut the optimum can hide its power in harmonics above the
+    band (README).
     """
     t0 = time.perf_counter()
     freq_bounds, band = _bounds_in_band(machine, freq, freq_bounds, band)
     band_hi = float(band[1]) if band_limit else None
-    spec = action_spec(machine, n_knots, freq, freq_bounds)
+    spec = action_spec(machine, n_knots, freq, freq_bounds, band_hi)
     dim = spec.act_dim
-    score = partial(search_score, spec, machine, machine.to_params(jnp.float32), regress_weight=regress_weight,
-                    band_hi=band_hi)
+    score = partial(search_score, spec, machine, machine.to_params(jnp.float32), regress_weight=regress_weight)
 
     start = np.zeros(dim) if x0 is None else np.asarray(x0, float)
     es = cma.CMAEvolutionStrategy(start, sigma0, {"popsize": popsize, "bounds": [-1, 1], "seed": seed + 1,
@@ -168,7 +166,7 @@ def optimise_knots(
         if gain < tol * abs(history[-2][1] if len(history) >= 2 else 0.0) or budget >= max_budget:
             break
         budget *= 2
-    tables, freqs = drives(spec, machine, best_x[None], band_hi=band_hi)
+    tables, freqs = drives(spec, machine, best_x[None])
     f_best = float(freqs[0])
     metrics = evaluate_table(machine, tables[0], f_best, regress_weight=regress_weight)
     knots = best_x[:n_knots]

@@ -22,7 +22,7 @@ from worm_env.config import MachineConfig, load_machine
 from worm_env.errors import InputError
 from worm_env.files import load_yaml
 from worm_env.trusted import trusted_band_hz
-from worm_env.waveforms import band_limited, shape_table
+from worm_env.waveforms import shape_table
 from worm_pipe.agents.baselines import best_tuned, evaluate_tables
 from worm_pipe.agents.trajopt import action_of, action_spec, optimise_knots
 
@@ -185,8 +185,9 @@ def learned(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], ba
     with the trainer's tuned config (`ppo_jax.load_config`: its 1024 envs run side by side, where the
     dataclass's SB3 shape, 16 x 64, steps 64 times in sequence at a width of 16).
 
-    Returns the policy's deterministic drive after an episode (its last action), its harmonics above
-    the band cut as every candidate's are (the env does not cut them), and that action.
+    The env cuts every harmonic above the band (`band_limit`), so the learner trains on the drives
+    it is scored by. Returns the policy's deterministic drive after an episode (its last action) and
+    that action.
     """
     import jax
     import jax.numpy as jnp
@@ -196,7 +197,7 @@ def learned(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], ba
 
     scale = {k: (lo / cfg.flat[k], hi / cfg.flat[k]) for k, (lo, hi) in intervals.items()
              if cfg.flat[k] > 0 and lo > 0}
-    opts = {"machine": cfg, "freq_action": True, "freq_bounds": band, "dtype": "float32",
+    opts = {"machine": cfg, "freq_action": True, "freq_bounds": band, "dtype": "float32", "band_limit": float(band[1]),
             "randomise": {"scale": scale} if scale else None}
     result = ppo_jax.train(opts, ppo_jax.load_config(), total_timesteps=timesteps, seed=seed)
     params = core.make_env_params(**opts)
@@ -205,9 +206,7 @@ def learned(cfg: MachineConfig, intervals: Mapping[str, tuple[float, float]], ba
     for _ in range(params.spec.max_episode_steps):
         action = jnp.clip(ppo_jax.policy_mean(result.policy, obs), -1.0, 1.0)
         obs, state, _, _, _ = core.step(params, state, action, jax.random.PRNGKey(0))
-    v_min, v_max = cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"]
-    table, freq = core.action_to_drive(params.spec, action, v_min, v_max)
-    table = band_limited(table, freq, band[1], v_min, v_max)  # the env does not cut harmonics; the design does
+    table, freq = core.action_to_drive(params.spec, action, cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"])
     return Drive("ppo_jax", np.asarray(table, float), float(freq)), np.asarray(action, float)
 
 

@@ -49,7 +49,7 @@ from worm_env.physics import (
 from worm_env.resources import shipped_file
 from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
 from worm_env.trusted import trusted_band_hz
-from worm_env.waveforms import TABLE_SIZE, knots_table, log_frequency, sample_table
+from worm_env.waveforms import TABLE_SIZE, band_limited, knots_table, log_frequency, sample_table
 
 ACTION_MODES = ("waveform", "voltage")
 OBS_BOUND = 10.0  # every observation entry is clipped to [-OBS_BOUND, OBS_BOUND]
@@ -71,6 +71,7 @@ DEFAULTS: dict[str, Any] = {
     "freq_action": False,
     "freq_bounds": "trusted",
     "allow_untrusted_freq": False,
+    "band_limit": False,
     "cycles_per_step": 4,
     "samples_per_cycle": 64,
     "control_rate_hz": 20000.0,
@@ -163,7 +164,33 @@ def resolve_options(**kwargs) -> dict[str, Any]:
     for key in ("regress_weight", "energy_weight"):
         _real(opts, key, positive=False)
     _check_freq_bounds(opts["freq_bounds"])
+    _check_band_limit(opts)
     return opts
+
+
+def _check_band_limit(opts: Mapping[str, Any]) -> None:
+    """`band_limit`: false, true (the trusted band's top) or a frequency in Hz; the waveform mode only."""
+    value = opts["band_limit"]
+    if value is False:
+        return
+    if value is not True and not (isinstance(value, int | float) and not isinstance(value, bool)
+                                  and math.isfinite(value) and value > 0):
+        raise EnvOptionError(f"band_limit must be true, false or a frequency in Hz (> 0), got {value!r}")
+    if opts["action_mode"] != "waveform":
+        raise EnvOptionError("band_limit cuts a waveform's harmonics: it needs action_mode='waveform'")
+
+
+def band_top_hz(opts: Mapping[str, Any], cfg: MachineConfig) -> float:
+    """The frequency above which `band_limit` cuts every harmonic of a drive (0.0: no cut).
+
+    Why: the trusted band's rule (a drive below half the lowest mode the model idealises) holds for
+    every component of a drive, not only its fundamental; a waveform whose power lies in its
+    harmonics above the band is the rigid model's fast vibration again (`worm_env.waveforms.band_limited`).
+    """
+    value = opts["band_limit"]
+    if value is False:
+        return 0.0
+    return float(trusted_band_hz(cfg)[1]) if value is True else float(value)
 
 
 def _is_trusted(bounds) -> bool:
@@ -272,6 +299,7 @@ class EnvSpec:
     dtype: str = "float32"
     position_history: int = 0  # voltage mode: measured position increments observed (0: velocities)
     sensor_noise_m: float = 0.0  # std of the position sensor's noise per sample
+    band_hi: float = 0.0  # waveform mode: every harmonic above this (Hz) cut from each drive (0: none)
 
     @property
     def act_dim(self) -> int:
@@ -355,6 +383,7 @@ def make_spec(opts: Mapping[str, Any], cfg: MachineConfig, ranges: Mapping | Non
         dtype=opts["dtype"],
         position_history=int(opts["position_history"]),
         sensor_noise_m=float(opts["sensor_noise_m"]),
+        band_hi=band_top_hz(opts, cfg),
     )
 
 
@@ -403,12 +432,15 @@ def rest_action(spec: EnvSpec) -> jax.Array:
 
 
 def action_to_drive(spec: EnvSpec, action, v_min, v_max):
-    """Waveform action -> (table of TABLE_SIZE voltages, frequency in Hz); jnp, vmappable."""
+    """Waveform action -> (table of TABLE_SIZE voltages, frequency in Hz); jnp, vmappable. With
+    `band_limit` (`spec.band_hi` > 0) every harmonic above the band's top is cut (`band_limited`)."""
     table = knots_table(action[: spec.n_knots], v_min, v_max, TABLE_SIZE)
     if spec.freq_action:
         freq = log_frequency(action[spec.n_knots], spec.freq_lo, spec.freq_hi)
     else:
         freq = jnp.asarray(spec.frequency_hz, table.dtype)
+    if spec.band_hi > 0.0:
+        table = band_limited(table, freq, spec.band_hi, v_min, v_max)
     return table, freq
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import gymnasium as gym
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -107,3 +108,38 @@ def test_opting_out_allows_untrusted_bounds_and_bounds_inside_need_no_opt_out():
         WormPipeEnv(allow_untrusted_freq="yes")
     with pytest.raises(InputError, match="freq_bounds"):
         WormPipeEnv(freq_bounds="band")
+
+
+def test_band_limit_cuts_every_harmonic_of_the_waveform_above_the_band():
+    """`band_limit=True` cuts at the trusted band's top, a number at that many Hz; the default env
+    keeps the knots' harmonics (a 16-knot waveform at 300 Hz holds some above 706 Hz)."""
+    import jax.numpy as jnp
+
+    from worm_env import core
+    from worm_env.waveforms import out_of_band_fraction
+
+    action = jnp.asarray(np.random.default_rng(0).uniform(-1.0, 1.0, 16))
+    for limit, hi in ((True, _band()[1]), (1200.0, 1200.0)):
+        params = core.make_env_params(band_limit=limit, frequency_hz=300.0)
+        assert params.spec.band_hi == pytest.approx(hi)
+        table, freq = core.action_to_drive(params.spec, action, 0.0, 150.0)
+        assert out_of_band_fraction(np.asarray(table), float(freq), hi) < 1e-10
+        assert np.ptp(np.asarray(table)) > 10.0  # a drive, not the mean alone
+    free = core.make_env_params(frequency_hz=300.0)
+    table, _ = core.action_to_drive(free.spec, action, 0.0, 150.0)
+    assert free.spec.band_hi == 0.0 and out_of_band_fraction(np.asarray(table), 300.0, _band()[1]) > 1e-3
+    env = WormPipeEnv(band_limit=True, frequency_hz=300.0)
+    env.reset(seed=0)
+    obs, reward, *_ = env.step(np.asarray(action, np.float32))
+    assert env.observation_space.contains(obs) and np.isfinite(reward)
+
+
+@pytest.mark.parametrize("bad", ["yes", -5.0, 0.0, float("nan"), float("inf"), [700.0]])
+def test_a_band_limit_that_is_not_a_frequency_is_one_line(bad):
+    with pytest.raises(InputError, match="band_limit must be"):
+        WormPipeEnv(band_limit=bad)
+
+
+def test_band_limit_belongs_to_the_waveform_mode():
+    with pytest.raises(InputError, match="action_mode='waveform'"):
+        WormPipeEnv(action_mode="voltage", band_limit=True)
