@@ -173,8 +173,7 @@ def _check_band_limit(opts: Mapping[str, Any]) -> None:
     value = opts["band_limit"]
     if value is False:
         return
-    if value is not True and not (isinstance(value, int | float) and not isinstance(value, bool)
-                                  and math.isfinite(value) and value > 0):
+    if value is not True and not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
         raise EnvOptionError(f"band_limit must be true, false or a frequency in Hz (> 0), got {value!r}")
     if opts["action_mode"] != "waveform":
         raise EnvOptionError("band_limit cuts a waveform's harmonics: it needs action_mode='waveform'")
