@@ -224,4 +224,7 @@ def read_run_config(out: str | Path) -> dict:
         raise TrainConfigError(f"{path}: algo: {cfg['algo']!r} is not one of {ALGOS}")
     if not isinstance(cfg["env"], dict) or not isinstance(cfg["hyperparams"], dict):
         raise TrainConfigError(f"{path}: env and hyperparams must be mappings")
+    # a run written before the env cut harmonics by default (band_limit) was trained uncut: it keeps
+    # that meaning when resumed or evaluated (worm-eval reports the share of its drive above the band)
+    cfg["env"].setdefault("band_limit", False)
     return cfg

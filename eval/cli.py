@@ -138,14 +138,16 @@ def reference_optimum(machine, env: dict, last_action, w: float, seed: int, budg
     """
     import numpy as np
 
-    from worm_env.core import freq_range
+    from worm_env.core import band_top_hz, freq_range
     from worm_pipe.agents.trajopt import optimise_knots
 
     freq = None if env["freq_action"] else env["frequency_hz"]
     # the policy's own frequency range (its env checked it against the trusted band, or it opted out);
-    # at a fixed frequency the optimum is sought at the policy's frequency, in the band or not (flagged)
+    # at a fixed frequency the optimum is sought at the policy's frequency, in the band or not (flagged);
+    # its harmonics are cut where the policy's env cuts them (band_limit)
     band = freq_range(env, machine) if freq is None else (freq, freq)
-    common = dict(regress_weight=w, seed=seed, first_budget=min(3200, budget), max_budget=budget, band=band)
+    common = dict(regress_weight=w, seed=seed, first_budget=min(3200, budget), max_budget=budget, band=band,
+                  band_limit=band_top_hz(env, machine) or False)
     runs = {"flat": optimise_knots(machine, env["n_knots"], freq, **common),
             "policy": optimise_knots(machine, env["n_knots"], freq, sigma0=0.2, x0=np.clip(last_action, -1, 1),
                                      **common)}
@@ -266,7 +268,7 @@ def run(args) -> int:
     run_cfg, model, vecnorm = load_run(Path(args.policy), args.model)
 
     from worm_env.measured_run import atomic_write_text
-    from worm_env.waveforms import save_waveform_csv
+    from worm_env.waveforms import out_of_band_fraction, save_waveform_csv
     from worm_pipe.agents.baselines import all_baselines
 
     policy, eps, machine, tables, w = _policy_result(args, run_cfg, model, vecnorm)
@@ -284,6 +286,7 @@ def run(args) -> int:
               "machines": machine_rows({"nominal": machine, **others}, tables[0], freq, w,
                                        baselines["sine_best_tuned"]),
               **band_flags(machine, {"policy": policy, **baselines})}
+    policy["out_of_band_power"] = out_of_band_fraction(tables[0], freq, result["trusted_band_hz"][1])
     for name in others:
         result["machines"][name]["file"] = str(getattr(args, name))
     if not args.no_robustness:
@@ -395,6 +398,8 @@ def print_table(result: dict) -> None:
     lo, hi = result["trusted_band_hz"]
     outside = ", ".join(result["outside_trusted_band"]) or "none"
     print(f"trusted band of {result['machine']}: {lo:.0f}-{hi:.0f} Hz (worm_env.trusted); drives outside it: {outside}")
+    print(f"the policy's drive holds {100 * result['policy']['out_of_band_power']:.1f} % of its swing power "
+          f"above {hi:.0f} Hz (its harmonics; 0 when its env cuts them, band_limit)")
     print_machine_rows(result["machines"])
     if "robustness" in result:
         print(f"{'machine':28s} {'policy':>8s} {'sine@f':>8s} {'best sine':>10s} {'optimum':>8s} {'ratio':>6s}"

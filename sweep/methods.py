@@ -143,15 +143,16 @@ def _best_sine(cfg: MachineConfig, options, env) -> tuple[dict, np.ndarray, floa
 
 
 def _trajopt(cfg: MachineConfig, options, env, seed: int) -> tuple[dict, np.ndarray, float]:
-    from worm_env.core import freq_range
+    from worm_env.core import band_top_hz, freq_range
     from worm_pipe.agents.trajopt import optimise_knots
 
     freq = None if env["freq_action"] else float(env["frequency_hz"])
     # the env's rule: its frequency range is the trial machine's trusted band unless the SPEC opts out
-    # (env.allow_untrusted_freq), which then also admits a fixed env.frequency_hz outside the band
+    # (env.allow_untrusted_freq), which then also admits a fixed env.frequency_hz outside the band;
+    # the harmonics are cut where the env cuts them (its band_limit, at the trial machine's band)
     band = freq_range(env, cfg) if freq is None else (freq, freq) if env["allow_untrusted_freq"] else None
     res = optimise_knots(cfg, int(env["n_knots"]), freq, band=band, regress_weight=float(env["regress_weight"]),
-                         seed=seed, **dict(options))
+                         seed=seed, **{"band_limit": band_top_hz(env, cfg) or False, **dict(options)})
     return res.metrics, np.asarray(res.table(cfg), float), float(res.frequency_hz)
 
 
@@ -228,9 +229,11 @@ def drive_power_w(cfg: MachineConfig, table, freq: float, cycles: int = 4) -> fl
     table = np.asarray(table, float)
     v_min, v_max = cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"]
     knots = 2.0 * (table - v_min) / (v_max - v_min) - 1.0
-    # energy_weight only switches the env's energy recording on; its reward is not used here
+    # energy_weight only switches the env's energy recording on; its reward is not used here. The drive
+    # is the one given (already cut or not by whoever made it): the env must not cut it again
     env = WormPipeEnv(machine=cfg, n_knots=len(table), frequency_hz=float(freq), samples_per_cycle=len(table),
-                      cycles_per_step=cycles, energy_weight=1e-12, dtype="float64", max_episode_steps=2)
+                      cycles_per_step=cycles, energy_weight=1e-12, dtype="float64", max_episode_steps=2,
+                      band_limit=False)
     env.reset(seed=0)
     env.step(knots)
     _, _, _, _, info = env.step(knots)

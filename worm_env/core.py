@@ -71,7 +71,7 @@ DEFAULTS: dict[str, Any] = {
     "freq_action": False,
     "freq_bounds": "trusted",
     "allow_untrusted_freq": False,
-    "band_limit": False,
+    "band_limit": None,  # None: resolved by `resolve_band_limit` (cut at the band's top in the waveform mode)
     "cycles_per_step": 4,
     "samples_per_cycle": 64,
     "control_rate_hz": 20000.0,
@@ -164,8 +164,24 @@ def resolve_options(**kwargs) -> dict[str, Any]:
     for key in ("regress_weight", "energy_weight"):
         _real(opts, key, positive=False)
     _check_freq_bounds(opts["freq_bounds"])
+    opts["band_limit"] = resolve_band_limit(opts)
     _check_band_limit(opts)
     return opts
+
+
+def resolve_band_limit(opts: Mapping[str, Any]):
+    """`band_limit` when it is not given (None): true (cut at the trusted band's top) in the waveform
+    mode, false in the voltage mode (it has no period to cut) or where `allow_untrusted_freq` opts out
+    of the band (a cut at the band's top would erase a drive above it).
+
+    Why the cut is the default: the band bounds every component of a drive, not only its fundamental.
+    Uncut, the committed SAC policy (trained before the cut) holds 75 % of its drive's swing power
+    above the `seed` machine's 524 Hz band top; its 33.6 mm/s falls to 3.9 mm/s when cut (README).
+    """
+    value = opts["band_limit"]
+    if value is not None:
+        return value
+    return opts["action_mode"] == "waveform" and not opts["allow_untrusted_freq"]
 
 
 def _check_band_limit(opts: Mapping[str, Any]) -> None:
@@ -359,6 +375,8 @@ def make_spec(opts: Mapping[str, Any], cfg: MachineConfig, ranges: Mapping | Non
     steps = opts["max_episode_steps"] or (WAVEFORM_EPISODE_STEPS if wave else VOLTAGE_EPISODE_STEPS)
     if opts["energy_weight"] and cfg.kind != "piezo":
         raise EnvOptionError("energy_weight needs a piezo actuator (the energy is C * V * dV)")
+    band_hi = band_top_hz(opts, cfg)
+    _check_drive_below_cut(opts, lo, band_hi)
     ranges = ranges or {}
     return EnvSpec(
         action_mode=opts["action_mode"],
@@ -382,8 +400,17 @@ def make_spec(opts: Mapping[str, Any], cfg: MachineConfig, ranges: Mapping | Non
         dtype=opts["dtype"],
         position_history=int(opts["position_history"]),
         sensor_noise_m=float(opts["sensor_noise_m"]),
-        band_hi=band_top_hz(opts, cfg),
+        band_hi=band_hi,
     )
+
+
+def _check_drive_below_cut(opts: Mapping[str, Any], lo: float, band_hi: float) -> None:
+    """Refuse a waveform whose every frequency lies above the cut: `band_limit` would leave a constant."""
+    f_low = lo if opts["freq_action"] else float(opts["frequency_hz"])
+    if opts["action_mode"] == "waveform" and band_hi > 0.0 and f_low > band_hi * (1.0 + 1e-9):
+        raise EnvOptionError(f"frequency {f_low:g} Hz is above the band_limit cut at {band_hi:.4g} Hz (the "
+                             "trusted band's top unless given): the drive would be a constant; lower the "
+                             "frequency, or band_limit: false / allow_untrusted_freq: true to opt out")
 
 
 def env_params(opts: Mapping[str, Any], cfg: MachineConfig) -> EnvParams:

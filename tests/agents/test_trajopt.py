@@ -6,17 +6,20 @@ import pytest
 from worm_env.config import load_machine
 from worm_env.errors import InputError
 from worm_env.trusted import trusted_band_hz
-from worm_env.waveforms import shape_table
+from worm_env.waveforms import out_of_band_fraction, shape_table
 from worm_pipe.agents.baselines import evaluate_table
 from worm_pipe.agents.trajopt import action_of, action_spec, drives, optimise_knots
 
 
 def test_small_budget_improves_and_stops_by_doubling_rule():
+    """At 300 Hz the 2nd harmonic (600 Hz) still lies inside round's 706 Hz band, so the cut search
+    (the default) has a shape to find; at 500 Hz only the fundamental is left and the sine is the best."""
     m = load_machine("round")
-    res = optimise_knots(m, n_knots=8, freq=500.0, popsize=8, first_budget=64, max_budget=1024, tol=10.0)
+    res = optimise_knots(m, n_knots=8, freq=300.0, popsize=8, first_budget=64, max_budget=1024, tol=10.0)
     assert len(res.history) == 2 and res.history[1][0] >= 128  # doubling gained < 1000 %: stop
-    sine = evaluate_table(m, shape_table("sine", 0.0, 150.0), 500.0)
+    sine = evaluate_table(m, shape_table("sine", 0.0, 150.0), 300.0)
     assert res.metrics["reward_speed_m_s"] > sine["reward_speed_m_s"]
+    assert out_of_band_fraction(res.table(m), 300.0, trusted_band_hz(m)[1]) < 1e-9
     table = res.table(m)
     assert table.shape == (256,) and table.min() >= 0.0 and table.max() <= 150.0
     assert np.all(np.abs(res.knots) <= 1.0)
@@ -84,17 +87,19 @@ def test_action_of_inverts_the_action_mapping():
 
 
 def test_a_band_limited_search_returns_a_drive_with_nothing_above_the_band():
-    """With `band_limit` every candidate is cut to the trusted band's top (the fundamental AND its
-    harmonics); the result's table and its score are those of the cut drive, and at a frequency where
-    harmonics above the band are possible the unlimited search's drive holds some."""
-    from worm_env.waveforms import out_of_band_fraction
-
+    """With `band_limit` (the default) every candidate is cut to the trusted band's top (the
+    fundamental AND its harmonics); the result's table and its score are those of the cut drive, and
+    at a frequency where harmonics above the band are possible the uncut search's drive holds some.
+    A number cuts at that frequency."""
     m = load_machine("round")
     hi = trusted_band_hz(m)[1]
     common = {"n_knots": 8, "freq": 300.0, "popsize": 8, "first_budget": 64, "max_budget": 64, "seed": 1}
-    cut = optimise_knots(m, band_limit=True, **common)
-    free = optimise_knots(m, **common)
+    cut = optimise_knots(m, **common)
+    free = optimise_knots(m, band_limit=False, **common)
     assert cut.band_hi == hi and free.band_hi is None
+    low = optimise_knots(m, band_limit=450.0, **common)
+    assert low.band_hi == 450.0 and out_of_band_fraction(low.table(m), 300.0, 450.0) < 1e-12
+    assert np.ptp(low.table(m)) > 10.0  # the fundamental is left: a drive, not its mean
     assert out_of_band_fraction(cut.table(m), 300.0, hi) < 1e-12
     assert out_of_band_fraction(free.table(m), 300.0, hi) > 1e-3
     again = evaluate_table(m, cut.table(m), 300.0)["reward_speed_m_s"]

@@ -50,6 +50,11 @@ def test_eval_end_to_end(run_dir, tmp_path):
     volt, period = load_waveform_csv(csv)
     assert len(volt) >= 256 and period == pytest.approx(1 / 500.0, rel=1e-6)
     assert volt.min() >= 0.0 and volt.max() <= 150.0
+    # trained and played with the env's default cut: nothing above the band, in the result and the file
+    from worm_env.waveforms import out_of_band_fraction
+
+    hi = res["trusted_band_hz"][1]
+    assert res["policy"]["out_of_band_power"] < 1e-9 and out_of_band_fraction(volt, 500.0, hi) < 1e-6
     assert png.stat().st_size > 10_000
     # the same outputs again: refused before any evaluation, then replaced with --overwrite
     again = ["--policy", str(run_dir), "--episodes", "1", "--results", str(js), "--trajopt-budget", "0",
@@ -57,6 +62,26 @@ def test_eval_end_to_end(run_dir, tmp_path):
     assert eval_cli.main(again) == 2
     assert eval_cli.main([*again, "--overwrite"]) == 0
     assert json.loads(js.read_text())["episodes"] == 1
+
+
+def test_an_uncut_run_reports_its_drive_s_power_above_the_band(run_dir, tmp_path, capsys):
+    """A run trained with `band_limit: false` (or before the default cut) is played as trained, and
+    the result says how much of its drive lies above the band."""
+    import shutil
+
+    import yaml
+
+    uncut = tmp_path / "uncut"
+    shutil.copytree(run_dir, uncut)
+    cfg = yaml.safe_load((uncut / "config.yaml").read_text())
+    del cfg["env"]["band_limit"]  # a config from before the option
+    (uncut / "config.yaml").write_text(yaml.safe_dump(cfg))
+    js = tmp_path / "u.json"
+    assert eval_cli.main(["--policy", str(uncut), "--episodes", "1", "--results", str(js), "--trajopt-budget", "0",
+                          "--no-robustness"]) == 0
+    share = json.loads(js.read_text())["policy"]["out_of_band_power"]
+    assert 1e-3 < share < 1.0
+    assert f"{100 * share:.1f} % of its swing power above" in capsys.readouterr().out
 
 
 def test_json_flag_prints_one_object(run_dir, capsys):

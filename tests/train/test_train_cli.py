@@ -62,9 +62,22 @@ def test_short_train_then_resume(tmp_path):
     assert cli.main(args) == 0
     cfg = yaml.safe_load((out / "config.yaml").read_text())
     assert cfg["algo"] == "td3" and cfg["env"]["n_knots"] == 16 and "learning_rate" in cfg["hyperparams"]
+    assert cfg["env"]["band_limit"] is True  # the resolved default: trained on drives cut to the band
     assert (out / "model.zip").exists() and list((out / "checkpoints").glob("*.zip"))
     assert cli.main(args[:4] + ["--resume", "--timesteps", "300"] + args[6:]) == 0
     assert json.loads((out / "train.json").read_text())["timesteps"] >= 300
+
+
+def test_a_run_from_before_the_default_cut_keeps_its_uncut_env(tmp_path):
+    """A config.yaml without `band_limit` was trained uncut: resumed or evaluated, it stays uncut."""
+    from worm_pipe.agents.sb3 import read_run_config
+
+    (tmp_path / "config.yaml").write_text(
+        "algo: sac\nseed: 0\ntimesteps: 10\nn_envs: 1\nenv: {machine: seed}\nhyperparams: {}\n")
+    assert read_run_config(tmp_path)["env"]["band_limit"] is False
+    (tmp_path / "config.yaml").write_text(
+        "algo: sac\nseed: 0\ntimesteps: 10\nn_envs: 1\nenv: {machine: seed, band_limit: true}\nhyperparams: {}\n")
+    assert read_run_config(tmp_path)["env"]["band_limit"] is True
 
 
 def test_ppo_normalises_and_saves_stats(tmp_path, capsys):

@@ -168,8 +168,9 @@ def test_the_evaluator_runs_the_env_transition():
     from worm_env.precision import float64
 
     with float64():
+        # uncut: the action starts at v_min, where reset leaves the stack (the cut would move the start)
         params = core.make_env_params(machine="round", n_knots=8, frequency_hz=700.0, cycles_per_step=2,
-                                      samples_per_cycle=32, dtype="float64")
+                                      samples_per_cycle=32, dtype="float64", band_limit=False)
         spec, p, key = params.spec, params.machine, jax.random.PRNGKey(0)
         action = jnp.cos(jnp.linspace(0.0, 2 * jnp.pi, 8)) * -1.0  # starts at -1: v_min, as reset's state
         _, state = core.reset(params, key)

@@ -111,21 +111,21 @@ def test_opting_out_allows_untrusted_bounds_and_bounds_inside_need_no_opt_out():
 
 
 def test_band_limit_cuts_every_harmonic_of_the_waveform_above_the_band():
-    """`band_limit=True` cuts at the trusted band's top, a number at that many Hz; the default env
-    keeps the knots' harmonics (a 16-knot waveform at 300 Hz holds some above 706 Hz)."""
+    """`band_limit=True` (the default) cuts at the trusted band's top, a number at that many Hz;
+    `band_limit=False` keeps the knots' harmonics (a 16-knot waveform at 300 Hz holds some above 706 Hz)."""
     import jax.numpy as jnp
 
     from worm_env import core
     from worm_env.waveforms import out_of_band_fraction
 
     action = jnp.asarray(np.random.default_rng(0).uniform(-1.0, 1.0, 16))
-    for limit, hi in ((True, _band()[1]), (1200.0, 1200.0)):
-        params = core.make_env_params(band_limit=limit, frequency_hz=300.0)
+    for limit, hi in ((None, _band()[1]), (True, _band()[1]), (1200.0, 1200.0)):
+        params = core.make_env_params(**({} if limit is None else {"band_limit": limit}), frequency_hz=300.0)
         assert params.spec.band_hi == pytest.approx(hi)
         table, freq = core.action_to_drive(params.spec, action, 0.0, 150.0)
         assert out_of_band_fraction(np.asarray(table), float(freq), hi) < 1e-10
         assert np.ptp(np.asarray(table)) > 10.0  # a drive, not the mean alone
-    free = core.make_env_params(frequency_hz=300.0)
+    free = core.make_env_params(frequency_hz=300.0, band_limit=False)
     table, _ = core.action_to_drive(free.spec, action, 0.0, 150.0)
     assert free.spec.band_hi == 0.0 and out_of_band_fraction(np.asarray(table), 300.0, _band()[1]) > 1e-3
     env = WormPipeEnv(band_limit=True, frequency_hz=300.0)
@@ -143,3 +143,30 @@ def test_a_band_limit_that_is_not_a_frequency_is_one_line(bad):
 def test_band_limit_belongs_to_the_waveform_mode():
     with pytest.raises(InputError, match="action_mode='waveform'"):
         WormPipeEnv(action_mode="voltage", band_limit=True)
+
+
+def test_band_limit_default_resolves_by_mode_and_opt_out():
+    """Not given: a cut in the waveform mode; none in the voltage mode (no period to cut) or where
+    `allow_untrusted_freq` opts out of the band (a cut at its top would erase the drives above it)."""
+    from worm_env.core import resolve_options
+
+    assert resolve_options()["band_limit"] is True
+    assert resolve_options(action_mode="voltage")["band_limit"] is False
+    assert resolve_options(allow_untrusted_freq=True)["band_limit"] is False
+    assert resolve_options(allow_untrusted_freq=True, band_limit=True)["band_limit"] is True
+    assert WormPipeEnv(action_mode="voltage").spec_.band_hi == 0.0
+
+
+@pytest.mark.parametrize("opts", [{"frequency_hz": 1000.0},
+                                  {"frequency_hz": 300.0, "band_limit": 250.0},
+                                  {"freq_action": True, "freq_bounds": [800.0, 900.0], "allow_untrusted_freq": True,
+                                   "band_limit": True}])
+def test_a_drive_wholly_above_the_cut_is_one_line(opts):
+    """Every frequency above the cut would leave the mean alone, a drive that cannot crawl: refused."""
+    with pytest.raises(InputError, match="above the band_limit cut"):
+        WormPipeEnv(**opts)
+
+
+def test_a_drive_above_the_band_runs_where_the_band_is_opted_out():
+    env = WormPipeEnv(frequency_hz=1000.0, band_limit=False)
+    assert env.spec_.band_hi == 0.0 and env.spec_.frequency_hz == 1000.0
