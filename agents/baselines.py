@@ -97,9 +97,14 @@ def evaluate_table(machine, table, freq: float, **kw) -> dict:
 
 def shape_baseline(machine: MachineConfig, shape: str, freq: float, **kw) -> dict:
     """A named shape (sine | sawtooth | trapezoid | square) at one frequency over the full range."""
+    from worm_env.trusted import trusted_band_hz
+    from worm_env.waveforms import out_of_band_fraction
+
     v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
-    res = evaluate_table(machine, shape_table(shape, v_min, v_max), freq, **kw)
-    return {"shape": shape, **res}
+    table = shape_table(shape, v_min, v_max)
+    res = evaluate_table(machine, table, freq, **kw)
+    # a named shape is played as named, uncut: say how much of it lies above the trusted band
+    return {"shape": shape, **res, "out_of_band_power": out_of_band_fraction(table, freq, trusted_band_hz(machine)[1])}
 
 
 def best_tuned(machine: MachineConfig, shape: str = "sine", grid=SINE_GRID_HZ, band=None, **kw) -> dict:

@@ -155,7 +155,7 @@ def reference_optimum(machine, env: dict, last_action, w: float, seed: int, budg
     for start, opt in runs.items():
         res[start] = {**opt.metrics, "start": start, "evaluations": opt.evaluations,
                       "history": [[int(n), float(f)] for n, f in opt.history],
-                      "knots": [float(k) for k in opt.knots], "seconds": opt.seconds}
+                      "knots": [float(k) for k in opt.knots], "seconds": opt.seconds, "band_hi_hz": opt.band_hi}
     best = max(res.values(), key=lambda r: r["reward_speed_m_s"])
     return {"trajopt_optimum": best, "trajopt_from_flat": res["flat"]}
 
@@ -364,12 +364,11 @@ def robustness(machine, table, freq: float, baselines: dict, w: float) -> dict:
     f_best = baselines["sine_best_tuned"]["frequency_hz"]
     drives = {"policy": (table, freq), "sine_same_freq": (sine, freq), "sine_best_tuned": (sine, f_best)}
     if "trajopt_optimum" in baselines:
-        from worm_env.waveforms import knots_table
+        from worm_pipe.agents.trajopt import TrajoptResult
 
-        k = np.asarray(baselines["trajopt_optimum"]["knots"])
-        drives["trajopt_optimum"] = (np.asarray(knots_table(k, machine.flat["actuator.v_min"],
-                                                            machine.flat["actuator.v_max"], 256)),
-                                     baselines["trajopt_optimum"]["frequency_hz"])
+        opt = baselines["trajopt_optimum"]  # its table as the optimiser played it (the cut included)
+        found = TrajoptResult(np.asarray(opt["knots"]), opt["frequency_hz"], {}, 0, band_hi=opt.get("band_hi_hz"))
+        drives["trajopt_optimum"] = (found.table(machine), opt["frequency_hz"])
     out = {}
     for name, change in ROBUSTNESS.items():
         m = perturbed(machine, change)
@@ -398,8 +397,9 @@ def print_table(result: dict) -> None:
     lo, hi = result["trusted_band_hz"]
     outside = ", ".join(result["outside_trusted_band"]) or "none"
     print(f"trusted band of {result['machine']}: {lo:.0f}-{hi:.0f} Hz (worm_env.trusted); drives outside it: {outside}")
-    print(f"the policy's drive holds {100 * result['policy']['out_of_band_power']:.1f} % of its swing power "
-          f"above {hi:.0f} Hz (its harmonics; 0 when its env cuts them, band_limit)")
+    above = [f"{name} {100 * r['out_of_band_power']:.1f} %" for name, r in rows if r.get("out_of_band_power", 0) > 1e-6]
+    print(f"harmonics above {hi:.0f} Hz, where the model is not trusted (share of the swing power): "
+          f"{', '.join(above) or 'none'} (a drive the env cut, band_limit, holds none)")
     print_machine_rows(result["machines"])
     if "robustness" in result:
         print(f"{'machine':28s} {'policy':>8s} {'sine@f':>8s} {'best sine':>10s} {'optimum':>8s} {'ratio':>6s}"

@@ -8,9 +8,9 @@ env:
   n_knots: 16
   frequency_hz: 500.0
   freq_action: false
-  freq_bounds:
-  - 250.0
-  - 1500.0
+  freq_bounds: trusted
+  allow_untrusted_freq: false
+  band_limit: true
   cycles_per_step: 4
   samples_per_cycle: 64
   control_rate_hz: 20000.0
@@ -18,6 +18,8 @@ env:
   regress_weight: 1.0
   energy_weight: 0.0
   randomise: null
+  position_history: 0
+  sensor_noise_m: 0.0
   max_dt: 5.0e-07
   dtype: float32
   render_mode: null
@@ -38,3 +40,4 @@ hyperparams:
     net_arch:
     - 256
     - 256
+    use_sde: false

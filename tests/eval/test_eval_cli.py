@@ -55,6 +55,14 @@ def test_eval_end_to_end(run_dir, tmp_path):
 
     hi = res["trusted_band_hz"][1]
     assert res["policy"]["out_of_band_power"] < 1e-9 and out_of_band_fraction(volt, 500.0, hi) < 1e-6
+    # the named shapes are played as named: a sawtooth holds harmonics above the band, the sine none
+    assert res["baselines"]["sawtooth_same_freq"]["out_of_band_power"] > 0.01
+    assert res["baselines"]["sine_same_freq"]["out_of_band_power"] < 1e-9
+    # the robustness table plays the optimum as the optimiser did (cut): on the nominal machine it
+    # scores what the optimiser reported
+    opt = res["baselines"]["trajopt_optimum"]
+    assert opt["band_hi_hz"] == pytest.approx(hi)
+    assert res["robustness"]["nominal"]["trajopt_optimum"] == pytest.approx(opt["reward_speed_m_s"], rel=1e-9)
     assert png.stat().st_size > 10_000
     # the same outputs again: refused before any evaluation, then replaced with --overwrite
     again = ["--policy", str(run_dir), "--episodes", "1", "--results", str(js), "--trajopt-budget", "0",
@@ -81,7 +89,7 @@ def test_an_uncut_run_reports_its_drive_s_power_above_the_band(run_dir, tmp_path
                           "--no-robustness"]) == 0
     share = json.loads(js.read_text())["policy"]["out_of_band_power"]
     assert 1e-3 < share < 1.0
-    assert f"{100 * share:.1f} % of its swing power above" in capsys.readouterr().out
+    assert f"policy {100 * share:.1f} %" in capsys.readouterr().out
 
 
 def test_json_flag_prints_one_object(run_dir, capsys):
