@@ -9,9 +9,12 @@ machine's parameters. On each test machine of the family (the nominal friction, 
 from soft to stiff) its deterministic drive is run from rest with the sensor noise on and measured
 as the evaluator measures every drive (`worm_pipe.agents.baselines`: 50 ms settling, the next
 50 ms); beside it, on THAT machine, the full-swing sine tuned in the machine's trusted band and the
-trajectory optimum (CMA-ES over 16 knots and the frequency, in the band). `high_band_power` is the
+trajectory optimum (CMA-ES over 16 knots and the frequency, every candidate cut to the band in all
+its harmonics, started from the tuned sine). `high_band_power` is the
 share of the stack voltage's AC power above the trusted band's upper end: a closed-loop drive that
 wins by fast vibration is winning where the model is not trusted, and this says so.
+`spectrum_diff_from_first` compares the drive's amplitude spectrum with that on the first machine:
+0 when the policy plays the same drive everywhere, whatever the phase at which it started.
 Timing is never asserted by a test; the README quotes this command's output.
 """
 
@@ -74,6 +77,16 @@ def high_band_power(volt, rate_hz: float, f_hi: float) -> float:
     return float(power[f > f_hi].sum() / total) if total > 0 else 0.0
 
 
+def spectrum_difference(volt, first) -> float:
+    """Relative L2 difference of two sampled signals' AC amplitude spectra (same length and rate): 0
+    for the same drive at another phase (a time shift), where the RMS difference of the signals is not."""
+    import numpy as np
+
+    a, b = (np.sqrt(_periodogram(v, 1.0)[1]) for v in (volt, first))
+    norm = np.linalg.norm(b)
+    return float(np.linalg.norm(a - b) / norm) if norm > 0 else float(np.linalg.norm(a) > 0)
+
+
 def dominant_hz(volt, rate_hz: float) -> float:
     """The frequency of the largest periodogram peak of a sampled signal (its fundamental, usually)."""
     f, power = _periodogram(volt, rate_hz)
@@ -81,14 +94,22 @@ def dominant_hz(volt, rate_hz: float) -> float:
 
 
 def open_loop(cfg, band: tuple[float, float], evals: int, seed: int) -> dict[str, dict]:
-    """The sine tuned in the band and the trajectory optimum in the band, on machine `cfg`."""
+    """The sine tuned in the band and the trajectory optimum in the band, on machine `cfg`.
+
+    The optimum starts from the tuned sine (as worm-design's does): from the flat waveform 3200
+    evaluations ended below the tuned sine on three of the four machines once every candidate was
+    cut to the band (session 29), a reference weaker than the sine it should bound.
+    """
     import numpy as np
 
+    from worm_env.waveforms import shape_table
     from worm_pipe.agents.baselines import best_tuned
-    from worm_pipe.agents.trajopt import optimise_knots
+    from worm_pipe.agents.trajopt import action_of, action_spec, optimise_knots
 
     sine = best_tuned(cfg, "sine", grid=tuple(np.geomspace(band[0], band[1], 25)), band=band)
-    opt = optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed)
+    table = shape_table("sine", cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"])
+    x0 = action_of(action_spec(cfg, 16, None, band), cfg, table, sine["frequency_hz"])
+    opt = optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed, x0=x0)
     return {"sine_tuned": sine, "optimum": opt.metrics}
 
 
@@ -130,6 +151,8 @@ def study(timesteps: int, evals: int, seed: int, progress=print) -> dict:
         first = out["machines"][0]["volt"] if out["machines"] else row["volt"]
         # does the policy use what it senses? its stack voltage on this machine against the first one's
         row["volt_rms_diff_from_first_v"] = float(np.sqrt(np.mean((row["volt"] - first) ** 2)))
+        # the same, blind to phase: a drive that only started its oscillation at another moment is the same
+        row["spectrum_diff_from_first"] = spectrum_difference(row["volt"], first)
         out["machines"].append(row)
         progress(json.dumps({k: v for k, v in row.items() if k != "volt"}))
     for row in out["machines"]:

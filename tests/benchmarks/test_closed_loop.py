@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from worm_pipe.benchmarks.closed_loop import closed_loop_drive, dominant_hz, high_band_power
+from worm_pipe.benchmarks.closed_loop import closed_loop_drive, dominant_hz, high_band_power, spectrum_difference
 
 
 @pytest.mark.parametrize("freq, share", [(300.0, 0.0), (1200.0, 1.0)])
@@ -17,6 +17,16 @@ def test_dominant_frequency_of_a_tone_with_a_harmonic():
     t = np.arange(1000) / 5000.0
     v = np.sin(2 * np.pi * 185.0 * t) + 0.3 * np.sin(2 * np.pi * 370.0 * t)
     assert dominant_hz(v, 5000.0) == pytest.approx(185.0, abs=5000.0 / 1000)
+
+
+def test_the_spectrum_difference_ignores_phase_and_sees_frequency():
+    """A whole number of periods shifted in time: the RMS difference is large, the spectra the same."""
+    t = np.arange(1000) / 5000.0
+    tone = lambda f, phase=0.0: 75 + 75 * np.sin(2 * np.pi * f * t + phase)  # noqa: E731
+    shifted = tone(615.0, 2.0)  # 615 Hz: a whole number of periods in the 0.2 s record
+    assert np.sqrt(np.mean((shifted - tone(615.0)) ** 2)) > 50.0
+    assert spectrum_difference(shifted, tone(615.0)) < 1e-9
+    assert spectrum_difference(tone(300.0), tone(615.0)) == pytest.approx(np.sqrt(2.0), rel=1e-6)
 
 
 def test_a_constant_command_does_not_crawl():
