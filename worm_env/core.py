@@ -175,8 +175,8 @@ def resolve_band_limit(opts: Mapping[str, Any]):
     of the band (a cut at the band's top would erase a drive above it).
 
     Why the cut is the default: the band bounds every component of a drive, not only its fundamental.
-    Uncut, the committed SAC policy (trained before the cut) holds 75 % of its drive's swing power
-    above the `seed` machine's 524 Hz band top; its 33.6 mm/s falls to 3.9 mm/s when cut (README).
+    The SAC policy committed before session 29 (trained uncut) held 75 % of its drive's swing power
+    above the `seed` machine's 524 Hz band top; its 33.6 mm/s fell to 3.9 mm/s when cut (README).
     """
     value = opts["band_limit"]
     if value is not None:
