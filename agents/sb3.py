@@ -226,5 +226,6 @@ def read_run_config(out: str | Path) -> dict:
         raise TrainConfigError(f"{path}: env and hyperparams must be mappings")
     # a run written before the env cut harmonics by default (band_limit) was trained uncut: it keeps
     # that meaning when resumed or evaluated (worm-eval reports the share of its drive above the band)
-    cfg["env"].setdefault("band_limit", False)
+    if cfg["env"].get("band_limit") is None:  # absent (or an explicit null: nothing recorded)
+        cfg["env"]["band_limit"] = False
     return cfg

@@ -128,20 +128,23 @@ def optimise_knots(
     seed: int = 0,
     sigma0: float = 0.5,
     x0=None,
-    band_limit: bool | float = True,
+    band_limit: bool | float | None = True,
 ) -> TrajoptResult:
     """CMA-ES from a flat waveform (or `x0`); `freq=None` optimises the frequency too, in `freq_bounds`.
 
     `band` (default: the machine's trusted band, `worm_env.trusted`) bounds every frequency it may
     return: `freq_bounds` (default: the band) and a fixed `freq` outside it are an InputError.
-    `band_limit` (the env's option, on by default) bounds the drive's other harmonics by the band's
-    top too (a number: at that many Hz; False: no cut): every candidate is cut
+    `band_limit` (the env's option, on by default; None as the env: the default) bounds the drive's
+    other harmonics by the top of `band` too (a number: at that many Hz; False: no cut; anything else
+    is an InputError, as in the env): every candidate is cut
     (`worm_env.waveforms.band_limited`). The band's rule holds for every component of a drive, and
     without the cut the optimum hides its power in harmonics above the band (README).
     """
     t0 = time.perf_counter()
     freq_bounds, band = _bounds_in_band(machine, freq, freq_bounds, band)
-    band_hi = (float(band[1]) if band_limit is True else float(band_limit)) if band_limit else None
+    band_limit = True if band_limit is None else band_limit
+    core.check_band_limit(band_limit)
+    band_hi = (float(band[1]) if band_limit is True else float(band_limit)) if band_limit is not False else None
     spec = action_spec(machine, n_knots, freq, freq_bounds, band_hi)
     dim = spec.act_dim
     score = partial(search_score, spec, machine, machine.to_params(jnp.float32), regress_weight=regress_weight)

@@ -397,9 +397,9 @@ def print_table(result: dict) -> None:
     lo, hi = result["trusted_band_hz"]
     outside = ", ".join(result["outside_trusted_band"]) or "none"
     print(f"trusted band of {result['machine']}: {lo:.0f}-{hi:.0f} Hz (worm_env.trusted); drives outside it: {outside}")
-    above = [f"{name} {100 * r['out_of_band_power']:.1f} %" for name, r in rows if r.get("out_of_band_power", 0) > 1e-6]
+    above = [f"{name} {100 * r['out_of_band_power']:.2g} %" for name, r in rows if r.get("out_of_band_power", 0) > 1e-6]
     print(f"harmonics above {hi:.0f} Hz, where the model is not trusted (share of the swing power): "
-          f"{', '.join(above) or 'none'} (a drive the env cut, band_limit, holds none)")
+          f"{', '.join(above) or 'none'}")
     print_machine_rows(result["machines"])
     if "robustness" in result:
         print(f"{'machine':28s} {'policy':>8s} {'sine@f':>8s} {'best sine':>10s} {'optimum':>8s} {'ratio':>6s}"
@@ -455,7 +455,7 @@ def plot(path: str, machine, table, freq: float, f_sine: float) -> None:
     ax0.legend()
     ax0.set_title(f"{machine.name}: paths from rest (cf. seed Fig. 6)")
     ax1.set_xlabel("t (ms)")
-    ax1.set_ylabel("voltage (V); dotted: command")
+    ax1.set_ylabel("voltage (V); dotted: command\n(hidden where the slew limit does not bite)")
     ax1.legend(fontsize=8)
     ax1.set_title("two periods of drive, after the slew limit (cf. seed Fig. 9)")
     fig.tight_layout()

@@ -49,7 +49,7 @@ from worm_env.physics import (
 from worm_env.resources import shipped_file
 from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
 from worm_env.trusted import trusted_band_hz
-from worm_env.waveforms import TABLE_SIZE, band_limited, knots_table, log_frequency, sample_table
+from worm_env.waveforms import CUT_SLACK, TABLE_SIZE, band_limited, knots_table, log_frequency, sample_table
 
 ACTION_MODES = ("waveform", "voltage")
 OBS_BOUND = 10.0  # every observation entry is clipped to [-OBS_BOUND, OBS_BOUND]
@@ -184,13 +184,20 @@ def resolve_band_limit(opts: Mapping[str, Any]):
     return opts["action_mode"] == "waveform" and not opts["allow_untrusted_freq"]
 
 
+def check_band_limit(value) -> None:
+    """`band_limit` (env option or `optimise_knots` argument): false, true or a frequency in Hz (> 0)."""
+    if value is False or value is True:
+        return
+    if isinstance(value, bool) or not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        raise EnvOptionError(f"band_limit must be true, false or a frequency in Hz (> 0), got {value!r}")
+
+
 def _check_band_limit(opts: Mapping[str, Any]) -> None:
     """`band_limit`: false, true (the trusted band's top) or a frequency in Hz; the waveform mode only."""
     value = opts["band_limit"]
     if value is False:
         return
-    if value is not True and not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-        raise EnvOptionError(f"band_limit must be true, false or a frequency in Hz (> 0), got {value!r}")
+    check_band_limit(value)
     if opts["action_mode"] != "waveform":
         raise EnvOptionError("band_limit cuts a waveform's harmonics: it needs action_mode='waveform'")
 
@@ -376,7 +383,7 @@ def make_spec(opts: Mapping[str, Any], cfg: MachineConfig, ranges: Mapping | Non
     if opts["energy_weight"] and cfg.kind != "piezo":
         raise EnvOptionError("energy_weight needs a piezo actuator (the energy is C * V * dV)")
     band_hi = band_top_hz(opts, cfg)
-    _check_drive_below_cut(opts, lo, band_hi)
+    _check_drive_below_cut(opts, hi, band_hi)
     ranges = ranges or {}
     return EnvSpec(
         action_mode=opts["action_mode"],
@@ -404,13 +411,16 @@ def make_spec(opts: Mapping[str, Any], cfg: MachineConfig, ranges: Mapping | Non
     )
 
 
-def _check_drive_below_cut(opts: Mapping[str, Any], lo: float, band_hi: float) -> None:
-    """Refuse a waveform whose every frequency lies above the cut: `band_limit` would leave a constant."""
-    f_low = lo if opts["freq_action"] else float(opts["frequency_hz"])
-    if opts["action_mode"] == "waveform" and band_hi > 0.0 and f_low > band_hi * (1.0 + 1e-9):
-        raise EnvOptionError(f"frequency {f_low:g} Hz is above the band_limit cut at {band_hi:.4g} Hz (the "
-                             "trusted band's top unless given): the drive would be a constant; lower the "
-                             "frequency, or band_limit: false / allow_untrusted_freq: true to opt out")
+def _check_drive_below_cut(opts: Mapping[str, Any], hi: float, band_hi: float) -> None:
+    """Refuse a waveform frequency above the cut: `band_limit` would leave a constant drive there (for
+    the frequency action, the top of its range: above the cut part of the action would be dead)."""
+    f_top = hi if opts["freq_action"] else float(opts["frequency_hz"])
+    if opts["action_mode"] == "waveform" and band_hi > 0.0 and f_top > band_hi * (1.0 + CUT_SLACK):
+        what = "the frequency action's top" if opts["freq_action"] else "frequency_hz"
+        raise EnvOptionError(f"{what} {f_top:g} Hz is above the band_limit cut at {band_hi:.4g} Hz (the "
+                             "trusted band's top unless a number is given): a drive there would be a constant; "
+                             "lower the frequency (freq_bounds), raise band_limit, or band_limit: false to keep "
+                             "the harmonics")
 
 
 def env_params(opts: Mapping[str, Any], cfg: MachineConfig) -> EnvParams:

@@ -70,6 +70,10 @@ def knots_table(knots, v_min, v_max, n: int = TABLE_SIZE):
     return v_min + (v_max - v_min) * 0.5 * (u + 1.0)
 
 
+CUT_SLACK = 1e-6  # a harmonic this much (relative) above the cut is kept: float32's frequency at the band's top
+# (log_frequency at u = 1) lands ~6e-8 above it, and a tighter test cut the fundamental itself (session 29)
+
+
 def band_limited(table, freq, hi, v_min, v_max):
     """One period `table` of a drive at `freq` Hz with every harmonic above `hi` Hz removed, then its
     swing about its mean scaled down just enough to stay inside [v_min, v_max] (the cut's overshoot);
@@ -84,7 +88,7 @@ def band_limited(table, freq, hi, v_min, v_max):
     table = jnp.asarray(table)
     n = table.shape[-1]
     k = jnp.arange(n // 2 + 1)
-    keep = k * jnp.asarray(freq, table.dtype)[..., None] <= hi * (1.0 + 1e-9)
+    keep = k * jnp.asarray(freq, table.dtype)[..., None] <= hi * (1.0 + CUT_SLACK)
     cut = jnp.fft.irfft(jnp.fft.rfft(table, axis=-1) * keep, n=n, axis=-1).astype(table.dtype)
     mean = jnp.mean(cut, axis=-1, keepdims=True)
     up = jnp.max(cut, axis=-1, keepdims=True) - mean
@@ -100,7 +104,7 @@ def out_of_band_fraction(table, freq: float, hi: float) -> float:
     power = np.abs(np.fft.rfft(np.asarray(table, float)))[1:] ** 2
     k = np.arange(1, power.size + 1)
     total = power.sum()
-    return float(power[k * float(freq) > hi * (1.0 + 1e-9)].sum() / total) if total > 0 else 0.0
+    return float(power[k * float(freq) > hi * (1.0 + CUT_SLACK)].sum() / total) if total > 0 else 0.0
 
 
 def log_frequency(u, lo: float, hi: float):

@@ -104,3 +104,16 @@ def test_a_band_limited_search_returns_a_drive_with_nothing_above_the_band():
     assert out_of_band_fraction(free.table(m), 300.0, hi) > 1e-3
     again = evaluate_table(m, cut.table(m), 300.0)["reward_speed_m_s"]
     assert cut.metrics["reward_speed_m_s"] == pytest.approx(again, rel=1e-12)
+
+
+@pytest.mark.parametrize("bad", ["yes", "300", [300.0], 0, -5.0, float("nan"), np.True_])
+def test_a_band_limit_that_is_not_a_frequency_is_refused_as_the_env_refuses_it(bad):
+    with pytest.raises(InputError, match="band_limit must be"):
+        optimise_knots(load_machine("round"), 8, freq=300.0, popsize=8, first_budget=8, max_budget=8,
+                       band_limit=bad)
+
+
+def test_a_band_limit_of_none_is_the_default_cut():
+    m = load_machine("round")
+    res = optimise_knots(m, 8, freq=300.0, popsize=8, first_budget=8, max_budget=8, band_limit=None)
+    assert res.band_hi == trusted_band_hz(m)[1]

@@ -78,6 +78,9 @@ def test_a_run_from_before_the_default_cut_keeps_its_uncut_env(tmp_path):
     (tmp_path / "config.yaml").write_text(
         "algo: sac\nseed: 0\ntimesteps: 10\nn_envs: 1\nenv: {machine: seed, band_limit: true}\nhyperparams: {}\n")
     assert read_run_config(tmp_path)["env"]["band_limit"] is True
+    (tmp_path / "config.yaml").write_text(  # an explicit null records nothing either
+        "algo: sac\nseed: 0\ntimesteps: 10\nn_envs: 1\nenv: {machine: seed, band_limit: null}\nhyperparams: {}\n")
+    assert read_run_config(tmp_path)["env"]["band_limit"] is False
 
 
 def test_ppo_normalises_and_saves_stats(tmp_path, capsys):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import gymnasium as gym
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import given
@@ -160,11 +161,30 @@ def test_band_limit_default_resolves_by_mode_and_opt_out():
 @pytest.mark.parametrize("opts", [{"frequency_hz": 1000.0},
                                   {"frequency_hz": 300.0, "band_limit": 250.0},
                                   {"freq_action": True, "freq_bounds": [800.0, 900.0], "allow_untrusted_freq": True,
+                                   "band_limit": True},
+                                  {"freq_action": True, "band_limit": 300.0},
+                                  {"freq_action": True, "freq_bounds": [100.0, 5000.0], "allow_untrusted_freq": True,
                                    "band_limit": True}])
-def test_a_drive_wholly_above_the_cut_is_one_line(opts):
-    """Every frequency above the cut would leave the mean alone, a drive that cannot crawl: refused."""
+def test_a_drive_above_the_cut_is_one_line(opts):
+    """A frequency above the cut would leave the mean alone, a drive that cannot crawl: refused, for a
+    fixed frequency and for a frequency action whose range reaches above the cut (a dead part)."""
     with pytest.raises(InputError, match="above the band_limit cut"):
         WormPipeEnv(**opts)
+
+
+@pytest.mark.parametrize("machine", ["round", "seed", "rectangular"])
+def test_the_band_top_keeps_its_fundamental_in_float32(machine):
+    """The frequency action at its top (u = 1, where PPO's clipped actions land) is the band-top sine's
+    frequency; in float32 it lands a few 1e-8 above the cut, which once cut the fundamental itself
+    (a constant drive) on `round` (found by a new-user pass, session 29)."""
+    from worm_env import core
+
+    params = core.make_env_params(machine=machine, freq_action=True)
+    assert params.spec.dtype == "float32"
+    knots = -np.cos(2 * np.pi * np.arange(16) / 16)
+    for u in (1.0, 0.99999):
+        table, freq = core.action_to_drive(params.spec, jnp.asarray(np.r_[knots, u], jnp.float32), 0.0, 150.0)
+        assert np.ptp(np.asarray(table)) > 100.0 and float(freq) == pytest.approx(params.spec.band_hi, rel=1e-4)
 
 
 def test_a_drive_above_the_band_runs_where_the_band_is_opted_out():

@@ -91,18 +91,22 @@ def test_waveform_with_a_1000_s_period_loads_but_its_cost_is_known(tmp_path):
 @given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=32), st.floats(50.0, 2000.0))
 def test_a_band_limited_drive_has_no_harmonic_above_the_band_and_stays_in_range(knots, freq):
     """The cut leaves nothing above the band's top, keeps the mean, and scales (never clips) the swing
-    into [v_min, v_max]; a drive already inside the band comes back unchanged."""
+    into [v_min, v_max]; a drive already inside the band comes back unchanged. In float64 (the scope
+    says so: without it the test passed only after another test had switched JAX to 64 bits)."""
+    from worm_env.precision import float64
     from worm_env.waveforms import band_limited, out_of_band_fraction
 
     table = np.asarray(knots_table(np.asarray(knots), 0.0, 150.0), float)
     hi = 706.0
-    cut = np.asarray(band_limited(table, freq, hi, 0.0, 150.0))
+    with float64():
+        cut = np.asarray(band_limited(table, freq, hi, 0.0, 150.0))
+        again = np.asarray(band_limited(cut, freq, hi, 0.0, 150.0))
+    assert cut.dtype == np.float64
     assert cut.min() >= -1e-9 and cut.max() <= 150.0 + 1e-9
     assert cut.mean() == pytest.approx(table.mean(), abs=1e-9)
     assert out_of_band_fraction(cut, freq, hi) < 1e-12
     if freq > hi:  # not even the fundamental is trusted: a constant drive
         assert np.ptp(cut) < 1e-9
-    again = np.asarray(band_limited(cut, freq, hi, 0.0, 150.0))
     np.testing.assert_allclose(again, cut, atol=1e-9)
 
 
