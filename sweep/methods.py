@@ -32,7 +32,8 @@ DRIVE_OPTIONS: dict[str, dict[str, str]] = {
 }
 #: what a trial reports besides the swept values (the table's metric columns)
 METRICS = ("reward_speed_m_s", "speed_m_s", "frequency_hz", "advance_per_cycle_m", "regress_per_cycle_m",
-           "power_w", "speed_per_watt", "trusted_band_lo_hz", "trusted_band_hi_hz", "in_trusted_band")
+           "power_w", "speed_per_watt", "trusted_band_lo_hz", "trusted_band_hi_hz", "in_trusted_band",
+           "out_of_band_power")
 OBJECTIVES = ("reward_speed_m_s", "speed_m_s", "speed_per_watt")
 Report = Callable[[dict], None]
 
@@ -116,8 +117,10 @@ def run_drive(cfg: MachineConfig, method: str, options: Mapping[str, Any], env: 
 
 def finish_metrics(cfg: MachineConfig, metrics: Mapping[str, float], table, freq: float) -> dict:
     """The evaluator's metrics plus power, speed per watt and the machine's trusted band (`worm_env.trusted`;
-    `in_trusted_band` 1.0 where the drive's frequency lies in it, 0.0 where not); non-finite speed is a TrialError."""
+    `in_trusted_band` 1.0 where the drive's frequency lies in it, 0.0 where not; `out_of_band_power` the
+    share of the drive's swing power above the band's top); non-finite speed is a TrialError."""
     from worm_env.trusted import in_band, trusted_band_hz
+    from worm_env.waveforms import out_of_band_fraction
 
     out = {k: float(metrics[k]) for k in METRICS if k in metrics}
     if not all(math.isfinite(out[k]) for k in ("speed_m_s", "reward_speed_m_s")):
@@ -127,6 +130,7 @@ def finish_metrics(cfg: MachineConfig, metrics: Mapping[str, float], table, freq
     band = trusted_band_hz(cfg)
     out["trusted_band_lo_hz"], out["trusted_band_hi_hz"] = band
     out["in_trusted_band"] = float(in_band(freq, band))
+    out["out_of_band_power"] = out_of_band_fraction(table, freq, band[1])
     return out
 
 

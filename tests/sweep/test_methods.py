@@ -71,6 +71,15 @@ def test_trials_carry_the_trusted_band_and_stay_in_it(round_cfg):
     metrics, _, freq = methods.run_drive(cfg, "trajopt", {"popsize": 6, "first_budget": 12, "max_budget": 12},
                                          opt_env, seed=0)
     assert lo <= freq <= hi * (1 + 1e-9) and metrics["in_trusted_band"] == 1.0
+    assert metrics["out_of_band_power"] < 1e-9  # cut as the env cuts: every harmonic inside the band too
+
+
+def test_a_row_says_how_much_of_its_drive_lies_above_the_band(round_cfg):
+    """`out_of_band_power`: none for the sine, some for a sawtooth played as named."""
+    env = methods.check_env_options({})
+    sine, _, _ = methods.run_drive(round_cfg, "best_sine", {"freqs": [300.0]}, env, seed=0)
+    saw, _, _ = methods.run_drive(round_cfg, "best_sine", {"freqs": [300.0], "shape": "sawtooth"}, env, seed=0)
+    assert sine["out_of_band_power"] < 1e-12 < 0.01 < saw["out_of_band_power"] < 1.0
 
 
 def test_a_spec_that_opts_out_gets_its_grid_and_the_flag(round_cfg):
