@@ -148,8 +148,9 @@ def resolve_options(**kwargs) -> dict[str, Any]:
     _choice(opts, "action_mode", ACTION_MODES)
     _choice(opts, "dtype", ("float32", "float64"))
     _choice(opts, "render_mode", (None, "rgb_array"))
-    _choice(opts, "freq_action", (False, True))
-    _choice(opts, "allow_untrusted_freq", (False, True))
+    for flag in ("freq_action", "allow_untrusted_freq"):  # 1 and 0 pass `in (False, True)`: stored as bools
+        _choice(opts, flag, (False, True))
+        opts[flag] = bool(opts[flag])
     _whole(opts, "n_knots", 2)
     _whole(opts, "cycles_per_step", 1)
     _whole(opts, "samples_per_cycle", 2)

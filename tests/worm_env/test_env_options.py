@@ -190,3 +190,11 @@ def test_the_band_top_keeps_its_fundamental_in_float32(machine):
 def test_a_drive_above_the_band_runs_where_the_band_is_opted_out():
     env = WormPipeEnv(frequency_hz=1000.0, band_limit=False)
     assert env.spec_.band_hi == 0.0 and env.spec_.frequency_hz == 1000.0
+
+
+def test_flags_given_as_one_and_zero_are_stored_as_bools():
+    """A run config written from the resolved options says `true`, not `1` (found by a new-user pass)."""
+    from worm_env.core import resolve_options
+
+    opts = resolve_options(freq_action=1, allow_untrusted_freq=0)
+    assert opts["freq_action"] is True and opts["allow_untrusted_freq"] is False
