@@ -59,8 +59,14 @@ class TrajoptResult:
     band_hi: float | None = None  # harmonics above this were cut from every drive searched (`band_limit`)
 
     def table(self, machine: MachineConfig) -> np.ndarray:
-        spec = action_spec(machine, len(self.knots), self.frequency_hz, band_hi=self.band_hi)
-        return drives(spec, machine, self.knots[None])[0][0]
+        return knots_drive(machine, self.knots, self.frequency_hz, self.band_hi)
+
+
+def knots_drive(machine: MachineConfig, knots, freq: float, band_hi: float | None = None) -> np.ndarray:
+    """One period of the drive of `knots` at `freq` as the env plays it (cut above `band_hi` when given)."""
+    knots = np.asarray(knots, float)
+    spec = action_spec(machine, len(knots), freq, band_hi=band_hi)
+    return drives(spec, machine, knots[None])[0][0]
 
 
 def action_spec(machine: MachineConfig, n_knots: int, freq: float | None,
@@ -142,9 +148,10 @@ def optimise_knots(
     """
     t0 = time.perf_counter()
     freq_bounds, band = _bounds_in_band(machine, freq, freq_bounds, band)
-    band_limit = True if band_limit is None else band_limit
+    if band_limit is None:  # as in the env: the default
+        band_limit = True
     core.check_band_limit(band_limit)
-    band_hi = (float(band[1]) if band_limit is True else float(band_limit)) if band_limit is not False else None
+    band_hi = None if band_limit is False else float(band[1]) if band_limit is True else float(band_limit)
     spec = action_spec(machine, n_knots, freq, freq_bounds, band_hi)
     dim = spec.act_dim
     score = partial(search_score, spec, machine, machine.to_params(jnp.float32), regress_weight=regress_weight)

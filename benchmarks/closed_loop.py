@@ -71,10 +71,11 @@ def _periodogram(volt, rate_hz: float):
 
 
 def high_band_power(volt, rate_hz: float, f_hi: float) -> float:
-    """Share of the AC power of a sampled signal above `f_hi`."""
-    f, power = _periodogram(volt, rate_hz)
-    total = power.sum()
-    return float(power[f > f_hi].sum() / total) if total > 0 else 0.0
+    """Share of the AC power of a sampled signal above `f_hi`: the record read as one period of a
+    drive at rate / length Hz (`worm_env.waveforms.out_of_band_fraction`, the share every drive reports)."""
+    from worm_env.waveforms import out_of_band_fraction
+
+    return out_of_band_fraction(volt, rate_hz / len(volt), f_hi)
 
 
 def spectrum_difference(volt, first) -> float:

@@ -354,7 +354,6 @@ def robustness(machine, table, freq: float, baselines: dict, w: float) -> dict:
 
     Drives are fixed as found on the nominal machine (frequencies included): how much gain survives.
     """
-    import numpy as np
 
     from worm_env.metrics import speed_ratio
     from worm_env.waveforms import shape_table
@@ -364,11 +363,11 @@ def robustness(machine, table, freq: float, baselines: dict, w: float) -> dict:
     f_best = baselines["sine_best_tuned"]["frequency_hz"]
     drives = {"policy": (table, freq), "sine_same_freq": (sine, freq), "sine_best_tuned": (sine, f_best)}
     if "trajopt_optimum" in baselines:
-        from worm_pipe.agents.trajopt import TrajoptResult
+        from worm_pipe.agents.trajopt import knots_drive
 
         opt = baselines["trajopt_optimum"]  # its table as the optimiser played it (the cut included)
-        found = TrajoptResult(np.asarray(opt["knots"]), opt["frequency_hz"], {}, 0, band_hi=opt.get("band_hi_hz"))
-        drives["trajopt_optimum"] = (found.table(machine), opt["frequency_hz"])
+        drives["trajopt_optimum"] = (knots_drive(machine, opt["knots"], opt["frequency_hz"], opt.get("band_hi_hz")),
+                                     opt["frequency_hz"])
     out = {}
     for name, change in ROBUSTNESS.items():
         m = perturbed(machine, change)

@@ -156,7 +156,7 @@ def _trajopt(cfg: MachineConfig, options, env, seed: int) -> tuple[dict, np.ndar
     # the harmonics are cut where the env cuts them (its band_limit, at the trial machine's band)
     band = freq_range(env, cfg) if freq is None else (freq, freq) if env["allow_untrusted_freq"] else None
     res = optimise_knots(cfg, int(env["n_knots"]), freq, band=band, regress_weight=float(env["regress_weight"]),
-                         seed=seed, **{"band_limit": band_top_hz(env, cfg) or False, **dict(options)})
+                         seed=seed, band_limit=band_top_hz(env, cfg) or False, **dict(options))
     return res.metrics, np.asarray(res.table(cfg), float), float(res.frequency_hz)
 
 

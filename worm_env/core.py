@@ -189,17 +189,14 @@ def check_band_limit(value) -> None:
     """`band_limit` (env option or `optimise_knots` argument): false, true or a frequency in Hz (> 0)."""
     if value is False or value is True:
         return
-    if isinstance(value, bool) or not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
         raise EnvOptionError(f"band_limit must be true, false or a frequency in Hz (> 0), got {value!r}")
 
 
 def _check_band_limit(opts: Mapping[str, Any]) -> None:
     """`band_limit`: false, true (the trusted band's top) or a frequency in Hz; the waveform mode only."""
-    value = opts["band_limit"]
-    if value is False:
-        return
-    check_band_limit(value)
-    if opts["action_mode"] != "waveform":
+    check_band_limit(opts["band_limit"])
+    if opts["band_limit"] is not False and opts["action_mode"] != "waveform":
         raise EnvOptionError("band_limit cuts a waveform's harmonics: it needs action_mode='waveform'")
 
 
