@@ -14,11 +14,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from worm_env.command_filter import periodic_response
 from worm_env.config import MachineConfig
 from worm_env.core import settled_rates
 from worm_env.metrics import MICRO, reward_um
 from worm_env.physics import MachineParams
-from worm_env.precision import with_dtype_scope
+from worm_env.precision import float64, with_dtype_scope
 from worm_env.simulate import DEFAULT_MAX_DT, substeps_for
 from worm_env.trusted import check_band, trusted_band_hz
 from worm_env.waveforms import shape_table
@@ -107,11 +108,14 @@ def shape_baseline(machine: MachineConfig, shape: str, freq: float, **kw) -> dic
     return {"shape": shape, **res, "out_of_band_power": out_of_band_fraction(table, freq, trusted_band_hz(machine)[1])}
 
 
-def best_tuned(machine: MachineConfig, shape: str = "sine", grid=SINE_GRID_HZ, band=None, **kw) -> dict:
+def best_tuned(machine: MachineConfig, shape: str = "sine", grid=SINE_GRID_HZ, band=None,
+               filter_hz: float | None = None, **kw) -> dict:
     """The shape at the frequency (grid, then a finer grid around the best) of best reward speed.
 
     The search stays in `band` (low, high) Hz, by default the machine's trusted band
     (`worm_env.trusted`): grid points outside it are moved to its ends. `band_hz` says what was searched.
+    With `filter_hz` the shape is scored as the voltage mode's command filter with that corner passes
+    it once settled (`worm_env.command_filter.periodic_response`).
     """
     v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
     table = shape_table(shape, v_min, v_max)
@@ -119,7 +123,11 @@ def best_tuned(machine: MachineConfig, shape: str = "sine", grid=SINE_GRID_HZ, b
     freqs = np.unique(np.clip(np.asarray(grid, float), lo, hi))
 
     def search(freqs):
-        res = evaluate_tables(machine, np.repeat(table[None], len(freqs), 0), freqs, **kw)
+        tables = np.repeat(table[None], len(freqs), 0)
+        if filter_hz:
+            with float64():
+                tables = np.asarray(periodic_response(tables, np.asarray(freqs), float(filter_hz), v_min, v_max))
+        res = evaluate_tables(machine, tables, freqs, **kw)
         return max(res, key=lambda r: r["reward_speed_m_s"])
 
     best = search(freqs)

@@ -10,7 +10,10 @@ from soft to stiff) its deterministic drive is run from rest with the sensor noi
 as the evaluator measures every drive (`worm_pipe.agents.baselines`: 50 ms settling, the next
 50 ms); beside it, on THAT machine, the full-swing sine tuned in the machine's trusted band and the
 trajectory optimum (CMA-ES over 16 knots and the frequency, every candidate cut to the band in all
-its harmonics, started from the tuned sine). `high_band_power` is the
+its harmonics, started from the tuned sine); and the same two through the policy's own command filter
+(`sine_filtered`, `optimum_filtered`: the voltage mode's `band_limit`, a causal low-pass at the band's
+top, `worm_env.command_filter`), the open-loop drives of the actuator the policy drives, against
+which closing the loop is judged. `high_band_power` is the
 share of the stack voltage's AC power above the trusted band's upper end: a closed-loop drive that
 wins by fast vibration is winning where the model is not trusted, and this says so.
 `spectrum_diff_from_first` compares the drive's amplitude spectrum with that on the first machine:
@@ -94,40 +97,55 @@ def dominant_hz(volt, rate_hz: float) -> float:
     return float(f[int(power.argmax())])
 
 
-def open_loop(cfg, band: tuple[float, float], evals: int, seed: int) -> dict[str, dict]:
-    """The sine tuned in the band and the trajectory optimum in the band, on machine `cfg`.
+def open_loop(cfg, band: tuple[float, float], evals: int, seed: int, filter_hz: float) -> dict[str, dict]:
+    """On machine `cfg`, the sine tuned in the band and the trajectory optimum, twice: cut to the band
+    as the waveform mode cuts (`sine_tuned`, `optimum`), and through the policy's own command filter
+    (`sine_filtered`, `optimum_filtered`: the open-loop drives of the actuator the policy drives).
 
-    The optimum starts from the tuned sine (as worm-design's does): from the flat waveform 3200
+    Each optimum starts from its tuned sine (as worm-design's does): from the flat waveform 3200
     evaluations ended below the tuned sine on three of the four machines once every candidate was
     cut to the band (session 29), a reference weaker than the sine it should bound.
     """
     import numpy as np
 
-    from worm_env.waveforms import shape_table
+    from worm_env.waveforms import out_of_band_fraction, shape_table
     from worm_pipe.agents.baselines import best_tuned
     from worm_pipe.agents.trajopt import action_of, action_spec, optimise_knots
 
-    sine = best_tuned(cfg, "sine", grid=tuple(np.geomspace(band[0], band[1], 25)), band=band)
+    grid = tuple(np.geomspace(band[0], band[1], 25))
     table = shape_table("sine", cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"])
-    x0 = action_of(action_spec(cfg, 16, None, band), cfg, table, sine["frequency_hz"])
-    opt = optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed, x0=x0)
-    return {"sine_tuned": sine, "optimum": opt.metrics}
+    out = {}
+    for suffix, cut in (("", {}), ("_filtered", {"filter_hz": filter_hz, "band_limit": False})):
+        sine = best_tuned(cfg, "sine", grid=grid, band=band, filter_hz=cut.get("filter_hz"))
+        x0 = action_of(action_spec(cfg, 16, None, band), cfg, table, sine["frequency_hz"])
+        opt = optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed,
+                             x0=x0, **cut)
+        share = out_of_band_fraction(opt.table(cfg), opt.frequency_hz, band[1])
+        out[f"sine_{'tuned' if not suffix else 'filtered'}"] = sine
+        out[f"optimum{suffix}"] = {**opt.metrics, "out_of_band_power": share}
+    return out
 
 
 def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int) -> dict:
+    """One test machine: the policy through its command filter (the corner it was trained with, on
+    every machine: the actuator is the same) against that machine's open-loop drives."""
+    from worm_env import core
     from worm_env.metrics import speed_ratio
     from worm_env.trusted import trusted_band_hz
 
     band = trusted_band_hz(cfg)
-    loop = closed_loop_drive(policy, env_opts, cfg, seed, 0.05, 0.05)
-    base = open_loop(cfg, band, evals, seed)
-    row = {"stiffness_n_m": cfg.flat[STIFFNESS], "trusted_band_hz": list(band),
+    filter_hz = core.make_env_params(**{**env_opts, "randomise": None}).spec.band_hi
+    loop = closed_loop_drive(policy, {**env_opts, "band_limit": filter_hz or False}, cfg, seed, 0.05, 0.05)
+    base = open_loop(cfg, band, evals, seed, filter_hz)
+    row = {"stiffness_n_m": cfg.flat[STIFFNESS], "trusted_band_hz": list(band), "command_filter_hz": filter_hz,
            "closed_loop_m_s": loop["reward_speed_m_s"], "closed_loop_hz": dominant_hz(loop["volt"], loop["rate_hz"]),
            "high_band_power": high_band_power(loop["volt"], loop["rate_hz"], band[1]), "volt": loop["volt"]}
     for name, r in base.items():
         row[f"{name}_m_s"] = r["reward_speed_m_s"]
         row[f"{name}_hz"] = r["frequency_hz"]
         row[f"closed_loop_over_{name}"] = speed_ratio(loop["reward_speed_m_s"], r["reward_speed_m_s"]).value
+        if "out_of_band_power" in r:
+            row[f"{name}_out_of_band_power"] = r["out_of_band_power"]
     return row
 
 

@@ -396,7 +396,7 @@ def print_table(result: dict) -> None:
     lo, hi = result["trusted_band_hz"]
     outside = ", ".join(result["outside_trusted_band"]) or "none"
     print(f"trusted band of {result['machine']}: {lo:.0f}-{hi:.0f} Hz (worm_env.trusted); drives outside it: {outside}")
-    above = [f"{name} {100 * r['out_of_band_power']:.2g} %" for name, r in rows if r.get("out_of_band_power", 0) > 1e-6]
+    above = [f"{name} {100 * r['out_of_band_power']:.3g} %" for name, r in rows if r.get("out_of_band_power", 0) > 1e-6]
     print(f"harmonics above {hi:.0f} Hz, where the model is not trusted (share of the swing power): "
           f"{', '.join(above) or 'none'}")
     print_machine_rows(result["machines"])

@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from worm_env import command_filter
 from worm_env.config import ConfigError, MachineConfig, load_machine
 from worm_env.errors import InputError
 from worm_env.metrics import MICRO, reward_um
@@ -171,9 +172,10 @@ def resolve_options(**kwargs) -> dict[str, Any]:
 
 
 def resolve_band_limit(opts: Mapping[str, Any]):
-    """`band_limit` when it is not given (None): true (cut at the trusted band's top) in the waveform
-    mode, false in the voltage mode (it has no period to cut) or where `allow_untrusted_freq` opts out
-    of the band (a cut at the band's top would erase a drive above it).
+    """`band_limit` when it is not given (None): true (the trusted band's top) in either mode, false
+    where `allow_untrusted_freq` opts out of the band (a cut at the band's top would erase a drive
+    above it). The waveform mode cuts every harmonic above it; the voltage mode, which has no period to
+    cut, passes its command through a causal low-pass with its corner there (`worm_env.command_filter`).
 
     Why the cut is the default: the band bounds every component of a drive, not only its fundamental.
     The SAC policy committed before session 29 (trained uncut) held 75 % of its drive's swing power
@@ -182,7 +184,7 @@ def resolve_band_limit(opts: Mapping[str, Any]):
     value = opts["band_limit"]
     if value is not None:
         return value
-    return opts["action_mode"] == "waveform" and not opts["allow_untrusted_freq"]
+    return not opts["allow_untrusted_freq"]
 
 
 def check_band_limit(value) -> None:
@@ -194,14 +196,13 @@ def check_band_limit(value) -> None:
 
 
 def _check_band_limit(opts: Mapping[str, Any]) -> None:
-    """`band_limit`: false, true (the trusted band's top) or a frequency in Hz; the waveform mode only."""
+    """`band_limit`: false, true (the trusted band's top) or a frequency in Hz."""
     check_band_limit(opts["band_limit"])
-    if opts["band_limit"] is not False and opts["action_mode"] != "waveform":
-        raise EnvOptionError("band_limit cuts a waveform's harmonics: it needs action_mode='waveform'")
 
 
 def band_top_hz(opts: Mapping[str, Any], cfg: MachineConfig) -> float:
-    """The frequency above which `band_limit` cuts every harmonic of a drive (0.0: no cut).
+    """The frequency above which `band_limit` cuts every harmonic of a drive, or the voltage mode's
+    command filter has its corner (0.0: no cut, no filter).
 
     Why: the trusted band's rule (a drive below half the lowest mode the model idealises) holds for
     every component of a drive, not only its fundamental; a waveform whose power lies in its
@@ -319,7 +320,8 @@ class EnvSpec:
     dtype: str = "float32"
     position_history: int = 0  # voltage mode: measured position increments observed (0: velocities)
     sensor_noise_m: float = 0.0  # std of the position sensor's noise per sample
-    band_hi: float = 0.0  # waveform mode: every harmonic above this (Hz) cut from each drive (0: none)
+    band_hi: float = 0.0  # every harmonic above this (Hz) cut from each drive, voltage mode: the command
+    # filter's corner (0: none)
 
     @property
     def act_dim(self) -> int:
@@ -348,14 +350,16 @@ class EnvParams:
 @dataclass(frozen=True)
 class EnvState:
     """One episode: the simulator state, this episode's machine (None: the nominal one), steps done,
-    and what the position sensor reported: the last `position_history` measured increments per block
-    (newest first, (H, 2)) and the noise of the last reading (2,)."""
+    what the position sensor reported: the last `position_history` measured increments per block
+    (newest first, (H, 2)) and the noise of the last reading (2,), and the voltage mode's command
+    filter state (`worm_env.command_filter`, (4,) in volts; (0,) without the filter)."""
 
     sim: MachineState
     machine: MachineParams | None
     steps: jax.Array
     sensed: jax.Array
     noise: jax.Array
+    command: jax.Array
 
 
 jax.tree_util.register_dataclass(EnvParams, data_fields=["machine", "flat"], meta_fields=["spec"])
@@ -516,17 +520,36 @@ def step_reward(spec: EnvSpec, advance, regress, energy, freq):
     return r
 
 
-def _command(spec: EnvSpec, p: MachineParams, action):
-    """Command samples, sample step, frequency and duration of one step."""
+def filtered(spec: EnvSpec) -> bool:
+    """Whether the voltage mode's command passes the command filter (`band_limit`)."""
+    return spec.action_mode == "voltage" and spec.band_hi > 0.0
+
+
+def rest_command(spec: EnvSpec, p: MachineParams) -> jax.Array:
+    """The command filter's state at rest (held at v_min), (0,) where there is none."""
+    if filtered(spec):
+        return command_filter.rest_state(p.v_min).astype(p.dtype)
+    return jnp.zeros(0, p.dtype)
+
+
+def _command(spec: EnvSpec, p: MachineParams, action, command):
+    """Command samples, sample step, frequency and duration of one step, and the command filter's
+    state after it. The voltage mode holds its command for the step (zero-order hold); through the
+    filter the stack is commanded at every sub-step (a 2-D command, `rollout`)."""
     dtype = p.dtype
     if spec.action_mode == "waveform":
         table, freq = action_to_drive(spec, action, p.v_min, p.v_max)
         dt_sample = 1.0 / (freq * spec.samples_per_cycle)
         cmd = sample_table(table, freq, dt_sample, spec.samples_per_cycle * spec.cycles_per_step)
-        return cmd, dt_sample, freq, spec.cycles_per_step / freq
+        return cmd, dt_sample, freq, spec.cycles_per_step / freq, command
     volt = p.v_min + (p.v_max - p.v_min) * 0.5 * (jnp.clip(action[0], -1.0, 1.0) + 1.0)
     dt_sample = jnp.asarray(spec.control_dt, dtype)
-    return jnp.stack([volt, volt]), dt_sample, jnp.asarray(0.0, dtype), dt_sample  # zero-order hold
+    cmd = jnp.stack([volt, volt])
+    if filtered(spec):
+        y, command = command_filter.filter_step(spec.band_hi, spec.control_dt, spec.n_sub, command, volt,
+                                                p.v_min, p.v_max)
+        cmd = y[None, :]
+    return cmd, dt_sample, jnp.asarray(0.0, dtype), dt_sample, command
 
 
 # ---------------------------------------------------------------- the transition
@@ -568,7 +591,7 @@ def reset_to(params: EnvParams, machine: MachineParams | None) -> tuple[jax.Arra
     sensed = jnp.zeros((params.spec.position_history, 2), p.dtype)  # at rest: no motion reported yet
     obs = observe(params.spec, p, sim, rest_action(params.spec), zero, zero, zero + 1.0, sensed)
     return obs, EnvState(sim=sim, machine=machine, steps=jnp.zeros((), jnp.int32), sensed=sensed,
-                         noise=jnp.zeros(2, p.dtype))
+                         noise=jnp.zeros(2, p.dtype), command=rest_command(params.spec, p))
 
 
 def sense(spec: EnvSpec, state: EnvState, s1: MachineState, key: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -601,7 +624,7 @@ def step(params: EnvParams, state: EnvState, action, key: jax.Array):
     p = machine_of(params, state)
     s = state.sim
     action = jnp.clip(jnp.asarray(action, p.dtype), -1.0, 1.0)
-    cmd, dt_sample, freq, duration = _command(spec, p, action)
+    cmd, dt_sample, freq, duration, command = _command(spec, p, action, state.command)
     s1, tr, advance, regress = drive(p, s, cmd, dt_sample, spec.n_sub, record=spec.record)
     energy = jnp.zeros((), p.dtype)
     if spec.record:  # charge energy C * V * |dV| moved through the stack
@@ -613,10 +636,10 @@ def step(params: EnvParams, state: EnvState, action, key: jax.Array):
             "reward_speed_m_s": (advance - spec.regress_weight * regress) / duration, "frequency_hz": freq,
             "duration_s": duration}
     if spec.record:
-        info.update(trace_x=tr.x, trace_volt=tr.volt, trace_cmd=cmd[1:])
+        info.update(trace_x=tr.x, trace_volt=tr.volt, trace_cmd=cmd[:, -1] if cmd.ndim == 2 else cmd[1:])
     sensed, noise = sense(spec, state, s1, key)
     obs = observe(spec, p, s1, action, advance, regress, duration * freq, sensed)
-    new = EnvState(sim=s1, machine=state.machine, steps=steps, sensed=sensed, noise=noise)
+    new = EnvState(sim=s1, machine=state.machine, steps=steps, sensed=sensed, noise=noise, command=command)
     return obs, new, reward, steps >= spec.max_episode_steps, info
 
 

@@ -91,9 +91,10 @@ class WormPipeEnv(gym.Env):
     "seed_rectangular" | YAML path | MachineConfig),
     `action_mode`, `n_knots` (16, >= 2), `frequency_hz` (500), `freq_action` (False), `freq_bounds`
     ("trusted", or (low, high) Hz inside the band), `allow_untrusted_freq` (False), `band_limit` (by default
-    True in the waveform mode: every harmonic of the waveform above the trusted band's top is cut; a
-    number cuts above that many Hz; False keeps them; the voltage mode and `allow_untrusted_freq`
-    default to False; docs/formats.md), `cycles_per_step` (4),
+    True: every harmonic of the waveform above the trusted band's top is cut, and in the voltage mode
+    the command passes a causal low-pass with its corner there, `worm_env.command_filter`; a number
+    cuts above that many Hz; False keeps them; `allow_untrusted_freq` defaults it to False;
+    docs/formats.md), `cycles_per_step` (4),
     `samples_per_cycle` (64, >= 2), `control_rate_hz` (20000),
     `max_episode_steps` (>= 1), `regress_weight` (1, >= 0), `energy_weight` (0, >= 0), `randomise`
     (None, or {scale: {name: [lo, hi]}, log_uniform: {name: [lo, hi]}}, see configs/env/randomised.yaml),

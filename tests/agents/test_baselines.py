@@ -74,3 +74,17 @@ def test_best_tuned_band_is_checked(machine):
 
     with pytest.raises(InputError, match="band"):
         best_tuned(machine, "sine", band=(500.0, 100.0))
+
+
+def test_best_tuned_through_the_filter_is_the_sine_at_the_filter_s_gain(machine):
+    """Through the voltage mode's command filter a sine stays a sine, its swing times |gain|: the
+    tuned sine's score is that smaller sine's, and below the unfiltered one."""
+    from worm_env.command_filter import gain
+
+    corner, f = trusted_band_hz(machine)[1], 600.0
+    filtered = best_tuned(machine, "sine", grid=(f,), band=(f, f), filter_hz=corner)
+    small = 75.0 + abs(complex(gain(f, corner))) * (shape_table("sine", 0.0, 150.0) - 75.0)
+    expected = evaluate_table(machine, small, f)["reward_speed_m_s"]
+    assert filtered["frequency_hz"] == f
+    assert filtered["reward_speed_m_s"] == pytest.approx(expected, rel=2e-3)
+    assert filtered["reward_speed_m_s"] < 0.95 * best_tuned(machine, "sine", grid=(f,), band=(f, f))["reward_speed_m_s"]

@@ -117,3 +117,42 @@ def test_a_band_limit_of_none_is_the_default_cut():
     m = load_machine("round")
     res = optimise_knots(m, 8, freq=300.0, popsize=8, first_budget=8, max_budget=8, band_limit=None)
     assert res.band_hi == trusted_band_hz(m)[1]
+
+
+def test_a_search_through_the_command_filter_predicts_what_the_voltage_mode_does():
+    """`filter_hz` scores each drive as the voltage mode's command filter passes it once settled (the
+    harmonics times the filter's gain). The voltage env, fed the optimum's command sample by sample
+    at 20 kHz through its causal filter (a separate implementation: a state space integrated step by
+    step), must crawl at the speed the search predicted."""
+    import jax
+    import jax.numpy as jnp
+
+    from worm_env import core
+    from worm_env.command_filter import periodic_response
+    from worm_env.precision import float64
+    from worm_pipe.agents.trajopt import knots_drive
+
+    m = load_machine("round")
+    corner, freq, rate = trusted_band_hz(m)[1], 500.0, 20000.0
+    res = optimise_knots(m, 8, freq=freq, band_limit=False, filter_hz=corner, popsize=8, first_budget=32,
+                         max_budget=32, seed=0)
+    command = knots_drive(m, res.knots, freq)
+    with float64():
+        passed = np.asarray(periodic_response(jnp.asarray(command), freq, corner, 0.0, 150.0))
+    np.testing.assert_allclose(res.table(m), passed, atol=1e-9)
+    assert out_of_band_fraction(command, freq, corner) > 1e-3  # the command itself is not band-limited
+
+    n = int(0.1 * rate)  # the evaluator's 50 ms settling, then its 50 ms window
+    phase = (np.arange(n) * freq / rate) % 1.0
+    volts = np.interp(phase, np.arange(257) / 256, np.append(command, command[0]))
+    params = core.make_env_params(machine=m, action_mode="voltage", control_rate_hz=rate, band_limit=corner,
+                                  max_episode_steps=n)
+    _, state = core.reset(params, jax.random.PRNGKey(0))
+
+    def body(s, a):
+        _, s, _, _, info = core.step(params, s, a[None], jax.random.PRNGKey(0))
+        return s, info["advance_m"] - info["regress_m"]
+
+    _, net = jax.lax.scan(body, state, jnp.asarray(volts / 75.0 - 1.0, jnp.float32))
+    measured = float(np.sum(np.asarray(net, float)[n // 2:])) / 0.05
+    assert measured == pytest.approx(res.metrics["reward_speed_m_s"], rel=0.01)  # unfiltered: 9.5 % off

@@ -141,21 +141,18 @@ def test_a_band_limit_that_is_not_a_frequency_is_one_line(bad):
         WormPipeEnv(band_limit=bad)
 
 
-def test_band_limit_belongs_to_the_waveform_mode():
-    with pytest.raises(InputError, match="action_mode='waveform'"):
-        WormPipeEnv(action_mode="voltage", band_limit=True)
-
-
 def test_band_limit_default_resolves_by_mode_and_opt_out():
-    """Not given: a cut in the waveform mode; none in the voltage mode (no period to cut) or where
-    `allow_untrusted_freq` opts out of the band (a cut at its top would erase the drives above it)."""
+    """Not given: the band's top in either mode (a cut in the waveform mode, the command filter's
+    corner in the voltage mode); none where `allow_untrusted_freq` opts out of the band (a cut at its
+    top would erase the drives above it)."""
     from worm_env.core import resolve_options
 
     assert resolve_options()["band_limit"] is True
-    assert resolve_options(action_mode="voltage")["band_limit"] is False
+    assert resolve_options(action_mode="voltage")["band_limit"] is True
     assert resolve_options(allow_untrusted_freq=True)["band_limit"] is False
     assert resolve_options(allow_untrusted_freq=True, band_limit=True)["band_limit"] is True
-    assert WormPipeEnv(action_mode="voltage").spec_.band_hi == 0.0
+    assert WormPipeEnv(action_mode="voltage").spec_.band_hi == pytest.approx(_band()[1])
+    assert WormPipeEnv(action_mode="voltage", band_limit=False).spec_.band_hi == 0.0
 
 
 @pytest.mark.parametrize("opts", [{"frequency_hz": 1000.0},

@@ -1,0 +1,105 @@
+"""The voltage mode's command filter: a causal 4th-order Butterworth low-pass at the band's top.
+
+## Why
+The waveform mode keeps a drive inside the trusted band by cutting every harmonic above the band's
+top (`worm_env.waveforms.band_limited`): a drive there has a period to cut. A voltage-mode policy
+commands one sample per control step and has no period; at 20 kHz it could again learn the fast
+vibration the rigid model rewards (README, "the trusted band"). What keeps it in the band is what
+a real amplifier's bandwidth does: a causal low-pass between the command and the stack.
+
+## The filter
+- Butterworth, order 4, corner (-3 dB) at the cut frequency: at the corner 0.71 of an amplitude
+  passes, at twice the corner (the lowest mode the band's rule keeps the drive below) 0.062, at three
+  times 0.012 (power 0.4 % and 0.015 %). A first-order filter would pass 0.45 and 0.32 there. The
+  price is paid inside the band: 0.93 of the amplitude at 0.8x the corner, 0.78 at 0.95x.
+- The command is held for a control step (zero-order hold) and the filter is integrated exactly
+  over each integrator sub-step (`step_matrices`), so the stack sees the filter's smooth output, not
+  the hold's staircase.
+- The output is clipped to the stack's range [v_min, v_max], as an amplifier saturates at its rails
+  (a Butterworth step overshoots by up to 11 %). A clipped drive regains some harmonics;
+  `high_band_power` (closed-loop benchmark) and `out_of_band_power` (worm-eval) measure what is left.
+- `periodic_response` is the same filter on a periodic drive after its transient (each harmonic times
+  the filter's gain), for scoring open-loop drives as the filtered voltage mode plays them.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import jax.numpy as jnp
+import numpy as np
+from scipy import linalg, signal
+
+ORDER = 4
+
+
+@cache
+def _prototype() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C) of the Butterworth prototype with its corner at 1 rad/s (entries of order one)."""
+    z, p, k = signal.butter(ORDER, 1.0, analog=True, output="zpk")
+    a, b, c, _ = signal.zpk2ss(z, p, k)
+    return a, b[:, 0], c[0]
+
+
+def rest_state(v) -> jnp.ndarray:
+    """The filter's state after a long hold at voltage `v` (its output is then `v`): jnp, traced `v`."""
+    a, b, _ = _prototype()
+    return jnp.asarray(-np.linalg.solve(a, b)) * v
+
+
+@cache
+def step_matrices(corner_hz: float, dt_step: float, n_sub: int) -> tuple[np.ndarray, ...]:
+    """Exact zero-order-hold discretisation of one control step of `n_sub` sub-steps:
+    (Yx (n_sub, N), Yu (n_sub,), Phi (N, N), Gamma (N,)) with the output at every sub-step's midpoint
+    y = Yx @ x0 + Yu * u and the state after the step x1 = Phi @ x0 + Gamma * u."""
+    a, b, c = _prototype()
+    w = 2.0 * math.pi * corner_hz
+    n = a.shape[0]
+
+    def hold(h: float) -> tuple[np.ndarray, np.ndarray]:  # expm of [[A, B], [0, 0]] * h
+        m = np.zeros((n + 1, n + 1))
+        m[:n, :n], m[:n, n] = w * a * h, w * b * h
+        e = linalg.expm(m)
+        return e[:n, :n], e[:n, n]
+
+    h = dt_step / n_sub
+    phi_h, gam_h = hold(h)
+    phi_m, gam_m = hold(0.5 * h)
+    yx, yu = np.zeros((n_sub, n)), np.zeros(n_sub)
+    x_of_x0, x_of_u = np.eye(n), np.zeros(n)  # the state at sub-step i's start
+    for i in range(n_sub):
+        yx[i] = c @ phi_m @ x_of_x0
+        yu[i] = c @ (phi_m @ x_of_u + gam_m)
+        x_of_x0, x_of_u = phi_h @ x_of_x0, phi_h @ x_of_u + gam_h
+    return yx, yu, x_of_x0, x_of_u
+
+
+def filter_step(corner_hz: float, dt_step: float, n_sub: int, x0, u, v_min, v_max):
+    """One control step with the command `u` held: (the stack's command at each sub-step's midpoint,
+    clipped to [v_min, v_max], (n_sub,); the filter's state after the step). jnp, vmappable."""
+    yx, yu, phi, gam = (jnp.asarray(m, x0.dtype) for m in step_matrices(corner_hz, dt_step, n_sub))
+    y = jnp.clip(yx @ x0 + yu * u, v_min, v_max)
+    return y, phi @ x0 + gam * u
+
+
+def gain(freq_hz, corner_hz: float):
+    """The filter's complex gain at `freq_hz` (jnp or NumPy array; the Butterworth poles in closed form)."""
+    s = 1j * jnp.asarray(freq_hz) / corner_hz
+    k = np.arange(1, ORDER + 1)
+    poles = np.exp(1j * np.pi * (2 * k + ORDER - 1) / (2 * ORDER))  # left half-plane, unit circle
+    out = 1.0
+    for p in poles:
+        out = out * (-p) / (s - p)
+    return out
+
+
+def periodic_response(table, freq, corner_hz: float, v_min, v_max):
+    """One period `table` of a drive at `freq` Hz as the filter passes it once settled: each harmonic
+    times `gain`, clipped to [v_min, v_max] as the causal filter's output is. jnp, vmappable."""
+    table = jnp.asarray(table)
+    n = table.shape[-1]
+    k = jnp.arange(n // 2 + 1)
+    g = gain(k * jnp.asarray(freq, table.dtype)[..., None], corner_hz)
+    out = jnp.fft.irfft(jnp.fft.rfft(table, axis=-1) * g, n=n, axis=-1).astype(table.dtype)
+    return jnp.clip(out, v_min, v_max)
