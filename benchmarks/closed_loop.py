@@ -13,7 +13,9 @@ trajectory optimum (CMA-ES over 16 knots and the frequency, every candidate cut 
 its harmonics, started from the tuned sine); and the same two through the policy's own command filter
 (`sine_filtered`, `optimum_filtered`: the voltage mode's `band_limit`, a causal low-pass at the band's
 top, `worm_env.command_filter`), the open-loop drives of the actuator the policy drives, against
-which closing the loop is judged. `high_band_power` is the
+which closing the loop is judged; and `nominal_design`, the filtered optimum designed on the
+family's nominal machine and played on each test machine (the open-loop drive a user without the
+sensor loop would run: does sensing pay across the family?). `high_band_power` is the
 share of the stack voltage's AC power above the trusted band's upper end: a closed-loop drive that
 wins by fast vibration is winning where the model is not trusted, and this says so.
 `spectrum_diff_from_first` compares the drive's amplitude spectrum with that on the first machine:
@@ -122,21 +124,24 @@ def open_loop(cfg, band: tuple[float, float], evals: int, seed: int, filter_hz: 
                              x0=x0, **cut)
         share = out_of_band_fraction(opt.table(cfg), opt.frequency_hz, band[1])
         out[f"sine_{'tuned' if not suffix else 'filtered'}"] = sine
-        out[f"optimum{suffix}"] = {**opt.metrics, "out_of_band_power": share}
+        out[f"optimum{suffix}"] = {**opt.metrics, "out_of_band_power": share, "table": opt.table(cfg)}
     return out
 
 
-def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int) -> dict:
+def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int, nominal: dict) -> dict:
     """One test machine: the policy through its command filter (the corner it was trained with, on
-    every machine: the actuator is the same) against that machine's open-loop drives."""
-    from worm_env import core
+    every machine: the actuator is the same) against that machine's open-loop drives, and against
+    `nominal`, the filtered optimum designed on the family's nominal machine and played on this one
+    (what a user without the sensor loop would run)."""
     from worm_env.metrics import speed_ratio
     from worm_env.trusted import trusted_band_hz
+    from worm_pipe.agents.baselines import evaluate_table
 
     band = trusted_band_hz(cfg)
-    filter_hz = core.make_env_params(**{**env_opts, "randomise": None}).spec.band_hi
+    filter_hz = nominal["filter_hz"]
     loop = closed_loop_drive(policy, {**env_opts, "band_limit": filter_hz or False}, cfg, seed, 0.05, 0.05)
     base = open_loop(cfg, band, evals, seed, filter_hz)
+    base["nominal_design"] = evaluate_table(cfg, nominal["table"], nominal["frequency_hz"])
     row = {"stiffness_n_m": cfg.flat[STIFFNESS], "trusted_band_hz": list(band), "command_filter_hz": filter_hz,
            "closed_loop_m_s": loop["reward_speed_m_s"], "closed_loop_hz": dominant_hz(loop["volt"], loop["rate_hz"]),
            "high_band_power": high_band_power(loop["volt"], loop["rate_hz"], band[1]), "volt": loop["volt"]}
@@ -153,8 +158,9 @@ def study(timesteps: int, evals: int, seed: int, progress=print) -> dict:
     """Train once on the family, then one row per test machine."""
     import numpy as np
 
-    from worm_env.core import load_env_config, machine_config
+    from worm_env.core import load_env_config, machine_config, make_env_params
     from worm_env.resources import config_dir
+    from worm_env.trusted import trusted_band_hz
     from worm_pipe.agents.ppo_jax import load_config, train
 
     env_opts = load_env_config(ENV_CONFIG)
@@ -165,8 +171,13 @@ def study(timesteps: int, evals: int, seed: int, progress=print) -> dict:
     out = {"env": env_opts, "timesteps": timesteps, "train_s": time.perf_counter() - t0,
            "final_reward_per_step_um": res.history[-1][2], "trajopt_evals": evals, "machines": []}
     base = machine_config(env_opts["machine"])
+    filter_hz = make_env_params(**{**env_opts, "randomise": None}).spec.band_hi
+    nominal = {**open_loop(base, trusted_band_hz(base), evals, seed, filter_hz)["optimum_filtered"],
+               "filter_hz": filter_hz}
+    out["nominal_design"] = {"stiffness_n_m": base.flat[STIFFNESS], "reward_speed_m_s": nominal["reward_speed_m_s"],
+                             "frequency_hz": nominal["frequency_hz"]}
     for k in STIFFNESS_N_M:
-        row = machine_row(res.policy, env_opts, base.with_values({STIFFNESS: k}), evals, seed)
+        row = machine_row(res.policy, env_opts, base.with_values({STIFFNESS: k}), evals, seed, nominal)
         first = out["machines"][0]["volt"] if out["machines"] else row["volt"]
         # does the policy use what it senses? its stack voltage on this machine against the first one's
         row["volt_rms_diff_from_first_v"] = float(np.sqrt(np.mean((row["volt"] - first) ** 2)))

@@ -41,3 +41,23 @@ def test_a_constant_command_does_not_crawl():
     out = closed_loop_drive(policy, env, "seed", seed=0, settle_s=0.01, window_s=0.01)
     assert abs(out["speed_m_s"]) < 1e-7 and len(out["volt"]) == 50
     assert np.ptp(out["volt"]) == pytest.approx(0.0, abs=1e-3)  # the stack sits at its held command
+
+
+@pytest.mark.slow  # about 80 s on 2 cores: a tiny training and nine tiny searches
+def test_a_tiny_study_has_every_reference_and_scores_the_nominal_design_on_every_machine():
+    """The filter is the policy's on every machine; through it the sine tuned near the band's top is
+    slower than the one cut to the band (the filter costs amplitude there: 0.71 at the corner); the
+    nominal design is designed once and scored on every machine, and crawls on the stiffest."""
+    from worm_pipe.benchmarks.closed_loop import study
+
+    res = study(4096, 64, 0, progress=lambda _m: None)
+    assert res["nominal_design"]["reward_speed_m_s"] > 0
+    for row in res["machines"]:
+        corner = row["command_filter_hz"]
+        assert corner == pytest.approx(row["trusted_band_hz"][1])
+        if row["sine_tuned_hz"] > 0.8 * corner:
+            assert row["sine_filtered_m_s"] < 0.97 * row["sine_tuned_m_s"]
+        assert row["nominal_design_hz"] == res["nominal_design"]["frequency_hz"]
+        assert {"optimum_filtered_m_s", "optimum_filtered_out_of_band_power", "closed_loop_over_nominal_design",
+                "high_band_power", "spectrum_diff_from_first"} <= set(row)
+    assert res["machines"][-1]["nominal_design_m_s"] > 0  # the stiffest machine crawls with the nominal drive
