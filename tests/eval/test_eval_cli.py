@@ -89,7 +89,7 @@ def test_an_uncut_run_reports_its_drive_s_power_above_the_band(run_dir, tmp_path
                           "--no-robustness"]) == 0
     share = json.loads(js.read_text())["policy"]["out_of_band_power"]
     assert 1e-3 < share < 1.0
-    assert f"policy {100 * share:.2g} %" in capsys.readouterr().out
+    assert f"policy {100 * share:.3g} %" in capsys.readouterr().out
 
 
 def test_json_flag_prints_one_object(run_dir, capsys):
