@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from worm_env.command_filter import periodic_response
+from worm_env.command_filter import CommandFilter, checked_filter, periodic_response
 from worm_env.config import MachineConfig
 from worm_env.core import settled_rates
 from worm_env.metrics import MICRO, reward_um
@@ -109,31 +109,35 @@ def shape_baseline(machine: MachineConfig, shape: str, freq: float, **kw) -> dic
 
 
 def best_tuned(machine: MachineConfig, shape: str = "sine", grid=SINE_GRID_HZ, band=None,
-               filter_hz: float | None = None, **kw) -> dict:
+               command_filter: CommandFilter | None = None, **kw) -> dict:
     """The shape at the frequency (grid, then a finer grid around the best) of best reward speed.
 
     The search stays in `band` (low, high) Hz, by default the machine's trusted band
     (`worm_env.trusted`): grid points outside it are moved to its ends. `band_hz` says what was searched.
-    With `filter_hz` the shape is scored as the voltage mode's command filter with that corner passes
-    it once settled (`worm_env.command_filter.periodic_response`).
+    With `command_filter` the shape is scored as the voltage mode's hold and filter pass it once
+    settled (`worm_env.command_filter.periodic_response`); the result records it.
     """
     v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
     table = shape_table(shape, v_min, v_max)
     lo, hi = check_band(band, "best_tuned: band") if band is not None else trusted_band_hz(machine)
+    command_filter = checked_filter(command_filter)
     freqs = np.unique(np.clip(np.asarray(grid, float), lo, hi))
 
     def search(freqs):
         tables = np.repeat(table[None], len(freqs), 0)
-        if filter_hz:
+        if command_filter is not None:
             with float64():
-                tables = np.asarray(periodic_response(tables, np.asarray(freqs), float(filter_hz), v_min, v_max))
+                tables = np.asarray(periodic_response(tables, np.asarray(freqs), command_filter, v_min, v_max))
         res = evaluate_tables(machine, tables, freqs, **kw)
         return max(res, key=lambda r: r["reward_speed_m_s"])
 
     best = search(freqs)
     f0 = best["frequency_hz"]
     fine = search(np.clip(np.geomspace(f0 / 1.1, f0 * 1.1, 17), freqs[0], freqs[-1]))
-    return {"shape": shape, **max(best, fine, key=lambda r: r["reward_speed_m_s"]), "band_hz": [lo, hi]}
+    out = {"shape": shape, **max(best, fine, key=lambda r: r["reward_speed_m_s"]), "band_hz": [lo, hi]}
+    if command_filter is not None:
+        out["command_filter"] = {"corner_hz": command_filter.corner_hz, "hold_s": command_filter.hold_s}
+    return out
 
 
 def all_baselines(machine: MachineConfig, freq: float, **kw) -> dict[str, dict]:

@@ -19,7 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from worm_env import command_filter, core
+from worm_env import core
+from worm_env.command_filter import CommandFilter, checked_filter, periodic_response
 from worm_env.config import MachineConfig
 from worm_env.errors import InputError
 from worm_env.metrics import MICRO, reward_um
@@ -57,19 +58,19 @@ class TrajoptResult:
     history: list = field(default_factory=list)  # (evaluations, best reward speed m/s) per doubling
     seconds: float = 0.0
     band_hi: float | None = None  # harmonics above this were cut from every drive searched (`band_limit`)
-    filter_hz: float | None = None  # every drive searched passed the voltage mode's command filter at this corner
+    command_filter: CommandFilter | None = None  # every drive searched passed the voltage mode's filter
 
     def table(self, machine: MachineConfig) -> np.ndarray:
-        return knots_drive(machine, self.knots, self.frequency_hz, self.band_hi, self.filter_hz)
+        return knots_drive(machine, self.knots, self.frequency_hz, self.band_hi, self.command_filter)
 
 
 def knots_drive(machine: MachineConfig, knots, freq: float, band_hi: float | None = None,
-                filter_hz: float | None = None) -> np.ndarray:
+                command_filter: CommandFilter | None = None) -> np.ndarray:
     """One period of the drive of `knots` at `freq` as the env plays it (cut above `band_hi` when given,
-    through the command filter at `filter_hz` when given)."""
+    as the stack receives it through `command_filter` when given)."""
     knots = np.asarray(knots, float)
     spec = action_spec(machine, len(knots), freq, band_hi=band_hi)
-    return drives(spec, machine, knots[None], filter_hz=filter_hz)[0][0]
+    return drives(spec, machine, knots[None], command_filter=command_filter)[0][0]
 
 
 def action_spec(machine: MachineConfig, n_knots: int, freq: float | None,
@@ -104,24 +105,24 @@ def action_of(spec: core.EnvSpec, machine: MachineConfig, table, freq: float) ->
 
 @with_dtype_scope
 def drives(spec: core.EnvSpec, machine: MachineConfig, X, dtype=jnp.float64,
-           filter_hz: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+           command_filter: CommandFilter | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(tables, frequencies) of a batch of actions, mapped exactly as the env maps them (its
-    `band_limit` cut included), then, with `filter_hz`, as the voltage mode's command filter with that
-    corner passes them once settled (`worm_env.command_filter.periodic_response`)."""
+    `band_limit` cut included), then, with `command_filter`, as the voltage mode's hold and filter
+    pass them once settled (`worm_env.command_filter.periodic_response`)."""
     v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
     to_drive = jax.vmap(partial(core.action_to_drive, spec), in_axes=(0, None, None))
     tables, freqs = to_drive(jnp.asarray(X, dtype), v_min, v_max)
-    if filter_hz:
-        tables = command_filter.periodic_response(tables, freqs, float(filter_hz), v_min, v_max)
+    if command_filter is not None:
+        tables = periodic_response(tables, freqs, command_filter, v_min, v_max)
     return np.asarray(tables, float), np.asarray(freqs, float)
 
 
 def search_score(spec: core.EnvSpec, machine: MachineConfig, p, X: np.ndarray,
-                 regress_weight: float = 1.0, filter_hz: float | None = None) -> np.ndarray:
+                 regress_weight: float = 1.0, command_filter: CommandFilter | None = None) -> np.ndarray:
     """Reward speed (m/s) of a batch of actions as the search sees it: `table_rates` with the evaluator's
     own defaults (settle, window, step), in float32 (`p`: the machine's float32 parameters, made once
     per search)."""
-    tables, fr = drives(spec, machine, X, jnp.float32, filter_hz)
+    tables, fr = drives(spec, machine, X, jnp.float32, command_filter)
     adv, reg = table_rates(p, tables, fr)
     return reward_um(adv, reg, regress_weight) / MICRO
 
@@ -142,7 +143,7 @@ def optimise_knots(
     sigma0: float = 0.5,
     x0=None,
     band_limit: bool | float | None = True,
-    filter_hz: float | None = None,
+    command_filter: CommandFilter | None = None,
 ) -> TrajoptResult:
     """CMA-ES from a flat waveform (or `x0`); `freq=None` optimises the frequency too, in `freq_bounds`.
 
@@ -153,19 +154,21 @@ def optimise_knots(
     is an InputError, as in the env): every candidate is cut
     (`worm_env.waveforms.band_limited`). The band's rule holds for every component of a drive, and
     without the cut the optimum hides its power in harmonics above the band (README).
-    `filter_hz` scores every candidate as the voltage mode's command filter with that corner passes it
-    (`worm_env.command_filter`): the open-loop optimum of the actuator a voltage-mode policy drives.
+    `command_filter` (`worm_env.command_filter.CommandFilter`, e.g. `core.command_filter_of(spec)`)
+    scores every candidate as the voltage mode's hold and filter pass it: the open-loop optimum of the
+    actuator a voltage-mode policy drives.
     """
     t0 = time.perf_counter()
     freq_bounds, band = _bounds_in_band(machine, freq, freq_bounds, band)
     if band_limit is None:  # as in the env: the default
         band_limit = True
     core.check_band_limit(band_limit)
+    command_filter = checked_filter(command_filter)
     band_hi = None if band_limit is False else float(band[1]) if band_limit is True else float(band_limit)
     spec = action_spec(machine, n_knots, freq, freq_bounds, band_hi)
     dim = spec.act_dim
     score = partial(search_score, spec, machine, machine.to_params(jnp.float32), regress_weight=regress_weight,
-                    filter_hz=filter_hz)
+                    command_filter=command_filter)
 
     start = np.zeros(dim) if x0 is None else np.asarray(x0, float)
     es = cma.CMAEvolutionStrategy(start, sigma0, {"popsize": popsize, "bounds": [-1, 1], "seed": seed + 1,
@@ -187,8 +190,8 @@ def optimise_knots(
         if gain < tol * abs(history[-2][1] if len(history) >= 2 else 0.0) or budget >= max_budget:
             break
         budget *= 2
-    tables, freqs = drives(spec, machine, best_x[None], filter_hz=filter_hz)
+    tables, freqs = drives(spec, machine, best_x[None], command_filter=command_filter)
     f_best = float(freqs[0])
     metrics = evaluate_table(machine, tables[0], f_best, regress_weight=regress_weight)
     knots = best_x[:n_knots]
-    return TrajoptResult(knots, f_best, metrics, evals, history, time.perf_counter() - t0, band_hi, filter_hz)
+    return TrajoptResult(knots, f_best, metrics, evals, history, time.perf_counter() - t0, band_hi, command_filter)

@@ -99,32 +99,45 @@ def dominant_hz(volt, rate_hz: float) -> float:
     return float(f[int(power.argmax())])
 
 
-def open_loop(cfg, band: tuple[float, float], evals: int, seed: int, filter_hz: float) -> dict[str, dict]:
+def open_loop(cfg, band: tuple[float, float], evals: int, seed: int, command_filter) -> dict[str, dict]:
     """On machine `cfg`, the sine tuned in the band and the trajectory optimum, twice: cut to the band
     as the waveform mode cuts (`sine_tuned`, `optimum`), and through the policy's own command filter
     (`sine_filtered`, `optimum_filtered`: the open-loop drives of the actuator the policy drives).
 
     Each optimum starts from its tuned sine (as worm-design's does): from the flat waveform 3200
     evaluations ended below the tuned sine on three of the four machines once every candidate was
-    cut to the band (session 29), a reference weaker than the sine it should bound.
+    cut to the band (session 29), a reference weaker than the sine it should bound. Sixteen knots do
+    not draw a sine exactly, so a search can still end a little below it; the optimum is then the
+    sine (`from`: which of the two it is), the best open-loop drive known.
     """
     import numpy as np
 
+    from worm_env.command_filter import periodic_response
+    from worm_env.precision import float64
     from worm_env.waveforms import out_of_band_fraction, shape_table
     from worm_pipe.agents.baselines import best_tuned
     from worm_pipe.agents.trajopt import action_of, action_spec, optimise_knots
 
     grid = tuple(np.geomspace(band[0], band[1], 25))
-    table = shape_table("sine", cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"])
+    volts = cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"]
+    table = shape_table("sine", *volts)
     out = {}
-    for suffix, cut in (("", {}), ("_filtered", {"filter_hz": filter_hz, "band_limit": False})):
-        sine = best_tuned(cfg, "sine", grid=grid, band=band, filter_hz=cut.get("filter_hz"))
+    for suffix, cut in (("", {}), ("_filtered", {"command_filter": command_filter, "band_limit": False})):
+        sine = best_tuned(cfg, "sine", grid=grid, band=band, command_filter=cut.get("command_filter"))
         x0 = action_of(action_spec(cfg, 16, None, band), cfg, table, sine["frequency_hz"])
         opt = optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed,
                              x0=x0, **cut)
-        share = out_of_band_fraction(opt.table(cfg), opt.frequency_hz, band[1])
+        if opt.metrics["reward_speed_m_s"] >= sine["reward_speed_m_s"]:
+            best = {**opt.metrics, "table": opt.table(cfg), "from": "cma-es"}
+        else:
+            passed = table
+            if suffix and command_filter is not None:
+                with float64():
+                    passed = np.asarray(periodic_response(table, sine["frequency_hz"], command_filter, *volts))
+            best = {**sine, "table": passed, "from": "sine"}
         out[f"sine_{'tuned' if not suffix else 'filtered'}"] = sine
-        out[f"optimum{suffix}"] = {**opt.metrics, "out_of_band_power": share, "table": opt.table(cfg)}
+        out[f"optimum{suffix}"] = {**best, "out_of_band_power": out_of_band_fraction(best["table"],
+                                                                                      best["frequency_hz"], band[1])}
     return out
 
 
@@ -138,11 +151,13 @@ def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int, nomina
     from worm_pipe.agents.baselines import evaluate_table
 
     band = trusted_band_hz(cfg)
-    filter_hz = nominal["filter_hz"]
-    loop = closed_loop_drive(policy, {**env_opts, "band_limit": filter_hz or False}, cfg, seed, 0.05, 0.05)
-    base = open_loop(cfg, band, evals, seed, filter_hz)
+    filt = nominal["command_filter"]
+    loop = closed_loop_drive(policy, {**env_opts, "band_limit": filt.corner_hz if filt else False}, cfg, seed,
+                             0.05, 0.05)
+    base = open_loop(cfg, band, evals, seed, filt)
     base["nominal_design"] = evaluate_table(cfg, nominal["table"], nominal["frequency_hz"])
-    row = {"stiffness_n_m": cfg.flat[STIFFNESS], "trusted_band_hz": list(band), "command_filter_hz": filter_hz,
+    row = {"stiffness_n_m": cfg.flat[STIFFNESS], "trusted_band_hz": list(band),
+           "command_filter_hz": filt.corner_hz if filt else 0.0,
            "closed_loop_m_s": loop["reward_speed_m_s"], "closed_loop_hz": dominant_hz(loop["volt"], loop["rate_hz"]),
            "high_band_power": high_band_power(loop["volt"], loop["rate_hz"], band[1]), "volt": loop["volt"]}
     for name, r in base.items():
@@ -158,7 +173,7 @@ def study(timesteps: int, evals: int, seed: int, progress=print) -> dict:
     """Train once on the family, then one row per test machine."""
     import numpy as np
 
-    from worm_env.core import load_env_config, machine_config, make_env_params
+    from worm_env.core import command_filter_of, load_env_config, machine_config, make_env_params
     from worm_env.resources import config_dir
     from worm_env.trusted import trusted_band_hz
     from worm_pipe.agents.ppo_jax import load_config, train
@@ -171,9 +186,8 @@ def study(timesteps: int, evals: int, seed: int, progress=print) -> dict:
     out = {"env": env_opts, "timesteps": timesteps, "train_s": time.perf_counter() - t0,
            "final_reward_per_step_um": res.history[-1][2], "trajopt_evals": evals, "machines": []}
     base = machine_config(env_opts["machine"])
-    filter_hz = make_env_params(**{**env_opts, "randomise": None}).spec.band_hi
-    nominal = {**open_loop(base, trusted_band_hz(base), evals, seed, filter_hz)["optimum_filtered"],
-               "filter_hz": filter_hz}
+    filt = command_filter_of(make_env_params(**{**env_opts, "randomise": None}).spec)
+    nominal = {**open_loop(base, trusted_band_hz(base), evals, seed, filt)["optimum_filtered"], "command_filter": filt}
     out["nominal_design"] = {"stiffness_n_m": base.flat[STIFFNESS], "reward_speed_m_s": nominal["reward_speed_m_s"],
                              "frequency_hz": nominal["frequency_hz"]}
     for k in STIFFNESS_N_M:

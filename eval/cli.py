@@ -126,8 +126,27 @@ def policy_episodes(model, run_cfg: dict, episodes: int, seed: int, vecnorm):
             table, freq = np.asarray(table, float), float(freq)
         else:
             table, freq = voltage_period(np.array([a[0] for a in acts]), sp.control_dt, env)
+            table = stack_period(table, freq, sp, env)
         out.append((table, freq, closed, np.asarray(acts[-1], float)))
     return out, env.machine
+
+
+def stack_period(table, freq: float, spec, env):
+    """One period of a voltage-mode policy's command as the stack receives it: through the env's hold
+    and command filter (`band_limit`), once settled; unchanged where the env has no filter. Why: the
+    raw command of a filtered policy is not what the machine is driven with (a 2 kHz square command,
+    replayed raw, scored 23 mm/s where the filtered env crawled at 0.7)."""
+    import numpy as np
+
+    from worm_env.command_filter import periodic_response
+    from worm_env.core import command_filter_of
+    from worm_env.precision import float64
+
+    filt = command_filter_of(spec)
+    if filt is None:
+        return table
+    with float64():
+        return np.asarray(periodic_response(table, freq, filt, float(env.params.v_min), float(env.params.v_max)))
 
 
 def reference_optimum(machine, env: dict, last_action, w: float, seed: int, budget: int) -> dict:
@@ -277,6 +296,10 @@ def run(args) -> int:
     env = run_cfg["env"]
     if args.trajopt_budget > 0 and env["action_mode"] == "waveform":
         baselines.update(reference_optimum(machine, env, eps[0][3], w, args.seed, args.trajopt_budget))
+    elif args.trajopt_budget > 0:
+        print("worm-eval: no trajectory optimum for a voltage-mode policy (it has no knots to search); "
+              "python -m worm_pipe.benchmarks.closed_loop searches one through the command filter", file=sys.stderr)
+    baselines.update(filtered_sine(machine, env, w))
     ratios = policy_ratios(policy, baselines)
     result = {"args": vars(args), "policy_run": str(args.policy), "algo": run_cfg["algo"], "episodes": args.episodes,
               "seed": args.seed, "machine": machine.name, "policy": policy, "baselines": baselines,
@@ -304,11 +327,22 @@ def run(args) -> int:
     return 0
 
 
+def filtered_sine(machine, env: dict, w: float) -> dict:
+    """For a policy behind the voltage mode's command filter: the sine tuned as the same hold and filter
+    pass it (`sine_tuned_filtered`), the sine it had the same chance as; nothing for other policies."""
+    from worm_env.core import command_filter_of, make_env_params
+    from worm_pipe.agents.baselines import best_tuned
+
+    filt = command_filter_of(make_env_params(**{**env, "machine": machine, "randomise": None}).spec)
+    return {} if filt is None else {"sine_tuned_filtered": best_tuned(machine, "sine", command_filter=filt,
+                                                                      regress_weight=w)}
+
+
 def policy_ratios(policy: dict, baselines: dict) -> dict:
     """The policy's reward speed over each reference's (`worm_env.metrics.speed_ratio`: positive pairs only)."""
     from worm_env.metrics import speed_ratio
 
-    refs = ("sine_best_tuned", "sine_same_freq", "trajopt_optimum")
+    refs = ("sine_best_tuned", "sine_same_freq", "trajopt_optimum", "sine_tuned_filtered")
     return {f"vs_{k}": speed_ratio(policy["reward_speed_m_s"], baselines[k]["reward_speed_m_s"])
             for k in refs if k in baselines}
 

@@ -230,6 +230,7 @@ def _prepare(args) -> tuple[dict, Path, object, object]:
     if args.resume and not (out / "model.zip").exists():
         raise UsageError(f"--resume: {out / 'model.zip'} does not exist")
     plan = _resume_plan(args, out) if args.resume else _fresh_plan(args)
+    _warn_short_horizon(plan)
     venv, eval_env = build_envs(plan["env_opts"], plan["hyperparams"], plan["n_envs"], plan["seed"], out,
                                 args.resume)
     if args.resume:
@@ -238,6 +239,17 @@ def _prepare(args) -> tuple[dict, Path, object, object]:
         model = make_model(plan["algo"], venv, plan["hyperparams"], plan["seed"], tensorboard_log=str(out / "tb"),
                            verbose=max(0, args.verbose - 1))
     return plan, out, model, eval_env
+
+
+def _warn_short_horizon(plan: dict) -> None:
+    """One line where a voltage-mode run discounts the future away: a command reaches the stack over
+    many control steps (slew limit; through the command filter a pulse peaks 13 steps later at
+    20 kHz), so gamma 0 (the waveform mode's SAC/TD3 setting, one step one whole drive) cannot credit
+    an action with the motion it causes."""
+    gamma = float(plan["hyperparams"].get("gamma", 0.99))
+    if plan["env_opts"].get("action_mode") == "voltage" and gamma < 0.9:
+        print(f"worm-train: warning: gamma {gamma:g} in the voltage mode: an action's effect arrives over many "
+              "control steps; configs/train/ppo_jax_closed_loop.yaml uses 0.99", file=sys.stderr)
 
 
 def _segments(out: Path, resume: bool) -> list[dict]:

@@ -18,20 +18,72 @@ a real amplifier's bandwidth does: a causal low-pass between the command and the
 - The output is clipped to the stack's range [v_min, v_max], as an amplifier saturates at its rails
   (a Butterworth step overshoots by up to 11 %). A clipped drive regains some harmonics;
   `high_band_power` (closed-loop benchmark) and `out_of_band_power` (worm-eval) measure what is left.
-- `periodic_response` is the same filter on a periodic drive after its transient (each harmonic times
-  the filter's gain), for scoring open-loop drives as the filtered voltage mode plays them.
+- `CommandFilter` (corner, and the control step the command is held for) is what an open-loop
+  reference needs to be scored as the voltage mode would play it: `periodic_response` is the same
+  filter on a periodic drive after its transient, each harmonic times the hold's and the filter's
+  gains. Without the hold a 5 kHz policy could not reach the reference (a filtered optimum fed
+  sample by sample at 5 kHz crawled at 0.96x its prediction; the hold's gain at 566 Hz is 0.98).
+- The policy's observation carries the filter's state (`core.observe`), so the filtered voltage mode
+  stays a Markov decision process.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import cache
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy import linalg, signal
 
+from worm_env.errors import InputError
+
 ORDER = 4
+HIGHEST = jax.lax.Precision.HIGHEST  # no TF32 on a GPU: a 100 V hold would settle 0.05-0.5 V off
+
+
+def _positive(name: str, value, *, zero_ok: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise InputError(f"command filter: {name} must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or v < 0.0 or (v == 0.0 and not zero_ok):
+        raise InputError(f"command filter: {name} must be finite and {'>= 0' if zero_ok else '> 0'}, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class CommandFilter:
+    """The voltage mode's path from command to stack: the low-pass's corner (Hz) and the step (s) each
+    command is held for (0: a continuous command). `core.command_filter_of(spec)` gives an env's."""
+
+    corner_hz: float
+    hold_s: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "corner_hz", _positive("corner_hz", self.corner_hz))
+        object.__setattr__(self, "hold_s", _positive("hold_s", self.hold_s, zero_ok=True))
+
+    def gain(self, freq_hz):
+        """The complex gain from a periodic command's harmonic at `freq_hz` to the stack's command. A
+        held command carries nothing at or above the hold's Nyquist frequency (it would alias); what
+        the hold adds above it (images of lower harmonics) the filter takes away (0.0006 of an
+        amplitude at 4.4 kHz through a 706 Hz corner)."""
+        f = jnp.asarray(freq_hz)
+        if not self.hold_s:
+            return gain(f, self.corner_hz)
+        hold = jnp.sinc(f * self.hold_s) * jnp.exp(-1j * jnp.pi * f * self.hold_s)
+        return jnp.where(f * self.hold_s < 0.5, hold, 0.0) * gain(f, self.corner_hz)
+
+
+def checked_filter(value) -> CommandFilter | None:
+    """`value` if it is a CommandFilter or None; anything else (a bare corner in Hz, true) is an
+    InputError: a number alone would not say the command's hold, and true no corner."""
+    if value is None or isinstance(value, CommandFilter):
+        return value
+    raise InputError(f"command_filter must be a CommandFilter (e.g. core.command_filter_of(spec)) or None, "
+                     f"got {value!r}")
 
 
 @cache
@@ -79,8 +131,8 @@ def filter_step(corner_hz: float, dt_step: float, n_sub: int, x0, u, v_min, v_ma
     """One control step with the command `u` held: (the stack's command at each sub-step's midpoint,
     clipped to [v_min, v_max], (n_sub,); the filter's state after the step). jnp, vmappable."""
     yx, yu, phi, gam = (jnp.asarray(m, x0.dtype) for m in step_matrices(corner_hz, dt_step, n_sub))
-    y = jnp.clip(yx @ x0 + yu * u, v_min, v_max)
-    return y, phi @ x0 + gam * u
+    y = jnp.clip(jnp.matmul(yx, x0, precision=HIGHEST) + yu * u, v_min, v_max)
+    return y, jnp.matmul(phi, x0, precision=HIGHEST) + gam * u
 
 
 def gain(freq_hz, corner_hz: float):
@@ -94,12 +146,13 @@ def gain(freq_hz, corner_hz: float):
     return out
 
 
-def periodic_response(table, freq, corner_hz: float, v_min, v_max):
-    """One period `table` of a drive at `freq` Hz as the filter passes it once settled: each harmonic
-    times `gain`, clipped to [v_min, v_max] as the causal filter's output is. jnp, vmappable."""
+def periodic_response(table, freq, filt: CommandFilter, v_min, v_max):
+    """One period `table` of a drive at `freq` Hz as the command filter `filt` passes it once settled:
+    each harmonic times `filt.gain`, clipped to [v_min, v_max] as the causal filter's output is. jnp;
+    tables (..., n) with frequencies (...)."""
     table = jnp.asarray(table)
     n = table.shape[-1]
     k = jnp.arange(n // 2 + 1)
-    g = gain(k * jnp.asarray(freq, table.dtype)[..., None], corner_hz)
+    g = filt.gain(k * jnp.asarray(freq, table.dtype)[..., None])
     out = jnp.fft.irfft(jnp.fft.rfft(table, axis=-1) * g, n=n, axis=-1).astype(table.dtype)
     return jnp.clip(out, v_min, v_max)

@@ -331,7 +331,8 @@ class EnvSpec:
     def obs_dim(self) -> int:
         if self.action_mode == "waveform":
             return self.act_dim + 3
-        return 3 + 2 * self.position_history if self.position_history else 5
+        filt = command_filter.ORDER if self.band_hi > 0.0 else 0
+        return (3 + 2 * self.position_history if self.position_history else 5) + filt
 
     @property
     def randomised(self) -> bool:
@@ -483,7 +484,7 @@ def action_to_drive(spec: EnvSpec, action, v_min, v_max):
 
 
 def observe(spec: EnvSpec, p: MachineParams, s: MachineState, action, advance, regress, cycles,
-            sensed=None) -> jax.Array:
+            sensed=None, command=None) -> jax.Array:
     """What a real machine senses: its own last command, the stack voltage, block motion.
 
     waveform: [last action (K or K+1), advance per cycle, regress per cycle (both / 50 um),
@@ -491,6 +492,9 @@ def observe(spec: EnvSpec, p: MachineParams, s: MachineState, action, advance, r
     v1, v2 (/ 0.05 m/s), stack elongation / full stroke], or with `position_history` H the
     sensor's view: [stack voltage, last command, elongation, then the H newest measured position
     increments of (front, rear) per control step, / 1 um] (noisy when `sensor_noise_m` > 0).
+    Through the command filter (`band_limit`) the voltage mode's observation ends with the filter's
+    state (4, about the mid-range rest state, / half the range): the controller's own memory, without
+    which the next stack voltage is not a function of what it observes.
     """
     vn = 2.0 * (s.volt - p.v_min) / (p.v_max - p.v_min) - 1.0
     a = jnp.asarray(action, vn.dtype)
@@ -504,6 +508,10 @@ def observe(spec: EnvSpec, p: MachineParams, s: MachineState, action, advance, r
     else:
         el = s.d / (p.g * (p.v_max - p.v_min))
         obs = jnp.concatenate([vn[None], a, s.v / VEL_SCALE, el[None]])
+    if filtered(spec):
+        half = 0.5 * (p.v_max - p.v_min)
+        rest = command_filter.rest_state(p.v_min + half).astype(vn.dtype)
+        obs = jnp.concatenate([obs, (command.astype(vn.dtype) - rest) / half])
     return jnp.clip(obs, -OBS_BOUND, OBS_BOUND).astype(jnp.float32)
 
 
@@ -523,6 +531,12 @@ def step_reward(spec: EnvSpec, advance, regress, energy, freq):
 def filtered(spec: EnvSpec) -> bool:
     """Whether the voltage mode's command passes the command filter (`band_limit`)."""
     return spec.action_mode == "voltage" and spec.band_hi > 0.0
+
+
+def command_filter_of(spec: EnvSpec) -> command_filter.CommandFilter | None:
+    """The voltage mode's command filter as an open-loop reference needs it (its corner and the
+    control step each command is held for); None where the env has none."""
+    return command_filter.CommandFilter(spec.band_hi, spec.control_dt) if filtered(spec) else None
 
 
 def rest_command(spec: EnvSpec, p: MachineParams) -> jax.Array:
@@ -589,9 +603,10 @@ def reset_to(params: EnvParams, machine: MachineParams | None) -> tuple[jax.Arra
     sim = initial_state(p)
     zero = jnp.zeros((), p.dtype)
     sensed = jnp.zeros((params.spec.position_history, 2), p.dtype)  # at rest: no motion reported yet
-    obs = observe(params.spec, p, sim, rest_action(params.spec), zero, zero, zero + 1.0, sensed)
+    command = rest_command(params.spec, p)
+    obs = observe(params.spec, p, sim, rest_action(params.spec), zero, zero, zero + 1.0, sensed, command)
     return obs, EnvState(sim=sim, machine=machine, steps=jnp.zeros((), jnp.int32), sensed=sensed,
-                         noise=jnp.zeros(2, p.dtype), command=rest_command(params.spec, p))
+                         noise=jnp.zeros(2, p.dtype), command=command)
 
 
 def sense(spec: EnvSpec, state: EnvState, s1: MachineState, key: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -618,7 +633,8 @@ def step(params: EnvParams, state: EnvState, action, key: jax.Array):
     """One env step -> (obs, state, reward, done, info); `done` is the time-limit truncation.
 
     `key` draws the position sensor's noise (`sensor_noise_m`); the physics is deterministic.
-    info: INFO_KEYS (SI units), plus trace_x / trace_volt / trace_cmd when the spec records.
+    info: INFO_KEYS (SI units), plus trace_x / trace_volt / trace_cmd when the spec records (trace_cmd:
+    the stack's command, after the voltage mode's command filter where there is one).
     """
     spec = params.spec
     p = machine_of(params, state)
@@ -638,7 +654,7 @@ def step(params: EnvParams, state: EnvState, action, key: jax.Array):
     if spec.record:
         info.update(trace_x=tr.x, trace_volt=tr.volt, trace_cmd=cmd[:, -1] if cmd.ndim == 2 else cmd[1:])
     sensed, noise = sense(spec, state, s1, key)
-    obs = observe(spec, p, s1, action, advance, regress, duration * freq, sensed)
+    obs = observe(spec, p, s1, action, advance, regress, duration * freq, sensed, command)
     new = EnvState(sim=s1, machine=state.machine, steps=steps, sensed=sensed, noise=noise, command=command)
     return obs, new, reward, steps >= spec.max_episode_steps, info
 

@@ -77,14 +77,23 @@ def test_best_tuned_band_is_checked(machine):
 
 
 def test_best_tuned_through_the_filter_is_the_sine_at_the_filter_s_gain(machine):
-    """Through the voltage mode's command filter a sine stays a sine, its swing times |gain|: the
-    tuned sine's score is that smaller sine's, and below the unfiltered one."""
-    from worm_env.command_filter import gain
+    """Through the voltage mode's hold and command filter a sine stays a sine, its swing times |gain|:
+    the tuned sine's score is that smaller sine's, below the unfiltered one, and the result says
+    which filter it went through."""
+    from worm_env.command_filter import CommandFilter
 
-    corner, f = trusted_band_hz(machine)[1], 600.0
-    filtered = best_tuned(machine, "sine", grid=(f,), band=(f, f), filter_hz=corner)
-    small = 75.0 + abs(complex(gain(f, corner))) * (shape_table("sine", 0.0, 150.0) - 75.0)
+    filt, f = CommandFilter(trusted_band_hz(machine)[1], 2e-4), 600.0
+    filtered = best_tuned(machine, "sine", grid=(f,), band=(f, f), command_filter=filt)
+    small = 75.0 + abs(complex(filt.gain(f))) * (shape_table("sine", 0.0, 150.0) - 75.0)
     expected = evaluate_table(machine, small, f)["reward_speed_m_s"]
-    assert filtered["frequency_hz"] == f
+    assert filtered["frequency_hz"] == f and filtered["command_filter"] == {"corner_hz": filt.corner_hz, "hold_s": 2e-4}
     assert filtered["reward_speed_m_s"] == pytest.approx(expected, rel=2e-3)
     assert filtered["reward_speed_m_s"] < 0.95 * best_tuned(machine, "sine", grid=(f,), band=(f, f))["reward_speed_m_s"]
+
+
+@pytest.mark.parametrize("bad", [706.0, True, "706"])
+def test_a_command_filter_that_is_not_one_is_refused(machine, bad):
+    from worm_env.errors import InputError
+
+    with pytest.raises(InputError, match="command_filter must be a CommandFilter"):
+        best_tuned(machine, "sine", grid=(600.0,), command_filter=bad)

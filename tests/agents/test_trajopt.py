@@ -119,34 +119,42 @@ def test_a_band_limit_of_none_is_the_default_cut():
     assert res.band_hi == trusted_band_hz(m)[1]
 
 
-def test_a_search_through_the_command_filter_predicts_what_the_voltage_mode_does():
-    """`filter_hz` scores each drive as the voltage mode's command filter passes it once settled (the
-    harmonics times the filter's gain). The voltage env, fed the optimum's command sample by sample
-    at 20 kHz through its causal filter (a separate implementation: a state space integrated step by
-    step), must crawl at the speed the search predicted."""
+@pytest.mark.parametrize("rate", [20000.0, 5000.0])
+def test_a_search_through_the_command_filter_predicts_what_the_voltage_mode_does(rate):
+    """`command_filter` scores each drive as the voltage mode's hold and filter pass it once settled
+    (each harmonic times their gains). The voltage env, fed the optimum's command sample by sample at
+    the control rate through its causal filter (a separate implementation: a state space integrated
+    step by step), must crawl at the speed the search predicted, at 20 kHz and at the closed-loop
+    study's 5 kHz (without the hold's gain the prediction was 4 % high there)."""
     import jax
     import jax.numpy as jnp
 
     from worm_env import core
     from worm_env.command_filter import periodic_response
     from worm_env.precision import float64
+    from worm_env.waveforms import band_limited
     from worm_pipe.agents.trajopt import knots_drive
 
     m = load_machine("round")
-    corner, freq, rate = trusted_band_hz(m)[1], 500.0, 20000.0
-    res = optimise_knots(m, 8, freq=freq, band_limit=False, filter_hz=corner, popsize=8, first_budget=32,
+    freq = 500.0
+    n = int(0.1 * rate)  # the evaluator's 50 ms settling, then its 50 ms window
+    params = core.make_env_params(machine=m, action_mode="voltage", control_rate_hz=rate, max_episode_steps=n)
+    filt = core.command_filter_of(params.spec)
+    assert filt.corner_hz == trusted_band_hz(m)[1] and filt.hold_s == 1.0 / rate
+    res = optimise_knots(m, 8, freq=freq, band_limit=False, command_filter=filt, popsize=8, first_budget=32,
                          max_budget=32, seed=0)
+    assert res.command_filter == filt
     command = knots_drive(m, res.knots, freq)
     with float64():
-        passed = np.asarray(periodic_response(jnp.asarray(command), freq, corner, 0.0, 150.0))
+        passed = np.asarray(periodic_response(jnp.asarray(command), freq, filt, 0.0, 150.0))
     np.testing.assert_allclose(res.table(m), passed, atol=1e-9)
-    assert out_of_band_fraction(command, freq, corner) > 1e-3  # the command itself is not band-limited
+    assert out_of_band_fraction(command, freq, filt.corner_hz) > 1e-3  # the command itself is not band-limited
 
-    n = int(0.1 * rate)  # the evaluator's 50 ms settling, then its 50 ms window
+    # the policy's best rendition of the command: its harmonics below the hold's Nyquist, sampled
+    with float64():
+        playable = np.asarray(band_limited(jnp.asarray(command), freq, 0.5 * rate * (1 - 1e-9), -1e9, 1e9))
     phase = (np.arange(n) * freq / rate) % 1.0
-    volts = np.interp(phase, np.arange(257) / 256, np.append(command, command[0]))
-    params = core.make_env_params(machine=m, action_mode="voltage", control_rate_hz=rate, band_limit=corner,
-                                  max_episode_steps=n)
+    volts = np.clip(np.interp(phase, np.arange(257) / 256, np.append(playable, playable[0])), 0.0, 150.0)
     _, state = core.reset(params, jax.random.PRNGKey(0))
 
     def body(s, a):
@@ -155,4 +163,4 @@ def test_a_search_through_the_command_filter_predicts_what_the_voltage_mode_does
 
     _, net = jax.lax.scan(body, state, jnp.asarray(volts / 75.0 - 1.0, jnp.float32))
     measured = float(np.sum(np.asarray(net, float)[n // 2:])) / 0.05
-    assert measured == pytest.approx(res.metrics["reward_speed_m_s"], rel=0.01)  # unfiltered: 9.5 % off
+    assert measured == pytest.approx(res.metrics["reward_speed_m_s"], rel=0.003)  # unfiltered at 20 kHz: 9.5 % off

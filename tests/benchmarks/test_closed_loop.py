@@ -32,12 +32,14 @@ def test_the_spectrum_difference_ignores_phase_and_sees_frequency():
 def test_a_constant_command_does_not_crawl():
     """A policy whose output is constant holds the stack still: no advance after settling (on the rigid
     seed machine, whose blocks stop dead; compliant bristles keep relaxing for longer)."""
-    obs_dim, hidden = 3 + 2 * 8, 4
+    from worm_env.core import make_env_params
+
+    env = {"machine": "seed", "action_mode": "voltage", "control_rate_hz": 5000.0, "position_history": 8,
+           "sensor_noise_m": 1e-8}
+    obs_dim, hidden = make_env_params(**env).spec.obs_dim, 4  # 3 + 2 * 8, and the command filter's 4
     zero = lambda a, b: {"w": jnp.zeros((a, b)), "b": jnp.zeros(b)}  # noqa: E731
     last = {"w": jnp.zeros((hidden, 1)), "b": jnp.array([0.3])}
     policy = {"pi": [zero(obs_dim, hidden), last], "vf": [zero(obs_dim, 1)], "log_std": jnp.zeros(1)}
-    env = {"machine": "seed", "action_mode": "voltage", "control_rate_hz": 5000.0, "position_history": 8,
-           "sensor_noise_m": 1e-8}
     out = closed_loop_drive(policy, env, "seed", seed=0, settle_s=0.01, window_s=0.01)
     assert abs(out["speed_m_s"]) < 1e-7 and len(out["volt"]) == 50
     assert np.ptp(out["volt"]) == pytest.approx(0.0, abs=1e-3)  # the stack sits at its held command

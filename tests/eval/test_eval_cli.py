@@ -205,3 +205,36 @@ def test_bad_calibrated_file_is_refused_before_evaluating(run_dir, tmp_path, cap
     assert len(err) == 1 and "cal.yaml" in err[0]
     assert eval_cli.main(["--policy", str(run_dir), "--true", str(tmp_path / "missing.yaml")]) == 2
     assert "missing.yaml" in capsys.readouterr().err
+
+
+class _Square:
+    """A stand-in voltage-mode policy: a full-swing square command, `half` control steps a half period."""
+
+    def __init__(self, half: int):
+        self.i, self.half = 0, half
+
+    def predict(self, obs, deterministic=True):
+        import numpy as np
+
+        a = np.array([1.0 if (self.i // self.half) % 2 == 0 else -1.0], np.float32)
+        self.i += 1
+        return a, None
+
+
+@pytest.mark.parametrize("half, slow", [(25, False), (5, True)])  # 400 Hz and 2 kHz at 20 kHz
+def test_a_filtered_voltage_policy_is_scored_as_the_stack_receives_its_command(half, slow):
+    """worm-eval replays one period of a voltage-mode policy open loop: through the env's command
+    filter, as the env played it. Replayed raw, a 2 kHz square command scored 23 mm/s where the
+    filtered env it ran in crawled at 0.7 mm/s; now the replay and the env agree."""
+    from types import SimpleNamespace
+
+    from worm_env.core import resolve_options
+
+    opts = resolve_options(machine="seed", action_mode="voltage", control_rate_hz=20000.0, max_episode_steps=2000)
+    args = SimpleNamespace(episodes=1, seed=0)
+    policy, *_ = eval_cli._policy_result(args, {"algo": "sac", "env": opts}, _Square(half), None)
+    closed = policy["closed_loop"]["speed_m_s"]["mean"]
+    if slow:
+        assert abs(policy["speed_m_s"]) < 0.002 and abs(closed) < 0.002
+    else:
+        assert policy["speed_m_s"] == pytest.approx(closed, rel=0.03) and closed > 0.005  # raw: 14 % off

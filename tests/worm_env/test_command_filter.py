@@ -55,7 +55,8 @@ def test_the_periodic_response_is_the_causal_filter_once_settled():
     table = np.where(np.arange(n) < n // 2, 150.0, 0.0)
     with precision.float64():
         y = _causal(np.tile(table, 30), 1.0 / (f * n), 1)[-n:]
-        per = np.asarray(command_filter.periodic_response(jnp.asarray(table), f, CORNER, -1e9, 1e9))
+        per = np.asarray(command_filter.periodic_response(jnp.asarray(table), f,
+                                                          command_filter.CommandFilter(CORNER), -1e9, 1e9))
     assert np.max(np.abs(y - per)) < 0.01  # volts, of a 150 V swing
     assert per.max() > 150.0  # the square's fundamental overshoots the rails, which the env's clip removes
 
@@ -87,3 +88,37 @@ def test_the_filter_takes_the_fast_vibration_away_and_keeps_the_band():
     v_slow, s_slow = _square_record(None, 400.0)
     _, s_slow_raw = _square_record(False, 400.0)
     assert np.ptp(v_slow) == pytest.approx(150.0, abs=0.01) and s_slow > 0.8 * s_slow_raw
+
+
+def test_the_hold_s_gain_is_a_held_sine_s_fundamental():
+    """A sine sampled every T and held: its fundamental is sinc(f T) of the sine's, delayed by T / 2."""
+    f, hold, n = 625.0, 2e-4, 80000  # 8 holds a period; 10 periods, 1000 midpoints a hold
+    t = (np.arange(n) + 0.5) / (n * f) * 10
+    held = np.sin(2 * np.pi * f * np.floor(t / hold) * hold)
+    c = 2 * np.mean(held * np.exp(-2j * np.pi * f * t))  # the held signal's fundamental (complex, sin -> -1j)
+    with precision.float64():
+        g = complex(command_filter.CommandFilter(1e9, hold).gain(f))  # a corner far above: the hold alone
+    assert c == pytest.approx(-1j * g, abs=1e-5)  # the hold alone takes 2.5e-2 off
+
+
+@pytest.mark.parametrize("corner, hold", [(0.0, 0.0), (-5.0, 0.0), (float("nan"), 0.0), (True, 0.0), ("700", 0.0),
+                                          (700.0, -1e-4), (700.0, float("inf"))])
+def test_a_command_filter_needs_a_positive_corner_and_a_hold_of_zero_or_more(corner, hold):
+    from worm_env.errors import InputError
+
+    with pytest.raises(InputError, match="command filter"):
+        command_filter.CommandFilter(corner, hold)
+
+
+def test_the_filtered_observation_carries_the_filter_s_state():
+    """The filter's state is the controller's own memory: it is observed (4 more entries, 0 at the
+    mid-range rest), so two histories that reach the same stack voltage but differ in the filter are
+    told apart; without the filter the observation is as before."""
+    plain = core.make_env_params(machine="seed", action_mode="voltage", band_limit=False)
+    filt = core.make_env_params(machine="seed", action_mode="voltage")
+    assert filt.spec.obs_dim == plain.spec.obs_dim + command_filter.ORDER
+    obs0, state = core.reset(filt, jax.random.PRNGKey(0))
+    np.testing.assert_allclose(np.asarray(obs0[-command_filter.ORDER:]), [0.0, 0.0, 0.0, -1.0], atol=1e-6)
+    obs1, state, *_ = core.step(filt, state, jnp.ones(1), jax.random.PRNGKey(0))
+    assert not np.allclose(np.asarray(obs1[-command_filter.ORDER:]), np.asarray(obs0[-command_filter.ORDER:]))
+    assert obs1.shape == (filt.spec.obs_dim,)
