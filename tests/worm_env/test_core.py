@@ -193,7 +193,9 @@ def test_position_history_is_a_voltage_mode_observation():
         core.make_env_params(position_history=4)  # waveform mode
     params = core.make_env_params(action_mode="voltage", position_history=4)
     obs, _ = core.reset(params, jax.random.PRNGKey(0))
-    assert params.spec.obs_dim == 3 + 2 * 4 == obs.shape[0]
+    assert params.spec.obs_dim == 3 + 2 * 4 + 4 == obs.shape[0]  # + the command filter's state (band_limit)
+    unfiltered = core.make_env_params(action_mode="voltage", position_history=4, band_limit=False)
+    assert unfiltered.spec.obs_dim == 3 + 2 * 4
 
 
 def test_sensed_increments_are_the_motion_plus_differenced_reading_noise():

@@ -39,7 +39,7 @@ def test_sb3_autoreset_and_nan():
 def test_gymnasium_vector_entry_point():
     venv = WormPipeVectorEnv(2, max_episode_steps=1, action_mode="voltage")
     obs, _ = venv.reset(seed=0)
-    assert obs.shape == (2, 5) and obs.dtype == np.float32
+    assert obs.shape == (2, 5 + 4) and obs.dtype == np.float32  # + the command filter's state (band_limit)
     _, _, term, trunc, info = venv.step(np.ones((2, 1)))
     assert trunc.all() and not term.any() and info["advance_m"].shape == (2,)
     obs2, rew, _, trunc, _ = venv.step(np.ones((2, 1)))  # next-step autoreset
