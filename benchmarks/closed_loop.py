@@ -164,8 +164,9 @@ def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int, nomina
         row[f"{name}_m_s"] = r["reward_speed_m_s"]
         row[f"{name}_hz"] = r["frequency_hz"]
         row[f"closed_loop_over_{name}"] = speed_ratio(loop["reward_speed_m_s"], r["reward_speed_m_s"]).value
-        if "out_of_band_power" in r:
-            row[f"{name}_out_of_band_power"] = r["out_of_band_power"]
+        for key in ("out_of_band_power", "from"):  # the optimum's share above the band, and CMA-ES or its sine
+            if key in r:
+                row[f"{name}_{key}"] = r[key]
     return row
 
 

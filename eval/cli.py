@@ -135,7 +135,7 @@ def stack_period(table, freq: float, spec, env):
     """One period of a voltage-mode policy's command as the stack receives it: through the env's hold
     and command filter (`band_limit`), once settled; unchanged where the env has no filter. Why: the
     raw command of a filtered policy is not what the machine is driven with (a 2 kHz square command,
-    replayed raw, scored 23 mm/s where the filtered env crawled at 0.7)."""
+    replayed raw, scored 23 mm/s where the filtered env crawled at 0.3)."""
     import numpy as np
 
     from worm_env.command_filter import periodic_response

@@ -62,4 +62,7 @@ def test_a_tiny_study_has_every_reference_and_scores_the_nominal_design_on_every
         assert row["nominal_design_hz"] == res["nominal_design"]["frequency_hz"]
         assert {"optimum_filtered_m_s", "optimum_filtered_out_of_band_power", "closed_loop_over_nominal_design",
                 "high_band_power", "spectrum_diff_from_first"} <= set(row)
+        for name in ("optimum", "optimum_filtered"):  # the better of CMA-ES and the sine it started from
+            assert row[f"{name}_from"] in ("cma-es", "sine")
+            assert row[f"{name}_m_s"] >= row[f"sine_{'tuned' if name == 'optimum' else 'filtered'}_m_s"]
     assert res["machines"][-1]["nominal_design_m_s"] > 0  # the stiffest machine crawls with the nominal drive
