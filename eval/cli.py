@@ -115,7 +115,9 @@ def policy_episodes(model, run_cfg: dict, episodes: int, seed: int, vecnorm):
             acts.append(np.asarray(a, float))
             infos.append(info)
             done = term or trunc
-        later = infos[1:] or infos  # the first step starts from rest
+        # the first step starts from rest; a voltage-mode episode's first half is its settling (through
+        # the command filter a step's response lasts ~100 steps: a held +1 read 2.5 mm/s after one step)
+        later = (infos[1:] if sp.action_mode == "waveform" else infos[len(infos) // 2:]) or infos
         dur = sum(i["duration_s"] for i in later)
         closed = {"speed_m_s": sum(i["advance_m"] for i in later) / dur,
                   "reward_speed_m_s": sum(i["reward_speed_m_s"] * i["duration_s"] for i in later) / dur}

@@ -249,7 +249,7 @@ def _warn_short_horizon(plan: dict) -> None:
     gamma = float(plan["hyperparams"].get("gamma", 0.99))
     if plan["env_opts"].get("action_mode") == "voltage" and gamma < 0.9:
         print(f"worm-train: warning: gamma {gamma:g} in the voltage mode: an action's effect arrives over many "
-              "control steps; configs/train/ppo_jax_closed_loop.yaml uses 0.99", file=sys.stderr)
+              "control steps; give --train-config a YAML with gamma: 0.99 (the closed-loop study's)", file=sys.stderr)
 
 
 def _segments(out: Path, resume: bool) -> list[dict]:

@@ -67,9 +67,11 @@ class CommandFilter:
 
     def gain(self, freq_hz):
         """The complex gain from a periodic command's harmonic at `freq_hz` to the stack's command. A
-        held command carries nothing at or above the hold's Nyquist frequency (it would alias); what
-        the hold adds above it (images of lower harmonics) the filter takes away (0.0006 of an
-        amplitude at 4.4 kHz through a 706 Hz corner)."""
+        held command carries nothing at or above the hold's Nyquist frequency (it would alias). What
+        the hold adds above it (images of lower harmonics, at the control rate minus them) is left out:
+        the filter takes it away where the control rate is well above the corner (0.0006 of an
+        amplitude at 4.4 kHz through a 706 Hz corner, at 5 kHz), not near it (at 2 kHz the prediction
+        on `round` was 3.5 % high)."""
         f = jnp.asarray(freq_hz)
         if not self.hold_s:
             return gain(f, self.corner_hz)

@@ -238,3 +238,25 @@ def test_a_filtered_voltage_policy_is_scored_as_the_stack_receives_its_command(h
         assert abs(policy["speed_m_s"]) < 0.002 and abs(closed) < 0.002
     else:
         assert policy["speed_m_s"] == pytest.approx(closed, rel=0.03) and closed > 0.005  # raw: 14 % off
+
+
+class _Hold:
+    """A stand-in voltage-mode policy that holds one command."""
+
+    def predict(self, obs, deterministic=True):
+        import numpy as np
+
+        return np.array([1.0], np.float32), None
+
+
+def test_a_held_command_does_not_crawl_in_the_closed_loop_reading():
+    """A held command's settled speed is 0. worm-eval's closed-loop reading skips a voltage-mode
+    episode's first half (its settling): after the first step alone, the filter's ringing read 2.5 mm/s."""
+    from types import SimpleNamespace
+
+    from worm_env.core import resolve_options
+
+    opts = resolve_options(machine="seed", action_mode="voltage", max_episode_steps=400)
+    policy, *_ = eval_cli._policy_result(SimpleNamespace(episodes=1, seed=0), {"algo": "sac", "env": opts}, _Hold(),
+                                         None)
+    assert abs(policy["closed_loop"]["speed_m_s"]["mean"]) < 1e-5
