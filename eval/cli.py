@@ -290,7 +290,7 @@ def run(args) -> int:
 
     from worm_env.measured_run import atomic_write_text
     from worm_env.waveforms import out_of_band_fraction, save_waveform_csv
-    from worm_pipe.agents.baselines import all_baselines
+    from worm_pipe.agents.baselines import all_baselines, best_tuned
 
     policy, eps, machine, tables, w = _policy_result(args, run_cfg, model, vecnorm)
     freq = policy["frequency_hz"]
@@ -301,7 +301,9 @@ def run(args) -> int:
     elif args.trajopt_budget > 0:
         print("worm-eval: no trajectory optimum for a voltage-mode policy (it has no knots to search); "
               "python -m worm_pipe.benchmarks.closed_loop searches one through the command filter", file=sys.stderr)
-    baselines.update(filtered_sine(machine, env, w))
+    filt = env_command_filter(machine, env)
+    if filt is not None:
+        baselines["sine_tuned_filtered"] = best_tuned(machine, "sine", command_filter=filt, regress_weight=w)
     ratios = policy_ratios(policy, baselines)
     result = {"args": vars(args), "policy_run": str(args.policy), "algo": run_cfg["algo"], "episodes": args.episodes,
               "seed": args.seed, "machine": machine.name, "policy": policy, "baselines": baselines,
@@ -309,7 +311,7 @@ def run(args) -> int:
               "ratio_notes": {k: r.why for k, r in ratios.items() if r.value is None},
               "waveform": {"frequency_hz": freq, "table_v": [float(v) for v in tables[0]]},
               "machines": machine_rows({"nominal": machine, **others}, tables[0], freq, w,
-                                       baselines["sine_best_tuned"]),
+                                       baselines.get("sine_tuned_filtered", baselines["sine_best_tuned"]), filt),
               **band_flags(machine, {"policy": policy, **baselines})}
     policy["out_of_band_power"] = out_of_band_fraction(tables[0], freq, result["trusted_band_hz"][1])
     for name in others:
@@ -329,15 +331,13 @@ def run(args) -> int:
     return 0
 
 
-def filtered_sine(machine, env: dict, w: float) -> dict:
-    """For a policy behind the voltage mode's command filter: the sine tuned as the same hold and filter
-    pass it (`sine_tuned_filtered`), the sine it had the same chance as; nothing for other policies."""
+def env_command_filter(machine, env: dict):
+    """The command filter of a policy's env (a voltage-mode policy behind `band_limit`), else None:
+    its sines are then tuned as the same hold and filter pass them (`sine_tuned_filtered`, the
+    `machines` rows), the sines it had the same chance as."""
     from worm_env.core import command_filter_of, make_env_params
-    from worm_pipe.agents.baselines import best_tuned
 
-    filt = command_filter_of(make_env_params(**{**env, "machine": machine, "randomise": None}).spec)
-    return {} if filt is None else {"sine_tuned_filtered": best_tuned(machine, "sine", command_filter=filt,
-                                                                      regress_weight=w)}
+    return command_filter_of(make_env_params(**{**env, "machine": machine, "randomise": None}).spec)
 
 
 def policy_ratios(policy: dict, baselines: dict) -> dict:
@@ -358,13 +358,14 @@ def band_flags(machine, drives: dict) -> dict:
             "outside_trusted_band": [k for k, d in drives.items() if not in_band(d["frequency_hz"], band)]}
 
 
-def machine_rows(machines: dict, table, freq: float, w: float, nominal_sine: dict | None = None) -> dict:
+def machine_rows(machines: dict, table, freq: float, w: float, nominal_sine: dict | None = None,
+                 command_filter=None) -> dict:
     """Per machine (nominal, calibrated, true): the policy's drive against the sine tuned on THAT machine.
 
     The policy's drive is its waveform as found on the nominal machine, played open loop on each
-    machine; the sine is re-tuned on each (`best_tuned`, in that machine's trusted band), so a row
-    says what the policy is worth where the sine had the same chance. `nominal_sine` reuses the
-    nominal machine's tuned sine already computed.
+    machine; the sine is re-tuned on each (`best_tuned`, in that machine's trusted band, through the
+    policy's `command_filter` where it has one), so a row says what the policy is worth where the sine
+    had the same chance. `nominal_sine` reuses the nominal machine's tuned sine already computed.
     """
     from worm_env.metrics import speed_ratio
     from worm_env.trusted import in_band, trusted_band_hz
@@ -373,7 +374,8 @@ def machine_rows(machines: dict, table, freq: float, w: float, nominal_sine: dic
     rows = {}
     for name, m in machines.items():
         pol = evaluate_table(m, table, freq, regress_weight=w)
-        sine = nominal_sine if name == "nominal" and nominal_sine else best_tuned(m, "sine", regress_weight=w)
+        sine = nominal_sine if name == "nominal" and nominal_sine else best_tuned(
+            m, "sine", command_filter=command_filter, regress_weight=w)
         r = speed_ratio(pol["reward_speed_m_s"], sine["reward_speed_m_s"])
         band = trusted_band_hz(m)
         rows[name] = {"machine": m.name, "policy_reward_speed_m_s": pol["reward_speed_m_s"],

@@ -260,3 +260,20 @@ def test_a_held_command_does_not_crawl_in_the_closed_loop_reading():
     policy, *_ = eval_cli._policy_result(SimpleNamespace(episodes=1, seed=0), {"algo": "sac", "env": opts}, _Hold(),
                                          None)
     assert abs(policy["closed_loop"]["speed_m_s"]["mean"]) < 1e-5
+
+
+def test_a_filtered_policy_s_machine_rows_tune_their_sines_through_its_filter():
+    """A row says what the policy is worth where the sine had the same chance: through the policy's
+    own hold and filter, the sine tuned on that machine is slower than without them."""
+    from worm_env.command_filter import CommandFilter
+    from worm_env.config import load_machine
+    from worm_env.waveforms import shape_table
+    from worm_pipe.agents.baselines import best_tuned
+
+    m = load_machine("seed")
+    filt = CommandFilter(524.1, 5e-5)
+    table = shape_table("sine", 0.0, 150.0)
+    rows = eval_cli.machine_rows({"true": m}, table, 400.0, 1.0, None, filt)
+    expected = best_tuned(m, "sine", command_filter=filt)["reward_speed_m_s"]
+    assert rows["true"]["sine_tuned"]["reward_speed_m_s"] == pytest.approx(expected, rel=1e-12)
+    assert expected < 0.9 * best_tuned(m, "sine")["reward_speed_m_s"]
