@@ -102,9 +102,18 @@ def dominant_hz(volt, rate_hz: float) -> float:
 def open_loop(cfg, band: tuple[float, float], evals: int, seed: int, command_filter) -> dict[str, dict]:
     """On machine `cfg`, the sine tuned in the band and the trajectory optimum, twice: cut to the band
     as the waveform mode cuts (`sine_tuned`, `optimum`), and through the policy's own command filter
-    (`sine_filtered`, `optimum_filtered`: the open-loop drives of the actuator the policy drives).
+    (`sine_filtered`, `optimum_filtered`: the open-loop drives of the actuator the policy drives)."""
+    sine, opt = sine_and_optimum(cfg, band, evals, seed, None)
+    sine_f, opt_f = sine_and_optimum(cfg, band, evals, seed, command_filter, filtered=True)
+    return {"sine_tuned": sine, "optimum": opt, "sine_filtered": sine_f, "optimum_filtered": opt_f}
 
-    Each optimum starts from its tuned sine (as worm-design's does): from the flat waveform 3200
+
+def sine_and_optimum(cfg, band: tuple[float, float], evals: int, seed: int, command_filter,
+                     filtered: bool = False) -> tuple[dict, dict]:
+    """The sine tuned in the band and the trajectory optimum started from it: cut to the band, or with
+    `filtered` uncut and through `command_filter` (None: no filter).
+
+    The optimum starts from its tuned sine (as worm-design's does): from the flat waveform 3200
     evaluations ended below the tuned sine on three of the four machines once every candidate was
     cut to the band (session 29), a reference weaker than the sine it should bound. Sixteen knots do
     not draw a sine exactly, so a search can still end a little below it; the optimum is then the
@@ -118,27 +127,22 @@ def open_loop(cfg, band: tuple[float, float], evals: int, seed: int, command_fil
     from worm_pipe.agents.baselines import best_tuned
     from worm_pipe.agents.trajopt import action_of, action_spec, optimise_knots
 
-    grid = tuple(np.geomspace(band[0], band[1], 25))
     volts = cfg.flat["actuator.v_min"], cfg.flat["actuator.v_max"]
     table = shape_table("sine", *volts)
-    out = {}
-    for suffix, cut in (("", {}), ("_filtered", {"command_filter": command_filter, "band_limit": False})):
-        sine = best_tuned(cfg, "sine", grid=grid, band=band, command_filter=cut.get("command_filter"))
-        x0 = action_of(action_spec(cfg, 16, None, band), cfg, table, sine["frequency_hz"])
-        opt = optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed,
-                             x0=x0, **cut)
-        if opt.metrics["reward_speed_m_s"] >= sine["reward_speed_m_s"]:
-            best = {**opt.metrics, "table": opt.table(cfg), "from": "cma-es"}
-        else:
-            passed = table
-            if suffix and command_filter is not None:
-                with float64():
-                    passed = np.asarray(periodic_response(table, sine["frequency_hz"], command_filter, *volts))
-            best = {**sine, "table": passed, "from": "sine"}
-        out[f"sine_{'tuned' if not suffix else 'filtered'}"] = sine
-        out[f"optimum{suffix}"] = {**best, "out_of_band_power": out_of_band_fraction(best["table"],
-                                                                                      best["frequency_hz"], band[1])}
-    return out
+    cut = {"command_filter": command_filter, "band_limit": False} if filtered else {}
+    sine = best_tuned(cfg, "sine", grid=tuple(np.geomspace(band[0], band[1], 25)), band=band,
+                      command_filter=cut.get("command_filter"))
+    x0 = action_of(action_spec(cfg, 16, None, band), cfg, table, sine["frequency_hz"])
+    opt = optimise_knots(cfg, freq=None, freq_bounds=band, first_budget=evals, max_budget=evals, seed=seed, x0=x0,
+                         **cut)
+    if opt.metrics["reward_speed_m_s"] >= sine["reward_speed_m_s"]:
+        best = {**opt.metrics, "table": opt.table(cfg), "from": "cma-es"}
+    else:
+        if cut.get("command_filter") is not None:
+            with float64():
+                table = np.asarray(periodic_response(table, sine["frequency_hz"], command_filter, *volts))
+        best = {**sine, "table": table, "from": "sine"}
+    return sine, {**best, "out_of_band_power": out_of_band_fraction(best["table"], best["frequency_hz"], band[1])}
 
 
 def machine_row(policy: dict, env_opts: dict, cfg, evals: int, seed: int, nominal: dict) -> dict:
@@ -188,7 +192,9 @@ def study(timesteps: int, evals: int, seed: int, progress=print) -> dict:
            "final_reward_per_step_um": res.history[-1][2], "trajopt_evals": evals, "machines": []}
     base = machine_config(env_opts["machine"])
     filt = command_filter_of(make_env_params(**{**env_opts, "randomise": None}).spec)
-    nominal = {**open_loop(base, trusted_band_hz(base), evals, seed, filt)["optimum_filtered"], "command_filter": filt}
+    # the nominal design needs only the filtered optimum (not open_loop's four references)
+    _, nominal = sine_and_optimum(base, trusted_band_hz(base), evals, seed, filt, filtered=True)
+    nominal["command_filter"] = filt
     out["nominal_design"] = {"stiffness_n_m": base.flat[STIFFNESS], "reward_speed_m_s": nominal["reward_speed_m_s"],
                              "frequency_hz": nominal["frequency_hz"]}
     for k in STIFFNESS_N_M:
