@@ -200,6 +200,45 @@ def _check_band_limit(opts: Mapping[str, Any]) -> None:
     check_band_limit(opts["band_limit"])
 
 
+def _check_filter_corner(opts: Mapping[str, Any], cfg: MachineConfig, corner: float) -> None:
+    """Refuse a voltage-mode command filter whose corner (`band_limit`, resolved: `corner` Hz) cannot
+    do its job; the waveform mode's numeric cut is bounded by `_check_drive_below_cut` instead.
+
+    - At or above the control rate's Nyquist frequency (0.5 * `control_rate_hz`): the policy holds
+      one command per control step, so nothing it commands lies above that frequency; a corner there
+      bounds nothing the policy chooses (1e5 Hz at 20 kHz is `band_limit: false` in all but name),
+      and the open-loop references' prediction through the filter (`command_filter.CommandFilter.gain`,
+      which leaves out the hold's images) no longer holds (3.5 % high already at 3x the corner).
+      This holds for `band_limit: true` too (a control rate below twice the trusted band's top).
+    - Below the machine's trusted band (`trusted_band_hz(cfg)[0]`, 50 Hz): the filter would pass only
+      drives below the band, where no reference is searched (`best_tuned`, `optimise_knots` stay in the
+      band), and it settles in about 1.6 / corner seconds (2 %: 31 ms at 50 Hz, longer than the
+      voltage mode's 20 ms episode; 26 min at 1e-3 Hz, a frozen machine). `allow_untrusted_freq: true`,
+      the opt-out of the band, lowers the floor to 1 Hz (`LOW["frequency_hz"]`, the lowest drive
+      frequency any option accepts).
+    """
+    if opts["action_mode"] != "voltage" or corner <= 0.0:
+        return
+    what = (f"band_limit: true (the trusted band's top, {corner:.6g} Hz)" if opts["band_limit"] is True
+            else f"band_limit {corner:.6g} Hz")
+    nyquist = 0.5 * float(opts["control_rate_hz"])
+    if corner >= nyquist:
+        raise EnvOptionError(f"{what}: the command filter's corner is at or above the control rate's Nyquist "
+                             f"frequency {nyquist:.6g} Hz (control_rate_hz / 2), where it passes every frequency "
+                             f"a command held for one control step can carry; give a corner below {nyquist:.6g} Hz, "
+                             f"raise control_rate_hz above {2.0 * corner:.6g} Hz, or band_limit: false")
+    band = trusted_band_hz(cfg)
+    untrusted = opts["allow_untrusted_freq"]
+    if corner < (LOW["frequency_hz"] if untrusted else band[0]):
+        where = (f"{LOW['frequency_hz']:g} Hz, the lowest drive frequency" if untrusted else
+                 f"machine {cfg.name}'s trusted band [{band[0]:.4g}, {band[1]:.4g}] Hz (worm_env.trusted)")
+        fix = (f"a corner of at least {LOW['frequency_hz']:g} Hz" if untrusted else
+               "a corner inside the band, band_limit: true (its top), or allow_untrusted_freq: true to opt out "
+               f"(down to {LOW['frequency_hz']:g} Hz)")
+        raise EnvOptionError(f"{what} is below {where}: the command filter would pass only drives below it and "
+                             f"take about {1.6 / corner:.3g} s to settle; give {fix}")
+
+
 def band_top_hz(opts: Mapping[str, Any], cfg: MachineConfig) -> float:
     """The frequency above which `band_limit` cuts every harmonic of a drive, or the voltage mode's
     command filter has its corner (0.0: no cut, no filter).
@@ -387,6 +426,7 @@ def make_spec(opts: Mapping[str, Any], cfg: MachineConfig, ranges: Mapping | Non
         raise EnvOptionError("energy_weight needs a piezo actuator (the energy is C * V * dV)")
     band_hi = band_top_hz(opts, cfg)
     _check_drive_below_cut(opts, hi, band_hi)
+    _check_filter_corner(opts, cfg, band_hi)
     ranges = ranges or {}
     return EnvSpec(
         action_mode=opts["action_mode"],

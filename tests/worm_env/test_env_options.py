@@ -195,3 +195,44 @@ def test_flags_given_as_one_and_zero_are_stored_as_bools():
 
     opts = resolve_options(freq_action=1, allow_untrusted_freq=0)
     assert opts["freq_action"] is True and opts["allow_untrusted_freq"] is False
+
+
+@pytest.mark.parametrize(("opts", "match"), [
+    ({"band_limit": 1e5}, "Nyquist frequency 10000 Hz"),  # 20 kHz control: no filter in all but name
+    ({"band_limit": 10000.0}, "Nyquist frequency 10000 Hz"),  # at the Nyquist frequency itself
+    ({"band_limit": 600.0, "control_rate_hz": 1000.0}, "Nyquist frequency 500 Hz"),
+    ({"control_rate_hz": 1000.0}, r"band_limit: true \(the trusted band's top"),  # the band's top above 500 Hz
+    ({"band_limit": 1e-3}, "below machine round's trusted band"),  # froze the machine (26 min to settle)
+    ({"band_limit": 49.0}, "below machine round's trusted band"),
+    ({"band_limit": 0.5, "allow_untrusted_freq": True}, "below 1 Hz"),  # the opt-out has a floor too
+])
+def test_a_voltage_mode_filter_corner_that_cannot_filter_is_one_line(opts, match):
+    """The voltage mode's command filter corner (`band_limit` in Hz): below the control rate's Nyquist
+    frequency (above it, it bounds nothing the held command carries) and inside the trusted band (or
+    at least 1 Hz with `allow_untrusted_freq`); any positive number used to pass."""
+    with pytest.raises(InputError, match=match) as exc:
+        WormPipeEnv(action_mode="voltage", **opts)
+    assert "\n" not in str(exc.value) and "band_limit" in str(exc.value)
+
+
+@pytest.mark.parametrize(("opts", "corner"), [
+    ({"band_limit": 9999.0}, 9999.0), ({"band_limit": 50.0}, 50.0),
+    ({"band_limit": 400.0, "control_rate_hz": 1000.0}, 400.0),
+    ({"band_limit": 10.0, "allow_untrusted_freq": True}, 10.0),
+    ({"band_limit": 1.0, "allow_untrusted_freq": True}, 1.0),
+    ({"control_rate_hz": 5000.0}, None), ({"band_limit": False, "control_rate_hz": 1000.0}, 0.0),
+])
+def test_a_voltage_mode_corner_below_the_nyquist_frequency_and_in_the_band_is_kept(opts, corner):
+    env = WormPipeEnv(action_mode="voltage", **opts)
+    assert env.spec_.band_hi == pytest.approx(_band()[1] if corner is None else corner)
+
+
+@pytest.mark.parametrize("opts", [{"band_limit": 1e-3}, {"band_limit": 0.5, "frequency_hz": 1.0, "max_dt": 1e-4},
+                                  {"freq_action": True, "band_limit": 20.0},
+                                  {"freq_action": True, "freq_bounds": [2.0, 40.0], "allow_untrusted_freq": True,
+                                   "band_limit": 1.0}])
+def test_a_waveform_cut_below_the_drive_is_already_refused(opts):
+    """The waveform mode needs no floor of its own: every drive frequency is at least 1 Hz, and a cut
+    below the drive (fixed, or the frequency action's top) is the existing one-line refusal."""
+    with pytest.raises(InputError, match="above the band_limit cut"):
+        WormPipeEnv(**opts)
