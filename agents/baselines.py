@@ -115,12 +115,17 @@ def best_tuned(machine: MachineConfig, shape: str = "sine", grid=SINE_GRID_HZ, b
     The search stays in `band` (low, high) Hz, by default the machine's trusted band
     (`worm_env.trusted`): grid points outside it are moved to its ends. `band_hz` says what was searched.
     With `command_filter` the shape is scored as the voltage mode's hold and filter pass it once
-    settled (`worm_env.command_filter.periodic_response`); the result records it.
+    settled (`worm_env.command_filter.periodic_response`); the result records it. The search then
+    stays below the hold's Nyquist frequency (`CommandFilter.playable_band`: `band_hz` ends just below
+    it; a band wholly above it is an InputError): a drive there is unplayable, and, scored as the
+    constant it would be, it beat every playable drive of a machine that goes backward.
     """
     v_min, v_max = machine.flat["actuator.v_min"], machine.flat["actuator.v_max"]
     table = shape_table(shape, v_min, v_max)
     lo, hi = check_band(band, "best_tuned: band") if band is not None else trusted_band_hz(machine)
     command_filter = checked_filter(command_filter)
+    if command_filter is not None:  # a held command plays nothing at or above its Nyquist frequency
+        lo, hi = command_filter.playable_band(lo, hi, "best_tuned")
     freqs = np.unique(np.clip(np.asarray(grid, float), lo, hi))
 
     def search(freqs):

@@ -156,7 +156,9 @@ def optimise_knots(
     without the cut the optimum hides its power in harmonics above the band (README).
     `command_filter` (`worm_env.command_filter.CommandFilter`, e.g. `core.command_filter_of(spec)`)
     scores every candidate as the voltage mode's hold and filter pass it: the open-loop optimum of the
-    actuator a voltage-mode policy drives.
+    actuator a voltage-mode policy drives. A fixed `freq` at or above the hold's Nyquist frequency
+    (`CommandFilter.nyquist_hz`) is an InputError (the hold cannot play it); with the frequency free,
+    the searched bounds end just below it (`CommandFilter.playable_band`; none left: an InputError).
     """
     t0 = time.perf_counter()
     freq_bounds, band = _bounds_in_band(machine, freq, freq_bounds, band)
@@ -164,6 +166,11 @@ def optimise_knots(
         band_limit = True
     core.check_band_limit(band_limit)
     command_filter = checked_filter(command_filter)
+    if command_filter is not None:  # a held command plays nothing at or above its Nyquist frequency
+        if freq is not None:
+            command_filter.check_playable(freq, "optimise_knots: freq")
+        else:
+            freq_bounds = command_filter.playable_band(*freq_bounds, "optimise_knots: freq_bounds")
     band_hi = None if band_limit is False else float(band[1]) if band_limit is True else float(band_limit)
     spec = action_spec(machine, n_knots, freq, freq_bounds, band_hi)
     dim = spec.act_dim

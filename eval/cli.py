@@ -147,6 +147,9 @@ def stack_period(table, freq: float, spec, env):
     filt = command_filter_of(spec)
     if filt is None:
         return table
+    if freq >= filt.nyquist_hz:  # a command alternating every control step: the hold's model has no drive
+        return np.clip(np.full_like(np.asarray(table, float), np.mean(table)),  # there, its mean (as before)
+                       float(env.params.v_min), float(env.params.v_max))
     with float64():
         return np.asarray(periodic_response(table, freq, filt, float(env.params.v_min), float(env.params.v_max)))
 

@@ -41,6 +41,7 @@ from scipy import linalg, signal
 from worm_env.errors import InputError
 
 ORDER = 4
+HOLD_SLACK = 1e-5  # a frequency search stops this far (relative) below the hold's Nyquist frequency
 HIGHEST = jax.lax.Precision.HIGHEST  # no TF32 on a GPU: a 100 V hold would settle 0.05-0.5 V off
 
 
@@ -64,6 +65,36 @@ class CommandFilter:
     def __post_init__(self):
         object.__setattr__(self, "corner_hz", _positive("corner_hz", self.corner_hz))
         object.__setattr__(self, "hold_s", _positive("hold_s", self.hold_s, zero_ok=True))
+
+    @property
+    def nyquist_hz(self) -> float:
+        """The hold's Nyquist frequency 1 / (2 hold_s) (inf without a hold): a command held for `hold_s`
+        carries no drive whose fundamental is at or above it (`gain` is 0 there, every drive a constant)."""
+        return 0.5 / self.hold_s if self.hold_s else math.inf
+
+    def _unplayable(self) -> str:
+        return (f"at or above the command filter's hold Nyquist frequency {self.nyquist_hz:.6g} Hz "
+                f"(1 / (2 hold_s), hold_s = {self.hold_s:g} s): a command held that long cannot carry such a drive "
+                "(it would be scored as a constant)")
+
+    def check_playable(self, freq_hz, where: str) -> None:
+        """An InputError naming `where` when a drive frequency (a number or an array) is at or above
+        `nyquist_hz`: a user's request for a drive the voltage mode cannot play."""
+        f = np.asarray(freq_hz, float)
+        if np.any(f >= self.nyquist_hz):
+            raise InputError(f"{where}: {float(np.max(f)):g} Hz is {self._unplayable()}; use a frequency below "
+                             f"{self.nyquist_hz:.6g} Hz or a shorter hold")
+
+    def playable_band(self, lo: float, hi: float, where: str) -> tuple[float, float]:
+        """The part of a searched band (lo, hi) Hz the hold can play: its top moved just below
+        `nyquist_hz` (`HOLD_SLACK`), so a frequency search never scores an unplayable drive (as a
+        constant it would win wherever every playable drive goes backward); an InputError naming
+        `where` when none of the band is playable."""
+        top = self.nyquist_hz * (1.0 - HOLD_SLACK)
+        if lo > top:
+            raise InputError(f"{where}: the band [{lo:.6g}, {hi:.6g}] Hz lies {self._unplayable()}; search below "
+                             f"{self.nyquist_hz:.6g} Hz or shorten the hold")
+        return lo, min(hi, top)
 
     def gain(self, freq_hz):
         """The complex gain from a periodic command's harmonic at `freq_hz` to the stack's command. A
@@ -151,7 +182,12 @@ def gain(freq_hz, corner_hz: float):
 def periodic_response(table, freq, filt: CommandFilter, v_min, v_max):
     """One period `table` of a drive at `freq` Hz as the command filter `filt` passes it once settled:
     each harmonic times `filt.gain`, clipped to [v_min, v_max] as the causal filter's output is. jnp;
-    tables (..., n) with frequencies (...)."""
+    tables (..., n) with frequencies (...). A frequency at or above the hold's Nyquist frequency
+    (`filt.nyquist_hz`) is an InputError where `freq` is concrete: the held command cannot carry that
+    drive, which would otherwise be scored as a constant (under a trace it is not checked; the searches
+    keep their frequencies below it, `CommandFilter.playable_band`)."""
+    if not isinstance(freq, jax.core.Tracer):
+        filt.check_playable(freq, "periodic_response")
     table = jnp.asarray(table)
     n = table.shape[-1]
     k = jnp.arange(n // 2 + 1)

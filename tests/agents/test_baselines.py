@@ -91,6 +91,23 @@ def test_best_tuned_through_the_filter_is_the_sine_at_the_filter_s_gain(machine)
     assert filtered["reward_speed_m_s"] < 0.95 * best_tuned(machine, "sine", grid=(f,), band=(f, f))["reward_speed_m_s"]
 
 
+def test_best_tuned_through_a_long_hold_searches_only_what_the_hold_can_play(machine):
+    """A command held for 1 ms plays nothing at or above 500 Hz; such a drive was scored as its mean
+    (0 mm/s), so where every playable sine goes backward (regress weighted 1000x) best_tuned returned
+    632 Hz at -6e-27 m/s. Now the search ends just below 500 Hz, and a band above it is one line."""
+    from worm_env.command_filter import CommandFilter
+    from worm_env.errors import InputError
+
+    filt = CommandFilter(trusted_band_hz(machine)[1], 1e-3)
+    res = best_tuned(machine, "sine", command_filter=filt, regress_weight=1e3)
+    assert res["frequency_hz"] < 500.0 and 499.99 < res["band_hz"][1] < 500.0
+    assert res["reward_speed_m_s"] < -1e-6  # the best playable sine goes backward, and says so
+    top = best_tuned(machine, "sine", grid=(600.0,), band=(400.0, 706.0), command_filter=filt)
+    assert 499.99 < top["frequency_hz"] < 500.0  # a grid point above moves to the playable top
+    with pytest.raises(InputError, match="hold Nyquist frequency 500 Hz"):
+        best_tuned(machine, "sine", band=(520.0, 706.0), command_filter=filt)
+
+
 @pytest.mark.parametrize("bad", [706.0, True, "706"])
 def test_a_command_filter_that_is_not_one_is_refused(machine, bad):
     from worm_env.errors import InputError

@@ -113,6 +113,25 @@ def test_a_band_limit_that_is_not_a_frequency_is_refused_as_the_env_refuses_it(b
                        band_limit=bad)
 
 
+def test_a_search_through_a_long_hold_never_returns_a_drive_the_hold_cannot_play():
+    """A command held for 1 ms carries nothing at or above 500 Hz: a fixed frequency there is one line
+    (it was searched, every candidate scored as a constant), bounds wholly above it too, and a free
+    frequency search ends below it (its top at the band's 706 Hz used to be searched)."""
+    from worm_env.command_filter import CommandFilter
+
+    m = load_machine("round")
+    filt = CommandFilter(trusted_band_hz(m)[1], 1e-3)
+    common = dict(popsize=8, first_budget=8, max_budget=8, band_limit=False, command_filter=filt)
+    with pytest.raises(InputError, match="optimise_knots: freq: 600 Hz is at or above .* 500 Hz"):
+        optimise_knots(m, 8, freq=600.0, **common)
+    with pytest.raises(InputError, match="optimise_knots: freq_bounds: the band"):
+        optimise_knots(m, 8, freq=None, freq_bounds=(520.0, 700.0), **common)
+    x0 = np.r_[-np.cos(2 * np.pi * np.arange(8) / 8), 1.0]  # a sine at the top of the bounds
+    res = optimise_knots(m, 8, freq=None, freq_bounds=(300.0, 700.0), x0=x0, sigma0=0.01, **common)
+    assert 300.0 <= res.frequency_hz < 500.0
+    assert np.ptp(res.table(m)) > 10.0  # scored as the drive it is, not its mean
+
+
 def test_a_band_limit_of_none_is_the_default_cut():
     m = load_machine("round")
     res = optimise_knots(m, 8, freq=300.0, popsize=8, first_budget=8, max_budget=8, band_limit=None)

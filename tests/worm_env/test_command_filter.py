@@ -122,3 +122,36 @@ def test_the_filtered_observation_carries_the_filter_s_state():
     obs1, state, *_ = core.step(filt, state, jnp.ones(1), jax.random.PRNGKey(0))
     assert not np.allclose(np.asarray(obs1[-command_filter.ORDER:]), np.asarray(obs0[-command_filter.ORDER:]))
     assert obs1.shape == (filt.spec.obs_dim,)
+
+
+def test_a_drive_at_or_above_the_hold_s_nyquist_frequency_is_refused():
+    """A command held for 1 ms carries no drive at or above 500 Hz: `periodic_response` used to score
+    such a drive as its mean (a constant); now it is one line. Below it a drive is a drive."""
+    from worm_env.errors import InputError
+
+    filt = command_filter.CommandFilter(CORNER, 1e-3)
+    assert filt.nyquist_hz == 500.0 and command_filter.CommandFilter(CORNER).nyquist_hz == float("inf")
+    table = np.where(np.arange(256) < 128, 150.0, 0.0)
+    for f in (500.0, 600.0, np.array([100.0, 632.0])):
+        with pytest.raises(InputError, match="hold Nyquist frequency 500 Hz") as exc:
+            command_filter.periodic_response(table, f, filt, 0.0, 150.0)
+        assert "\n" not in str(exc.value)
+    with precision.float64():
+        below = np.asarray(command_filter.periodic_response(table, 499.0, filt, 0.0, 150.0))
+        traced = jax.jit(lambda f: command_filter.periodic_response(jnp.asarray(table), f, filt, 0.0, 150.0))
+        np.testing.assert_allclose(np.asarray(traced(499.0)), below, atol=1e-9)  # under a trace: not checked
+    assert np.ptp(below) > 10.0
+
+
+def test_a_frequency_search_keeps_below_the_hold_s_nyquist_frequency():
+    """`playable_band`: the band's top moved just below the hold's Nyquist frequency; a band wholly at
+    or above it is one line; without a hold the band is kept."""
+    from worm_env.errors import InputError
+
+    filt = command_filter.CommandFilter(CORNER, 1e-3)
+    lo, hi = filt.playable_band(50.0, 706.0, "best_tuned")
+    assert lo == 50.0 and 499.99 < hi < 500.0
+    assert filt.playable_band(50.0, 400.0, "x") == (50.0, 400.0)
+    assert command_filter.CommandFilter(CORNER).playable_band(50.0, 706.0, "x") == (50.0, 706.0)
+    with pytest.raises(InputError, match="best_tuned: the band .* hold Nyquist frequency 500 Hz"):
+        filt.playable_band(500.0, 706.0, "best_tuned")
