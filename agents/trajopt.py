@@ -164,7 +164,7 @@ def optimise_knots(
     freq_bounds, band = _bounds_in_band(machine, freq, freq_bounds, band)
     if band_limit is None:  # as in the env: the default
         band_limit = True
-    core.check_band_limit(band_limit)
+    band_limit = core.check_band_limit(band_limit)  # a NumPy bool or number as Python's
     command_filter = checked_filter(command_filter)
     if command_filter is not None:  # a held command plays nothing at or above its Nyquist frequency
         if freq is not None:

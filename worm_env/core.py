@@ -136,8 +136,42 @@ def _real(opts: Mapping, key: str, *, positive: bool) -> None:
 
 
 def _choice(opts: Mapping, key: str, allowed: tuple) -> None:
-    if opts[key] not in allowed:
-        raise EnvOptionError(f"{key} must be one of {allowed}, got {opts[key]!r}")
+    v = opts[key]  # a string or None: an array would compare elementwise (or not at all)
+    if not (v is None or isinstance(v, str)) or v not in allowed:
+        raise EnvOptionError(f"{key} must be one of {allowed}, got {v!r}")
+
+
+def _flag(opts: dict, key: str) -> None:
+    """A flag: a bool, or 1 / 0 (stored as True / False, so a run config says `true`)."""
+    v = opts[key]
+    if not (isinstance(v, bool | int | float) and v in (False, True)):
+        raise EnvOptionError(f"{key} must be one of {(False, True)}, got {v!r}")
+    opts[key] = bool(v)
+
+
+def plain_scalar(value):
+    """A NumPy bool, integer or real number as Python's bool / int / float (a NumPy string as str),
+    inside lists, tuples and mappings too; anything else (an array, 0-d included, a complex number)
+    unchanged, and so refused where it was.
+
+    Why: an option computed with NumPy (`np.float32(0.5)`, `np.int64(8)`, `np.bool_(True)`) failed the
+    checks (`isinstance(v, int | float)`, `v is True`), and `np.float64`, a float subclass, passed but
+    was stored as itself, which `yaml.safe_dump` refuses (worm-train's `config.yaml`). A NumPy bool
+    stays a bool: `np.True_` is not an integer, and as a `band_limit` it must not become a 1 Hz cut.
+    """
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.str_):
+        return str(value)
+    if type(value) in (list, tuple):
+        return type(value)(plain_scalar(v) for v in value)
+    if isinstance(value, Mapping):
+        return {k: plain_scalar(v) for k, v in value.items()}
+    return value
 
 
 def resolve_options(**kwargs) -> dict[str, Any]:
@@ -145,13 +179,12 @@ def resolve_options(**kwargs) -> dict[str, Any]:
     unknown = sorted(set(kwargs) - set(DEFAULTS))
     if unknown:
         raise TypeError(f"WormPipe-v0: unknown option(s) {unknown}; valid options: {sorted(DEFAULTS)}")
-    opts = {**DEFAULTS, **kwargs}
+    opts = {**DEFAULTS, **{k: plain_scalar(v) for k, v in kwargs.items()}}  # NumPy scalars as Python's, once
     _choice(opts, "action_mode", ACTION_MODES)
     _choice(opts, "dtype", ("float32", "float64"))
     _choice(opts, "render_mode", (None, "rgb_array"))
-    for flag in ("freq_action", "allow_untrusted_freq"):  # 1 and 0 pass `in (False, True)`: stored as bools
-        _choice(opts, flag, (False, True))
-        opts[flag] = bool(opts[flag])
+    for flag in ("freq_action", "allow_untrusted_freq"):
+        _flag(opts, flag)
     _whole(opts, "n_knots", 2)
     _whole(opts, "cycles_per_step", 1)
     _whole(opts, "samples_per_cycle", 2)
@@ -187,12 +220,15 @@ def resolve_band_limit(opts: Mapping[str, Any]):
     return not opts["allow_untrusted_freq"]
 
 
-def check_band_limit(value) -> None:
-    """`band_limit` (env option or `optimise_knots` argument): false, true or a frequency in Hz (> 0)."""
+def check_band_limit(value) -> bool | int | float:
+    """`band_limit` (env option or `optimise_knots` argument): false, true or a frequency in Hz (> 0);
+    returned as a plain Python value (a NumPy bool or number converted, `plain_scalar`)."""
+    value = plain_scalar(value)
     if value is False or value is True:
-        return
+        return value
     if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
         raise EnvOptionError(f"band_limit must be true, false or a frequency in Hz (> 0), got {value!r}")
+    return value
 
 
 def _check_band_limit(opts: Mapping[str, Any]) -> None:

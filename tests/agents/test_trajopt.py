@@ -106,7 +106,7 @@ def test_a_band_limited_search_returns_a_drive_with_nothing_above_the_band():
     assert cut.metrics["reward_speed_m_s"] == pytest.approx(again, rel=1e-12)
 
 
-@pytest.mark.parametrize("bad", ["yes", "300", [300.0], 0, -5.0, float("nan"), np.True_])
+@pytest.mark.parametrize("bad", ["yes", "300", [300.0], 0, -5.0, float("nan"), np.float32("nan"), np.array(True)])
 def test_a_band_limit_that_is_not_a_frequency_is_refused_as_the_env_refuses_it(bad):
     with pytest.raises(InputError, match="band_limit must be"):
         optimise_knots(load_machine("round"), 8, freq=300.0, popsize=8, first_budget=8, max_budget=8,

@@ -236,3 +236,74 @@ def test_a_waveform_cut_below_the_drive_is_already_refused(opts):
     below the drive (fixed, or the frequency action's top) is the existing one-line refusal."""
     with pytest.raises(InputError, match="above the band_limit cut"):
         WormPipeEnv(**opts)
+
+
+NUMPY_OPTIONS = [
+    ("frequency_hz", np.float32(300.0), 300.0), ("frequency_hz", np.int64(300), 300),
+    ("frequency_hz", np.float64(300.0), 300.0),  # a float subclass: it passed, but was stored as np.float64
+    ("n_knots", np.int64(8), 8), ("cycles_per_step", np.int32(2), 2), ("samples_per_cycle", np.uint16(32), 32),
+    ("max_episode_steps", np.int64(5), 5), ("regress_weight", np.float32(0.5), 0.5),
+    ("energy_weight", np.float16(0.0), 0.0), ("max_dt", np.float64(2.5e-7), 2.5e-7),
+    ("freq_action", np.True_, True), ("allow_untrusted_freq", np.False_, False),
+    ("band_limit", np.True_, True), ("band_limit", np.False_, False), ("band_limit", np.float32(600.0), 600.0),
+    ("band_limit", np.int64(600), 600), ("machine", np.str_("seed"), "seed"),
+]
+
+
+@pytest.mark.parametrize(("option", "value", "stored"), NUMPY_OPTIONS)
+def test_numpy_scalars_are_options_stored_as_python_values(option, value, stored):
+    """An option computed with NumPy works as the Python value would (it was refused: `np.float32`,
+    `np.int64`, `np.bool_` failed `isinstance(v, int | float)` / `v is True`), and is stored as that
+    Python value, so the resolved options stay YAML (worm-train's config.yaml); a NumPy bool stays a bool."""
+    import yaml
+
+    # gym.make takes max_episode_steps for its own TimeLimit (which wants a Python int): pass it to the env
+    kw = {option: value}
+    env = WormPipeEnv(**kw) if option == "max_episode_steps" else gym.make("WormPipe-v0", **kw)
+    opts = env.unwrapped.options
+    assert opts[option] == stored and type(opts[option]) is type(stored)
+    assert yaml.safe_load(yaml.safe_dump({k: v for k, v in opts.items() if k != "machine" or isinstance(v, str)}))
+    env.reset(seed=0)
+    assert np.isfinite(env.step(env.action_space.sample())[1])
+
+
+def test_numpy_options_of_the_voltage_mode_and_inside_containers_are_plain():
+    import yaml
+
+    from worm_env.core import resolve_options
+
+    opts = resolve_options(action_mode=np.str_("voltage"), control_rate_hz=np.int64(5000),
+                           position_history=np.int64(2), sensor_noise_m=np.float32(1e-8),
+                           band_limit=np.float64(400.0), freq_bounds=(np.float32(100.0), np.int64(400)),
+                           randomise={"scale": {"m1": [np.float32(0.8), np.float64(1.2)]}})
+    assert opts["control_rate_hz"] == 5000 and type(opts["position_history"]) is int
+    assert opts["freq_bounds"] == (100.0, 400) and type(opts["freq_bounds"][0]) is float
+    assert type(opts["randomise"]["scale"]["m1"][1]) is float
+    yaml.safe_dump(opts)  # every value a plain Python one (np.float64 used to make this raise)
+    assert WormPipeEnv(**opts).spec_.band_hi == 400.0
+
+
+def test_a_numpy_bool_band_limit_is_the_band_s_top_not_a_1_hz_cut():
+    from worm_pipe.agents.trajopt import optimise_knots
+
+    assert WormPipeEnv(band_limit=np.True_).spec_.band_hi == pytest.approx(_band()[1])
+    assert WormPipeEnv(band_limit=np.False_, frequency_hz=1000.0).spec_.band_hi == 0.0
+    from worm_env.config import load_machine
+
+    for limit, hi in ((np.True_, _band()[1]), (np.float32(450.0), 450.0)):
+        res = optimise_knots(load_machine("round"), 8, freq=300.0, popsize=8, first_budget=8, max_budget=8,
+                             band_limit=limit)
+        assert res.band_hi == pytest.approx(hi)
+
+
+@pytest.mark.parametrize(("option", "value"), [
+    ("frequency_hz", np.array(300.0)), ("frequency_hz", np.array([300.0])), ("frequency_hz", np.float64("nan")),
+    ("frequency_hz", "300"), ("n_knots", np.float32(8.5)), ("n_knots", np.array([8])),
+    ("band_limit", np.array([600.0])), ("band_limit", np.float32("inf")), ("regress_weight", np.complex128(1.0)),
+    ("freq_action", np.array([1, 0])),  # was a bare ValueError (an array's truth value), not the one line
+    ("freq_action", np.array([True])), ("freq_action", np.float64(0.5)), ("action_mode", np.array(["voltage"])),
+])
+def test_numpy_arrays_and_bad_numpy_values_are_still_the_one_line(option, value):
+    with pytest.raises(InputError, match=f"^{option} must be") as exc:
+        WormPipeEnv(**{option: value})
+    assert "\n" not in str(exc.value)
