@@ -93,7 +93,8 @@ class WormPipeEnv(gym.Env):
     ("trusted", or (low, high) Hz inside the band), `allow_untrusted_freq` (False), `band_limit` (by default
     True: every harmonic of the waveform above the trusted band's top is cut, and in the voltage mode
     the command passes a causal low-pass with its corner there, `worm_env.command_filter`; a number
-    cuts above that many Hz; False keeps them; `allow_untrusted_freq` defaults it to False;
+    cuts above that many Hz, or is the filter's corner, below the control rate's Nyquist frequency and
+    not below the trusted band; False keeps them; `allow_untrusted_freq` defaults it to False;
     docs/formats.md), `cycles_per_step` (4),
     `samples_per_cycle` (64, >= 2), `control_rate_hz` (20000),
     `max_episode_steps` (>= 1), `regress_weight` (1, >= 0), `energy_weight` (0, >= 0), `randomise`
@@ -102,7 +103,8 @@ class WormPipeEnv(gym.Env):
     `sensor_noise_m` (0, >= 0: the position sensor's white reading noise, m; see configs/env/closed_loop.yaml),
     `max_dt` (integrator step ceiling > 0, default `worm_env.simulate.DEFAULT_MAX_DT` = 5e-7 s),
     `dtype` ("float32" | "float64"), `render_mode` (None | "rgb_array"). A value out of range is an
-    `EnvOptionError` naming the option; any other keyword is a `TypeError` naming it.
+    `EnvOptionError` naming the option; any other keyword is a `TypeError` naming it. NumPy scalars
+    are taken as the Python values (`core.plain_scalar`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
