@@ -245,7 +245,9 @@ def _check_filter_corner(opts: Mapping[str, Any], cfg: MachineConfig, corner: fl
       bounds nothing the policy chooses (1e5 Hz at 20 kHz is `band_limit: false` in all but name),
       and the open-loop references' prediction through the filter (`command_filter.CommandFilter.gain`,
       which leaves out the hold's images) no longer holds (3.5 % high already at 3x the corner).
-      This holds for `band_limit: true` too (a control rate below twice the trusted band's top).
+      The default `band_limit: true` is not refused there (a control rate below twice the trusted
+      band's top): a default that refuses a plain control rate is no default, and at the band's top
+      the filter still takes the hold's staircase images above the band out of the stack's command.
     - Below the machine's trusted band (`trusted_band_hz(cfg)[0]`, 50 Hz): the filter would pass only
       drives below the band, where no reference is searched (`best_tuned`, `optimise_knots` stay in the
       band), and it settles in about 1.6 / corner seconds (2 %: 31 ms at 50 Hz, longer than the
@@ -258,7 +260,7 @@ def _check_filter_corner(opts: Mapping[str, Any], cfg: MachineConfig, corner: fl
     what = (f"band_limit: true (the trusted band's top, {corner:.6g} Hz)" if opts["band_limit"] is True
             else f"band_limit {corner:.6g} Hz")
     nyquist = 0.5 * float(opts["control_rate_hz"])
-    if corner >= nyquist:
+    if corner >= nyquist and opts["band_limit"] is not True:
         raise EnvOptionError(f"{what}: the command filter's corner is at or above the control rate's Nyquist "
                              f"frequency {nyquist:.6g} Hz (control_rate_hz / 2), where it passes every frequency "
                              f"a command held for one control step can carry; give a corner below {nyquist:.6g} Hz, "
