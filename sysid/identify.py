@@ -956,10 +956,12 @@ def _write(st: _State, out: Path, pr: _Products) -> dict:
         voltage_noise_std_v=float(np.sqrt(np.mean([v.noise_v ** 2 for v in st.vest.values()]))),
         voltage_noise_declared=all("voltage_noise_std_v" in r.sensor for r in ds.runs),
         voltage_estimate={"method": "synchronous average over the record's repeats where it repeats "
-                          "(period_samples), then corner-aware: l1 trend filter (lam by SURE) near corners, "
+                          "(period_samples; folded_period_samples where no whole number of samples does), "
+                          "then corner-aware: l1 trend filter (lam by SURE) near corners, "
                           f"zero-phase {voltage.LOWPASS_HZ:g} Hz low-pass elsewhere (worm_pipe.sysid.voltage)",
                           "lam_v": {n: v.lam for n, v in st.vest.items()},
                           "period_samples": {n: v.period_samples for n, v in st.vest.items()},
+                          "folded_period_samples": {n: v.folded_period for n, v in st.vest.items()},
                           "source": {n: "command" if n in st.commands and st.commands[n].adequate else "record"
                                      for n in st.vest},
                           "command": {n: cf.summary() for n, cf in st.commands.items()}},

@@ -129,6 +129,7 @@ class Estimate(NamedTuple):
     noise_v: float  # the channel noise std used (declared or estimated), V
     lam: float  # the trend filter's lam (0: the record used as it is)
     period_samples: int | None  # the record repeats every this many samples (averaged over them); None: not
+    folded_period: float | None = None  # no whole number of samples repeats: the period (samples) folded at
 
 
 def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> Estimate:
@@ -148,11 +149,18 @@ def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> Est
         return Estimate(v.copy(), s, 0.0, None)
     p = period_samples(v, s)
     folded = None if p is None else synchronous_average(v, s, p)
+    pf = None
+    if folded is None and p is None:  # no whole number of samples repeats: a period between samples?
+        pf = folded_period(v, s)
+        folded = None if pf is None else folded_average(v, s, pf)
     if folded is None:
         est, lam = smooth(v, s, dt)
         return Estimate(est, s, lam, None)
     avg, repeats, transient = folded
-    ext = avg[np.arange(-EDGE_PAD, v.size + EDGE_PAD) % p]  # the average is periodic: no edges to smooth over
+    if pf is None:
+        ext = avg[np.arange(-EDGE_PAD, v.size + EDGE_PAD) % p]  # the average is periodic: no edges to smooth over
+    else:  # the fold read at the phases of the samples beyond both ends
+        ext = _fold_at(v, pf, ~transient, np.arange(-EDGE_PAD, v.size + EDGE_PAD))[0]
     est, lam = smooth(ext, averaged_noise(s, quantum(v), repeats), dt)
     est = est[EDGE_PAD:-EDGE_PAD]
     if transient.any():
@@ -160,7 +168,7 @@ def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> Est
 
         w = uniform_filter1d(transient.astype(float), CORNER_WIDTH)
         est = w * smooth(v, s, dt)[0] + (1.0 - w) * est
-    return Estimate(est, s, lam, p)
+    return Estimate(est, s, lam, p, pf)
 
 
 def averaged_noise(sigma: float, q: float, repeats: float) -> float:
@@ -215,8 +223,7 @@ def period_samples(v: np.ndarray, sigma: float) -> int | None:
     v = np.asarray(v, float)
     n = v.size
     idx = np.arange(n)
-    moving = np.zeros(n, bool)
-    moving[1:-1] = np.abs(v[2:] - v[:-2]) > MOVING_X * sigma
+    moving = _moving(v, sigma)
     if moving.sum() < MIN_PERIOD * MIN_REPEATS:
         return None
     for p in range(MIN_PERIOD, n // MIN_REPEATS + 1):
@@ -245,6 +252,132 @@ def synchronous_average(v: np.ndarray, sigma: float, p: int) -> tuple[np.ndarray
     if count.min() < MIN_REPEATS - 1:
         return None
     return mean[idx], float(count.min()), transient
+
+
+FOLD_SUBMULTIPLES = 4  # the periodogram's peak may be this harmonic of the fundamental at most
+FOLD_MAX_HARMONICS = 16  # harmonics summed to refine a fundamental
+FOLD_WIDTH = 0.5  # samples: the fold fits the samples within this phase distance of a sample's (x the period)
+
+
+def _moving(v: np.ndarray, sigma: float) -> np.ndarray:
+    """Samples whose neighbours differ by more than ``MOVING_X`` sigma: where a fold is judged."""
+    moving = np.zeros(v.size, bool)
+    moving[1:-1] = np.abs(v[2:] - v[:-2]) > MOVING_X * sigma
+    return moving
+
+
+def _fold_at(v: np.ndarray, period: float, use: np.ndarray, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(value, count): a straight line fitted to the samples of ``v`` (where ``use``) whose phase lies
+    within ``FOLD_WIDTH`` samples of the phase of each index in ``at``, read at that phase, at a
+    period of ``period`` samples (a real number); count: the samples in the window.
+
+    The phase-folded analogue of :func:`_fold`: with no whole number of samples to a period, the
+    repeats sample the waveform at phases between each other's, so each sample is averaged with the
+    samples of every repeat within half a sample of its phase (about one a repeat). A line, not their
+    mean: their phases scatter over the window, and on a 150 V sine a mean is off by about the noise.
+    """
+    n = v.size
+    phase = (np.arange(n) / period) % 1.0
+    order = np.argsort(phase[use], kind="stable")
+    ph, vv = phase[use][order], v[use][order]
+    x = np.concatenate([ph - 1.0, ph, ph + 1.0])  # the fold is circular
+    y = np.tile(vv, 3)
+
+    def cum(a):
+        return np.concatenate([[0.0], np.cumsum(a)])
+
+    sx, sxx, sy, sxy = cum(x), cum(x * x), cum(y), cum(x * y)
+    q = (np.asarray(at, float) / period) % 1.0
+    h = FOLD_WIDTH / period
+    lo, hi = np.searchsorted(x, q - h, "left"), np.searchsorted(x, q + h, "right")
+    count = hi - lo
+    c = np.maximum(count, 1)
+    mx, my = (sx[hi] - sx[lo]) / c, (sy[hi] - sy[lo]) / c
+    var = (sxx[hi] - sxx[lo]) / c - mx * mx
+    cov = (sxy[hi] - sxy[lo]) / c - mx * my
+    line = (count >= 3) & (var > (0.05 * h) ** 2)  # phases spread enough to fit a slope
+    slope = np.where(line, cov / np.where(line, var, 1.0), 0.0)
+    return my + slope * (q - mx), count
+
+
+def _fold_scale(v: np.ndarray, period: float, moving: np.ndarray) -> float:
+    """Robust scale of the record minus its fold at ``period``, over the moving samples."""
+    idx = np.arange(v.size)
+    return 1.4826 * float(np.median(np.abs(v - _fold_at(v, period, np.ones(v.size, bool), idx)[0])[moving]))
+
+
+def _periodogram_peak(x: np.ndarray) -> float:
+    """The strongest frequency of the windowed, mean-free ``x`` in cycles per sample (8x zero padding,
+    parabolic interpolation of the log magnitude)."""
+    mag = np.abs(np.fft.rfft(x, 8 * x.size))
+    k = int(np.argmax(mag[1:-1])) + 1
+    a, b, c = np.log(mag[k - 1 : k + 2] + 1e-300)
+    den = a - 2.0 * b + c
+    return (k + (0.5 * (a - c) / den if den < 0.0 else 0.0)) / (8 * x.size)
+
+
+def _harmonic_frequency(x: np.ndarray, f: float, width: float) -> float:
+    """The fundamental near ``f`` (cycles per sample, within +-``width``) that maximises the power of
+    the windowed ``x`` at its harmonics below the Nyquist frequency: the least-squares estimate of a
+    periodic signal's frequency in white noise (harmonic summation), far finer than a bin."""
+    from scipy.optimize import minimize_scalar
+
+    t = np.arange(x.size)
+    harmonics = max(1, min(FOLD_MAX_HARMONICS, int(0.5 / (f + width))))
+
+    def minus_power(g):
+        z1 = np.exp(-2j * np.pi * g * t)
+        z, power = x.astype(complex), 0.0
+        for _ in range(harmonics):  # x e^{-2 pi i k g t}, k = 1, 2, ...: one phasor product a harmonic
+            z = z * z1
+            power += abs(z.sum()) ** 2
+        return -power
+
+    res = minimize_scalar(minus_power, bounds=(f - width, f + width), method="bounded",
+                          options={"xatol": 1e-6 * width})
+    return float(res.x)
+
+
+def folded_period(v: np.ndarray, sigma: float) -> float | None:
+    """The period, in samples and not a whole number of them, after which ``v`` repeats to within its
+    noise; None if none. For records :func:`period_samples` finds no whole period in (a 137.3 Hz drive
+    at 100 kHz: 728.33 samples, and no small multiple of it whole within the tolerance).
+
+    The fundamental is the periodogram's strongest frequency or a sub-multiple of it (the peak may be a
+    harmonic, up to ``FOLD_SUBMULTIPLES``), refined by harmonic summation (:func:`_harmonic_frequency`),
+    and accepted by the rule of :func:`period_samples`: the fold's robust residual scale over the
+    moving samples at most ``PERIOD_TOL`` x the noise a fold leaves. The smallest sub-multiple that
+    passes is the period."""
+    v = np.asarray(v, float)
+    n = v.size
+    moving = _moving(v, sigma)
+    if moving.sum() < MIN_PERIOD * MIN_REPEATS:
+        return None
+    x = (v - v.mean()) * np.hanning(n)
+    peak = _periodogram_peak(x)
+    for m in range(1, FOLD_SUBMULTIPLES + 1):
+        f = _harmonic_frequency(x, peak / m, 0.5 / (m * n))  # half a bin of the record, at the sub-multiple
+        if not MIN_PERIOD <= 1.0 / f <= n / MIN_REPEATS:
+            continue
+        if _fold_scale(v, 1.0 / f, moving) <= PERIOD_TOL * sigma * np.sqrt(1.0 - 1.0 / (f * n)):
+            return 1.0 / f
+    return None
+
+
+def folded_average(v: np.ndarray, sigma: float, period: float) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """:func:`synchronous_average` at a period of ``period`` samples (a real number): (the fold at every
+    sample, the fewest samples averaged, transient mask). A stretch the fold does not explain (a start
+    from rest; local residual RMS above ``TRANSIENT_X`` sigma) is marked and left out, as there."""
+    from scipy.ndimage import maximum_filter1d, uniform_filter1d
+
+    idx = np.arange(v.size)
+    first, _ = _fold_at(v, period, np.ones(v.size, bool), idx)
+    local = np.sqrt(np.maximum(uniform_filter1d((v - first) ** 2, CORNER_WIDTH), 0.0))
+    transient = maximum_filter1d((local > TRANSIENT_X * sigma).astype(np.uint8), 2 * CORNER_WIDTH + 1) > 0
+    mean, count = _fold_at(v, period, ~transient, idx)
+    if count.min() < MIN_REPEATS - 1:
+        return None
+    return mean, float(count.min()), transient
 
 
 def smooth(v: np.ndarray, s: float, dt: float = 1e-5) -> tuple[np.ndarray, float]:

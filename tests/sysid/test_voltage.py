@@ -29,7 +29,7 @@ def test_estimate_beats_the_record_and_keeps_corners():
     sine, tri = _drive()
     for v in (sine, tri):
         rec = v + rng.normal(0.0, 0.045, v.size)
-        est, s, lam, _ = voltage.estimate(rec)
+        est, s, lam, *_ = voltage.estimate(rec)
         err = np.sqrt(np.mean((est - v) ** 2))
         assert err < 0.5 * 0.045, err  # at least 2x less error than the record
         assert s == pytest.approx(0.045, rel=0.1) and lam > 0
@@ -43,7 +43,7 @@ def test_estimate_beats_the_record_and_keeps_corners():
 
 def test_clean_record_is_used_as_is_and_declared_noise_wins():
     sine, _ = _drive()
-    est, s, lam, _ = voltage.estimate(np.round(sine, 6))
+    est, s, lam, *_ = voltage.estimate(np.round(sine, 6))
     assert lam == 0.0 and np.array_equal(est, np.round(sine, 6))
     rec = sine + np.random.default_rng(2).normal(0.0, 0.045, sine.size)
     assert voltage.estimate(rec, sigma=0.02)[1] == 0.02
@@ -98,6 +98,76 @@ def test_a_record_that_does_not_repeat_is_not_averaged():
     assert voltage.period_samples(rec, s) is None
     est = voltage.estimate(rec)
     assert est.period_samples is None and np.array_equal(est.volt, voltage.smooth(rec, s)[0])
+    assert voltage.folded_period(rec, s) is None and est.folded_period is None
+
+
+def _oracle_sine_record(freq, n=6000, sigma=0.045, seed=4):
+    """(true stack voltage, noisy record) of the oracle's amplifier told a full-swing sine at ``freq``."""
+    from worm_env.config import load_machine
+    from worm_pipe.sysid.oracle import stack_voltage
+    from worm_pipe.sysid.synth import DT
+
+    cmd = 75.0 - 75.0 * np.cos(2.0 * np.pi * freq * np.arange(n) * DT)
+    tau, v = stack_voltage(load_machine("round").flat, cmd, DT, 10)
+    truth = np.interp(np.arange(n) * DT, tau, v)
+    return truth, truth + np.random.default_rng(seed).normal(0.0, sigma, n)
+
+
+@pytest.mark.parametrize("freq", [137.3, 211.7])
+def test_a_record_whose_period_is_no_whole_number_of_samples_is_folded(freq):
+    """A 137.3 Hz drive at 100 kHz is 728.33 samples a period, and no whole number of samples within
+    the record repeats it: it used to be estimated as if it did not repeat at all (13.4 mV RMS off
+    on a sine, against 5.6 when folded; measured in session 31). Now its period is found between
+    samples and the record is folded at it."""
+    truth, rec = _oracle_sine_record(freq)
+    s = voltage.noise_std(rec)
+    assert voltage.period_samples(rec, s) is None
+    period = voltage.folded_period(rec, s)
+    assert period == pytest.approx(1e5 / freq, rel=2e-5)  # the last repeat within a tenth of a sample
+    est, plain = voltage.estimate(rec), voltage.smooth(rec, s)[0]
+    assert est.period_samples is None and est.folded_period == period
+    assert _rms(est.volt, truth) < 0.6 * _rms(plain, truth)
+
+
+def test_a_record_with_a_whole_period_keeps_the_sample_by_sample_average():
+    """The fold is the fallback only: where a whole number of samples repeats (the synth drives), the
+    estimate is the synchronous average's, to the bit."""
+    from worm_pipe.sysid.synth import DRIVES
+
+    truth, rec = _oracle_record(DRIVES[3])  # the trapezoid, 2000 samples (its true period is 666.67)
+    est = voltage.estimate(rec)
+    assert est.period_samples == 2000 and est.folded_period is None
+    s = voltage.noise_std(rec)
+    assert voltage.folded_period(rec, s) == pytest.approx(1e5 / 150.0, rel=1e-4)  # found, but not used
+
+
+def test_a_folded_record_drives_the_true_machine_as_the_independent_integrator_moves():
+    """The check that could embarrass the fold: the oracle's machine driven at 137.3 Hz, its noisy
+    voltage record estimated, the fit's model at the TRUE parameters driven by that estimate, and its
+    positions against the oracle's. Measured in session 31 (this seed): 50 nm RMS unfolded, 6.8 nm
+    folded; the true stack voltage leaves 1.3 nm."""
+    import dataclasses
+
+    from worm_pipe.sysid.fit import Model, RunData, predictions
+    from worm_pipe.sysid.metrics import rmse_offset_free
+    from worm_pipe.sysid.oracle import simulate_event_driven
+    from worm_pipe.sysid.synth import DT, MAX_DT, nominal_machine
+
+    truth_cfg = nominal_machine()
+    n = 6000
+    cmd = 75.0 - 75.0 * np.cos(2.0 * np.pi * 137.3 * np.arange(n) * DT)
+    ref = simulate_event_driven(truth_cfg.flat, cmd, DT, max_dt=MAX_DT)
+    rec = ref.volt + np.random.default_rng(5).normal(0.0, 0.045, n)
+    model = Model(truth_cfg, [], DT)
+    template = RunData("r", ref.volt, ref.x, np.ones((n, 2)), DT)  # a 137 Hz sine never slews: no corners
+    s = voltage.noise_std(rec)
+
+    def travel_error(v):
+        rd = dataclasses.replace(template, volt=np.asarray(v, float))
+        return rmse_offset_free(ref.x, predictions(model, np.zeros(0), [rd])[0])
+
+    folded, plain = travel_error(voltage.estimate(rec).volt), travel_error(voltage.smooth(rec, s)[0])
+    assert folded < 0.5 * plain and folded < 3e-8, (folded, plain)
 
 
 SLEW = 2.5  # V per 10 us sample: the default amplifier (0.375 A / 1.5 uF)
