@@ -224,6 +224,11 @@ def read_run_config(out: str | Path) -> dict:
         raise TrainConfigError(f"{path}: algo: {cfg['algo']!r} is not one of {ALGOS}")
     if not isinstance(cfg["env"], dict) or not isinstance(cfg["hyperparams"], dict):
         raise TrainConfigError(f"{path}: env and hyperparams must be mappings")
+    from worm_env.core import DEFAULTS
+
+    unknown = sorted(set(cfg["env"]) - set(DEFAULTS))  # a typo'd key was a TypeError traceback in worm-eval
+    if unknown:
+        raise TrainConfigError(f"{path}: env: unknown env option(s) {unknown}; valid: {sorted(DEFAULTS)}")
     # a run written before the env cut harmonics by default (band_limit) was trained uncut: it keeps
     # that meaning when resumed or evaluated (worm-eval reports the share of its drive above the band)
     if cfg["env"].get("band_limit") is None:  # absent (or an explicit null: nothing recorded)

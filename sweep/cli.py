@@ -50,13 +50,13 @@ ray_address.__name__ = "address"
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    from worm_env.cli_common import Parser, add_common_flags, positive
+    from worm_env.cli_common import Parser, add_common_flags, path_arg, positive
     from worm_env.resources import shipped_names
 
     ap = Parser(prog="worm-sweep", description=__doc__.split("\n")[0])
     ap.add_argument("spec", help=f"the SPEC YAML, or a shipped SPEC by name ({', '.join(shipped_names('sweep'))}; "
                     "their files are in configs/sweep/)")
-    ap.add_argument("--out", required=True, help="output folder (refused if it holds another sweep)")
+    ap.add_argument("--out", required=True, type=path_arg, help="output folder (refused if it holds another sweep)")
     ap.add_argument("--address", type=ray_address, default=None,
                     help="join a Ray cluster: 'auto' (this node's cluster), 'HOST:PORT' or 'ray://HOST:10001' "
                     "(default: local Ray)")

@@ -109,6 +109,8 @@ def split_runs(names: list[str]) -> tuple[list[str], list[str]]:
 
 def check_fittable(ds: Dataset) -> float:
     """Refuse data that cannot identify anything, instead of reporting numbers; the noise floor."""
+    if len(ds.runs) < 2:  # here, not only at the split: worm-design's --overwrite clears OUT after this check
+        raise InputError(f"{ds.path}: dataset has {len(ds.runs)} run; need at least 2 (one to fit, one to validate)")
     dts = [r.dt for r in ds.runs]
     if max(dts) > 1.01 * min(dts):
         raise InputError(f"{ds.path}: runs have different sample steps ({min(dts):g} to {max(dts):g} s); "

@@ -143,10 +143,10 @@ def table(rows: list[dict]) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from worm_env.cli_common import Parser, positive
+    from worm_env.cli_common import Parser, path_arg, positive
 
     ap = Parser(prog="python -m worm_pipe.sysid.matrix", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, required=True, help="folder for the cells' datasets, reports and the table")
+    ap.add_argument("--out", type=path_arg, required=True, help="folder for the cells' datasets, reports and the table")
     ap.add_argument("--seeds", type=positive(int, allow_zero=True), nargs="+", default=[0, 1],
                     help="seeds (default 0 1)")
     ap.add_argument("--cells", nargs="+", choices=list(EFFECT_CELLS), default=list(EFFECT_CELLS))

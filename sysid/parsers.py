@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from worm_env.cli_common import Parser, add_common_flags, seed_value
+from worm_env.cli_common import Parser, add_common_flags, path_arg, seed_value
 
 HYSTERESIS_LAWS = ("bouc_wen", "prandtl_ishlinskii")
 INTEGRATORS = ("oracle", "jax")
@@ -26,7 +26,7 @@ def add_identify_parser(sub) -> None:
         "calibrated_uncertainty.yaml into OUT_DIR.",
     )
     p.add_argument("dataset", type=Path, metavar="DATASET_DIR", help="folder of <stem>.csv + <stem>.json runs")
-    p.add_argument("--out", type=Path, metavar="OUT_DIR", help="output folder (required unless --check)")
+    p.add_argument("--out", type=path_arg, metavar="OUT_DIR", help="output folder (required unless --check)")
     p.add_argument("--bootstrap", type=int, default=0, metavar="N",
                    help="refit the accepted model on N resamplings of the fit runs to check the intervals "
                    "(default 0: Jacobian intervals only)")
@@ -49,7 +49,7 @@ def add_synth_parser(sub) -> None:
     p.add_argument("--effect", required=True, help="effect in the twin: none, a term of the machine schema "
                    "(viscous_friction, bristle_compliance, piezo_hysteresis, incline, tether_drag), "
                    "sensor_crosstalk (outside the vocabulary), or a+b")
-    p.add_argument("--out", required=True, type=Path, help="output dataset folder")
+    p.add_argument("--out", required=True, type=path_arg, help="output dataset folder")
     p.add_argument("--runs", type=int, default=6, help="number of runs (default 6)")
     p.add_argument("--samples", type=int, default=6000, help="samples per run at 100 kHz (default 6000)")
     p.add_argument("--seed", type=seed_value, default=0,
@@ -101,7 +101,7 @@ def add_emps_parser(sub) -> None:
     d = default_emps_dir()
     p.add_argument("data_dir", nargs="?" if d else None, default=d, type=Path, metavar="DATA_DIR",
                    help="folder with the EMPS .mat files" + (f" (default: {d})" if d else ""))
-    p.add_argument("--out", type=Path, default=Path("out/emps"), metavar="OUT_DIR",
+    p.add_argument("--out", type=path_arg, default=Path("out/emps"), metavar="OUT_DIR",
                    help="output folder (default: out/emps)")
     p.add_argument("--substeps", type=int, default=10, help="integration steps per 1 ms sample (default 10)")
     add_common_flags(p, overwrite=True)

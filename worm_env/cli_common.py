@@ -73,6 +73,14 @@ def _number(text: str, kind: type):
     return kind(text)
 
 
+def path_arg(text: str) -> Path:
+    """An argparse `type` for a path: an empty one is argparse's exit 2 (``Path("")`` is the current
+    folder, so `--out ""` used to write there)."""
+    if text.strip() == "":
+        raise argparse.ArgumentTypeError("empty path")
+    return Path(text)
+
+
 def positive(kind: type = int, allow_zero: bool = False) -> Callable[[str], float]:
     """An argparse `type` for a finite positive number (or >= 0): a bad value is argparse's exit 2."""
 

@@ -103,6 +103,14 @@ OPTIONAL_TERM_KEYS = frozenset({"terms.bristle_compliance.damping"})
 _TOP_KEYS = ("name", "notes", "m1", "m2", "actuator", "bristles", "front", "rear", "terms")
 
 
+def check_plausible(where: str, name: str, value: float) -> None:
+    """A ConfigError when a value lies outside its parameter's plausible range (wrong units?); a name
+    without one passes. The single-parameter half of `MachineConfig` validation: what a range of
+    values drawn one parameter at a time can be checked against without the others."""
+    if _range_key(name) in _RANGES:
+        _number(where, name, value)
+
+
 def _range_key(name: str) -> str:
     head, _, tail = name.partition(".")
     return tail if head in ("bristles", "front", "rear") else name

@@ -353,20 +353,48 @@ def check_randomise(randomise: Mapping | None, cfg: MachineConfig) -> dict[str, 
         raise EnvOptionError("randomise must be a mapping with keys 'scale' and/or 'log_uniform'")
     out: dict[str, dict[str, tuple]] = {}
     for kind, ranges in randomise.items():
+        if ranges is not None and not isinstance(ranges, Mapping):
+            raise EnvOptionError(f"randomise.{kind} must map parameter names to [low, high], got {ranges!r}")
         out[kind] = {}
         for name, bounds in (ranges or {}).items():
-            missing = [n for n in name.split("+") if n not in cfg.flat]
+            missing = [n for n in str(name).split("+") if n not in cfg.flat]
             if kind == "scale" and missing:
                 raise EnvOptionError(f"randomise.scale.{name}: {missing} not parameters of machine {cfg.name}")
-            lo, hi = (float(b) for b in bounds)
-            if not (math.isfinite(hi) and 0 < lo <= hi):
-                raise EnvOptionError(f"randomise.{kind}.{name}: need 0 < low <= high, got {bounds}")
-            out[kind][name] = (lo, hi)
-    try:  # one validated draw at the range ends catches unit mistakes now, not mid-training
-        cfg.with_values({n: hi for n, (_, hi) in out.get("log_uniform", {}).items()})
+            out[kind][name] = _range_of(f"randomise.{kind}.{name}", bounds)
+    _check_range_ends(out, cfg)
+    return out
+
+
+def _range_of(where: str, bounds) -> tuple[float, float]:
+    """[low, high]: two real numbers with 0 < low <= high < inf (a bare number, a string or one bound is
+    the one line, not a Python error from unpacking it)."""
+    ok = isinstance(bounds, list | tuple) and len(bounds) == 2 and all(
+        isinstance(b, int | float) and not isinstance(b, bool) for b in bounds)
+    lo, hi = (float(b) for b in bounds) if ok else (math.nan, math.nan)
+    if not (math.isfinite(hi) and 0 < lo <= hi):
+        raise EnvOptionError(f"{where}: need [low, high] with 0 < low <= high, got {bounds!r}")
+    return lo, hi
+
+
+def _check_range_ends(ranges: Mapping[str, Mapping[str, tuple]], cfg: MachineConfig) -> None:
+    """Each end of each range inside its parameter's plausible range (`config.check_plausible`): a unit
+    mistake (`m1: [1e-4, 1e-4]` drew 5e-7 kg and diverged mid-training, after a checkpoint) is one line
+    now. The rules between parameters (kinetic <= static, the blocks' mass ratio, the stroke) are not
+    checked per end: the env draws each range on its own, and worm-design's learner randomises the
+    calibrated intervals that way, whose ends may cross where no joint draw does. A validated machine
+    at log_uniform's high ends, as before (a term switched on at its largest)."""
+    from worm_env.config import check_plausible
+
+    try:
+        for kind, named in ranges.items():
+            for name, (lo, hi) in named.items():
+                for part in name.split("+"):
+                    for end in (lo, hi):
+                        value = cfg.flat[part] * end if kind == "scale" else end
+                        check_plausible(f"randomise.{kind}.{name} at {end:g}", part, value)
+        cfg.with_values({n: hi for n, (_, hi) in ranges.get("log_uniform", {}).items()})
     except ConfigError as exc:
         raise EnvOptionError(f"randomise: {exc}") from None
-    return out
 
 
 # ---------------------------------------------------------------- params and state

@@ -64,7 +64,9 @@ class WormPipeEnv(gym.Env):
     voltage: stack voltage, last command, both block velocities (units of 0.05 m/s), stack elongation
     over the full stroke; with `position_history=H` the sensor's view instead: stack voltage, last
     command, elongation and the H newest measured position increments per block (units of 1 um per
-    control step), with white reading noise of `sensor_noise_m` (m).
+    control step), with white reading noise of `sensor_noise_m` (m). Through the command filter (the
+    voltage mode's `band_limit`, on by default) either ends with the filter's 4 states: 9 entries by
+    default, 7 + 2H with a history (docs/formats.md).
 
     ## Rewards
     `worm_env.metrics.reward_um`: forward displacement of the mean block position minus

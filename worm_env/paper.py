@@ -128,11 +128,11 @@ def _figures(out: Path, runs: dict[str, Run]) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from worm_env.cli_common import Parser, add_common_flags, cli_main
+    from worm_env.cli_common import Parser, add_common_flags, cli_main, path_arg
 
     parser = Parser(prog="worm-sim paper",
                     description="Reproduce the seed paper's Figures 6-9 (PNG) and paper.json.")
-    parser.add_argument("--out", type=Path, default=Path("out/paper"), help="output folder (default: out/paper)")
+    parser.add_argument("--out", type=path_arg, default=Path("out/paper"), help="output folder (default: out/paper)")
     add_common_flags(parser, progress=False, overwrite=True)
     return cli_main("worm-sim paper", parser, _run, argv)
 

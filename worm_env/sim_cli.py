@@ -24,6 +24,7 @@ from worm_env.cli_common import (
     check_output_file,
     cli_main,
     machine_spec,
+    path_arg,
     positive,
     print_json,
     save_figure,
@@ -93,7 +94,7 @@ def _trace_path(text: str) -> Path:
     """--trace names a file stem; a trailing slash (a folder meant) is refused before Path drops it."""
     if text.endswith(("/", "\\")):
         raise argparse.ArgumentTypeError(f"{text} {TRACE_IS_FOLDER}")
-    return Path(text)
+    return path_arg(text)
 
 
 def check_args(args) -> None:

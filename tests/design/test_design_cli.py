@@ -182,6 +182,23 @@ def test_overwrite_with_refused_data_keeps_the_old_design(tmp_path, capsys):
     assert (out / "notes.txt").read_text() == "mine" and (out / MARKER[0]).exists()
 
 
+def test_overwrite_with_a_one_run_dataset_keeps_the_old_design(tmp_path, capsys):
+    """A dataset of one run (identify needs one to fit and one to validate) was refused only after
+    `--overwrite` had deleted the old drive.csv, drive.json and report.md (a new-user pass)."""
+    from worm_pipe.sysid.synth import synth_dataset
+
+    synth_dataset("none", tmp_path / "data", n_runs=1, n_samples=400, seed=0)
+    out = tmp_path / "out"
+    out.mkdir()
+    old = {"drive.json": '{"frequency_hz": 1}', "drive.csv": "t,voltage\n", "report.md": "# old\n", "mine.txt": "x"}
+    for name, text in old.items():
+        (out / name).write_text(text)
+    assert main([str(tmp_path / "data"), "--out", str(out), "--overwrite", "--quick"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "need at least 2" in err[-1] and str(tmp_path / "data") in err[-1]
+    assert {p.name: p.read_text() for p in out.iterdir()} == old  # nothing cleared, nothing added
+
+
 @pytest.mark.parametrize("left", [["design.json", "identify"], ["drive.json", "drive.csv"]])
 def test_an_interrupted_or_older_design_folder_is_a_design_folder(tmp_path, capsys, left):
     """An interrupted design leaves design.json (written first) beside identify/: --overwrite replaces it

@@ -123,6 +123,17 @@ def test_bad_config_yaml_is_one_line(tmp_path, capsys, config):
     assert len(err) == 1 and "config.yaml" in err[0]
 
 
+def test_a_typo_d_env_key_in_config_yaml_is_one_line(run_dir, tmp_path, capsys):
+    """`n_knot:` for `n_knots:` was a TypeError traceback from the env (a new-user pass)."""
+    text = (run_dir / "config.yaml").read_text()
+    assert "  n_knots:" in text
+    (tmp_path / "config.yaml").write_text(text.replace("  n_knots:", "  n_knot:"))
+    (tmp_path / "model.zip").write_bytes((run_dir / "model.zip").read_bytes())
+    assert eval_cli.main(["--policy", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown env option(s) ['n_knot']" in err[0] and "config.yaml" in err[0]
+
+
 def test_broken_model_is_one_line(run_dir, tmp_path, capsys):
     (tmp_path / "config.yaml").write_text((run_dir / "config.yaml").read_text())
     (tmp_path / "model.zip").write_bytes((run_dir / "model.zip").read_bytes()[:500])

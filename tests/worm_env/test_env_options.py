@@ -307,3 +307,42 @@ def test_numpy_arrays_and_bad_numpy_values_are_still_the_one_line(option, value)
     with pytest.raises(InputError, match=f"^{option} must be") as exc:
         WormPipeEnv(**{option: value})
     assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("randomise", [
+    {"scale": {"m1": [0.9]}}, {"scale": {"m1": 1.1}}, {"scale": {"m1": "ab"}}, {"scale": ["m1"]},
+    {"scale": {"m1": [True, 1.1]}}, {"log_uniform": {"terms.bristle_compliance.stiffness": [3e3]}},
+])
+def test_a_badly_shaped_randomise_range_is_the_one_line(randomise):
+    """One bound, a bare number, a string, a list for the mapping: each was a raw ValueError, TypeError
+    or AttributeError from unpacking it (worm-train printed a traceback; a new-user pass)."""
+    with pytest.raises(InputError, match=r"^randomise\.(scale|log_uniform)") as exc:
+        WormPipeEnv(randomise=randomise)
+    assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize(("randomise", "match"), [
+    ({"scale": {"m1": [1e-4, 1e-4]}}, "m1 = 5e-07 is outside"),  # diverged mid-training, after a checkpoint
+    ({"scale": {"m1": [1e-4, 1.0]}}, "m1 = 5e-07 is outside"),  # the low end of a scale
+    ({"scale": {"m2+m1": [1.0, 1e4]}}, "m2 = 50 is outside"),  # a shared factor: each of its parts
+    ({"log_uniform": {"terms.bristle_compliance.stiffness": [1e-9, 1e5]}}, "stiffness = 1e-09"),  # the low end
+])
+def test_each_end_of_a_randomise_range_is_a_plausible_value(randomise, match):
+    """Only log_uniform's high end was checked (as a whole machine); a scale range never was."""
+    with pytest.raises(InputError, match=match) as exc:
+        WormPipeEnv(randomise=randomise)
+    assert "\n" not in str(exc.value) and "randomise" in str(exc.value)
+
+
+def test_range_ends_that_cross_another_parameter_are_the_env_s_independent_draws():
+    """kinetic <= static is a rule between two parameters the env draws on their own: a range end
+    that crosses the other's nominal value is not refused (worm-design randomises calibrated
+    intervals so, and their ends may cross where no joint draw does)."""
+    WormPipeEnv(randomise={"scale": {"bristles.kinetic_fwd": [0.9, 1.5], "bristles.static_fwd": [0.6, 1.1]}})
+
+
+def test_the_shipped_randomised_families_pass_the_range_check():
+    from worm_env.core import load_env_config
+
+    for name in ("randomised", "closed_loop"):
+        assert WormPipeEnv(**load_env_config(name)).options["randomise"]
