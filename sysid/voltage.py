@@ -139,9 +139,11 @@ def estimate(v: np.ndarray, sigma: float | None = None, dt: float = 1e-5) -> Est
     repeats, sample by sample (synchronous averaging: the noise falls by the square root of the
     repeats and no corner is rounded, since each sample is averaged only with the samples at the same
     phase); a stretch the repeats do not explain (a start from rest) keeps the estimate of the record
-    alone. Then :func:`smooth`, at the noise left, over the average continued periodically by
-    ``EDGE_PAD`` samples at both ends (a zero-phase filter's edges left 44-50 mV in the first and
-    last 100 samples of the 500 Hz sine's 12-bit record, 4.5 mV between).
+    alone; where no whole number of samples repeats, the record is folded at its period between
+    samples (:func:`folded_period`, :func:`folded_average`). Then :func:`smooth`, at the noise left,
+    over the average continued periodically by ``EDGE_PAD`` samples at both ends (a zero-phase
+    filter's edges left 44-50 mV in the first and last 100 samples of the 500 Hz sine's 12-bit
+    record, 4.5 mV between).
     """
     v = np.asarray(v, float)
     s = noise_std(v) if sigma is None else float(sigma)
