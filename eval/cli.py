@@ -62,7 +62,7 @@ def build_parser() -> Parser:
     ap.add_argument("--plot", default=None, help="write paths and voltage, learned vs sine (PNG)")
     ap.add_argument("--export-waveform", default=None, help="write one period of the learned drive (t,voltage)")
     ap.add_argument("--trajopt-budget", type=positive(int, allow_zero=True), default=51200,
-                    help="max CMA-ES evaluations for the reference optimum (0: skip it)")
+                    help="max CMA-ES evaluations for the reference optimum (default 51200; 0: skip it)")
     ap.add_argument("--no-robustness", action="store_true", help="skip the perturbed-machine table")
     ap.add_argument("--calibrated", type=machine_spec, default=None,
                     help="a calibrated machine (calibrated.yaml of worm-sysid identify, or a preset): adds its row "

@@ -58,12 +58,12 @@ def build_parser() -> Parser:
     ap.add_argument("--out", required=True, help="run folder, e.g. runs/NAME")
     ap.add_argument("--n-envs", type=positive(int), default=None, help="parallel envs (default: the YAML's)")
     ap.add_argument("--eval-freq", type=positive(int, allow_zero=True), default=2000,
-                    help="env steps between evaluations (0: none)")
+                    help="env steps between evaluations (default 2000; 0: none)")
     ap.add_argument("--checkpoint-freq", type=positive(int, allow_zero=True), default=5000,
-                    help="env steps between checkpoints (0: none)")
+                    help="env steps between checkpoints (default 5000; 0: none)")
     ap.add_argument("--resume", action="store_true",
                     help="continue OUT's run (its config, model, replay buffer and step count)")
-    ap.add_argument("--threads", type=positive(int), default=1, help="torch threads (2 cores are shared)")
+    ap.add_argument("--threads", type=positive(int), default=1, help="torch threads (default 1: 2 cores are shared)")
     add_common_flags(ap, overwrite=True)
     return ap
 

@@ -199,7 +199,8 @@ def _validate_bristles(where: str, block: str, raw: Any, need_all: bool) -> dict
         if key in ("type", GEOMETRY_BLOCK) and block == "bristles":
             continue
         if key not in BRISTLE_KEYS:
-            raise ConfigError(f"{where}: {block}.{key}: unknown key; expected one of {BRISTLE_KEYS}")
+            valid = (*BRISTLE_KEYS, "type", GEOMETRY_BLOCK) if block == "bristles" else BRISTLE_KEYS
+            raise ConfigError(f"{where}: {block}.{key}: unknown key; expected one of {valid}")
         out[f"{block}.{key}"] = _number(where, f"{block}.{key}", value)
     if f"{block}.count" in out and out[f"{block}.count"] != int(out[f"{block}.count"]):
         raise ConfigError(f"{where}: {block}.count: expected a whole number of bristles")

@@ -172,6 +172,8 @@ def test_exponent_without_sign_is_read_as_the_number():
         (lambda r: r.__setitem__("m1", -0.005), "m1 = -0.005 is outside the plausible range"),
         (lambda r: r["actuator"].__setitem__("v_min", 200.0), "actuator.v_min = 200 must be below actuator.v_max"),
         (lambda r: r["bristles"].__setitem__("statik_fwd", 0.004), "bristles.statik_fwd: unknown key"),
+        # the valid keys it names include type and geometry (they were left out; a new-user pass)
+        (lambda r: r["bristles"].__setitem__("typ", "round"), "'stribeck_velocity', 'type', 'geometry')"),
         (lambda r: r.__setitem__("mass", 1.0), "mass: unknown key"),
         (lambda r: r["actuator"].__setitem__("stiffness", 5.0e13), "actuator.stiffness = 5e+13 is outside"),
         (lambda r: r["actuator"].__setitem__("gain", 108.0), "actuator.gain = 108 is outside"),
