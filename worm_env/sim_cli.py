@@ -87,6 +87,7 @@ def build_parser() -> Parser:
     return p
 
 
+MAX_DT_LIMIT = 1e-4  # s: `worm_env.core.LIMITS["max_dt"]`, without importing JAX for a check
 TRACE_IS_FOLDER = "is a folder; give FILE or FILE.csv (FILE.csv + FILE.json are written)"
 
 
@@ -107,6 +108,9 @@ def check_args(args) -> None:
         raise UsageError("--eps applies to --integrator regularised only; the stick integrator has no eps")
     if args.noise > 1e-3:
         raise UsageError(f"--noise is in metres; {args.noise:g} m is larger than the machine (wrong units?)")
+    if args.max_dt > MAX_DT_LIMIT:  # the env's limit: a coarser step was silently capped at the sample step
+        raise UsageError(f"--max-dt {args.max_dt:g} s is above {MAX_DT_LIMIT:g} s, the env's largest integrator "
+                         "step (the stick-slip events need a step far below a drive's period)")
     if args.trace is None and (args.noise != 0.0 or args.seed != 0):
         raise UsageError("--noise and --seed set the noise of the --trace file; without --trace they would be "
                          "ignored")

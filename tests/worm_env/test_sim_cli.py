@@ -124,6 +124,7 @@ def test_trace_is_a_measured_run(capsys, tmp_path):
         (["--trace", "newdir/"], "newdir/ is a folder"),
         (["--noise", "1e-8"], "without --trace they would be ignored"),
         (["--seed", "3"], "without --trace they would be ignored"),
+        (["--max-dt", "1"], "above 0.0001 s, the env's largest"),  # was capped at the sample step, silently
         (["--trace", "same.csv", "--plot", "same.csv"], "--trace and --plot must name different files"),
         (["--trace", "same", "--plot", "same.json"], "--trace and --plot must name different files"),
     ],
@@ -298,3 +299,10 @@ def test_a_bad_bristle_geometry_is_one_line(capsys, tmp_path):
     (tmp_path / "locked.yaml").write_text(text)
     err = _one_line_error(capsys, ["--machine", str(tmp_path / "locked.yaml"), "--json"], "bristles.geometry")
     assert "lock" in err
+
+
+def test_the_step_limit_is_the_env_s():
+    from worm_env import sim_cli
+    from worm_env.core import LIMITS
+
+    assert sim_cli.MAX_DT_LIMIT == LIMITS["max_dt"]
