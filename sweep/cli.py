@@ -255,6 +255,9 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     start_ray(args.address, args.num_cpus)
+    from worm_env.cli_common import reclaim_interrupts
+
+    reclaim_interrupts()  # ray.init took SIGTERM over: a crash dump and exit 1 (a new-user pass)
     try:
         check_fits(spec.resources, args.address)
         start_out(out, spec.resolved(), args.resume, args.overwrite)

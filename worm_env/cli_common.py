@@ -181,6 +181,14 @@ def _raise_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+def reclaim_interrupts() -> None:
+    """Ctrl-C and SIGTERM raise KeyboardInterrupt again after a library took them over (`ray.init`
+    installs its own SIGTERM handler, which printed a crash dump and exited 1 instead of run_main's
+    `<prog>: interrupted`, exit 130)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _raise_interrupt)
+
+
 @contextmanager
 def interruptible() -> Iterator[None]:
     """SIGINT raises KeyboardInterrupt inside the block even if the shell started us with it ignored."""

@@ -326,9 +326,11 @@ def test_resume_keeps_failed_trials_unless_retry_failed(tmp_path, write_spec, ra
 
 
 @pytest.mark.slow
-def test_ctrl_c_is_one_line_exit_130_and_resume_completes(tmp_path, write_spec):
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_is_one_line_exit_130_and_resume_completes(tmp_path, write_spec, sig):
     """SIGINT to the sweep (Ctrl-C) after a trial finished: `worm-sweep: interrupted`, exit 130, no
-    traceback, no table; --resume then completes every trial."""
+    traceback, no table; --resume then completes every trial. SIGTERM (`kill PID`) the same: it was
+    Ray's handler's crash dump and exit 1 (a new-user pass)."""
     import os
     import signal
     import subprocess
@@ -344,7 +346,10 @@ def test_ctrl_c_is_one_line_exit_130_and_resume_completes(tmp_path, write_spec):
     t0 = time.monotonic()
     while not _finished(out) and proc.poll() is None and time.monotonic() - t0 < 300:
         time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends: the whole foreground group
+    if sig == "SIGINT":
+        os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends: the whole foreground group
+    else:
+        proc.send_signal(signal.SIGTERM)  # what `kill PID` sends: the sweep's process alone
     try:
         _, err = proc.communicate(timeout=120)
     finally:
