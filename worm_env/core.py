@@ -255,12 +255,11 @@ def _check_filter_corner(opts: Mapping[str, Any], cfg: MachineConfig, corner: fl
       the opt-out of the band, lowers the floor to 1 Hz (`LOW["frequency_hz"]`, the lowest drive
       frequency any option accepts).
     """
-    if opts["action_mode"] != "voltage" or corner <= 0.0:
-        return
-    what = (f"band_limit: true (the trusted band's top, {corner:.6g} Hz)" if opts["band_limit"] is True
-            else f"band_limit {corner:.6g} Hz")
+    if opts["action_mode"] != "voltage" or corner <= 0.0 or opts["band_limit"] is True:
+        return  # the default corner is the band's own top: never below the band, and exempt from the Nyquist rule
+    what = f"band_limit {corner:.6g} Hz"
     nyquist = 0.5 * float(opts["control_rate_hz"])
-    if corner >= nyquist and opts["band_limit"] is not True:
+    if corner >= nyquist:
         raise EnvOptionError(f"{what}: the command filter's corner is at or above the control rate's Nyquist "
                              f"frequency {nyquist:.6g} Hz (control_rate_hz / 2), where it passes every frequency "
                              f"a command held for one control step can carry; give a corner below {nyquist:.6g} Hz, "
