@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -558,7 +558,23 @@ def draw_machine(params: EnvParams, key: jax.Array) -> MachineParams:
             flat[name] = flat[name] * factor
     for k, (name, lo, hi) in zip(keys[len(sp.scale):], sp.log_uniform, strict=True):
         flat[name] = jnp.exp(jax.random.uniform(k, (), dtype, math.log(lo), math.log(hi)))
-    return make_params(flat, sp.kind, dtype)
+    return physical_draw(make_params(_whole_counts(flat, sp), sp.kind, dtype))
+
+
+def _whole_counts(flat: dict, spec: EnvSpec) -> dict:
+    """Randomised bristle counts rounded to whole bristles (at least one), as the schema holds them."""
+    drawn = {n for names, _, _ in spec.scale for n in names.split("+")} | {n for n, _, _ in spec.log_uniform}
+    return {k: jnp.maximum(jnp.round(v), 1.0) if k in drawn and k.endswith(".count") else v for k, v in flat.items()}
+
+
+def physical_draw(p: MachineParams) -> MachineParams:
+    """A drawn machine with each kinetic level at most its static one (the schema's rule).
+
+    Why: ranges are drawn one at a time, and two whose boxes overlap (worm-design's learner randomises
+    each identified interval on its own) can put kinetic above static, a machine the loader refuses and
+    on which the stick-slip step's sign argument fails. Such a draw takes kinetic = static.
+    """
+    return replace(p, fk_f=jnp.minimum(p.fk_f, p.fs_f), fk_b=jnp.minimum(p.fk_b, p.fs_b))
 
 
 def machine_of(params: EnvParams, state: EnvState) -> MachineParams:

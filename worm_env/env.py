@@ -78,7 +78,9 @@ class WormPipeEnv(gym.Env):
 
     ## Starting State
     Both blocks at rest with the stack relaxed at v_min. With `randomise` the machine parameters
-    are drawn per episode from the configured ranges (JAX keys drawn from `reset(seed=...)`).
+    are drawn per episode from the configured ranges (JAX keys drawn from `reset(seed=...)`); a drawn
+    bristle count is rounded to whole bristles, and a kinetic level drawn above its static one is taken
+    at the static level (`core.physical_draw`).
     `reset(options={"values": {name: value}})` runs the episode on the nominal machine with those
     flat parameters changed (validated as a machine config).
 

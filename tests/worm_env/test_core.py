@@ -218,3 +218,29 @@ def test_sensed_increments_are_the_motion_plus_differenced_reading_noise():
     assert np.corrcoef(e[1:], e[:-1])[0, 1] == pytest.approx(-0.5, abs=0.12)
     np.testing.assert_allclose(np.asarray(s_n.sensed[1]), np.asarray(errors[-2]) + np.asarray(s_q.sensed[1]),
                                rtol=1e-5, atol=1e-15)
+
+
+def _draws(randomise: dict, n: int = 64):
+    params = core.make_env_params(machine="round", randomise=randomise)
+    return [core.draw_machine(params, k) for k in jax.random.split(jax.random.PRNGKey(0), n)]
+
+
+def test_a_draw_never_puts_kinetic_above_static():
+    """Ranges are drawn one at a time (worm-design's learner randomises each identified interval on its
+    own); where the static and kinetic boxes overlap, a draw could cross. Each such draw is taken at
+    kinetic = static, and the draws that do not cross keep their kinetic level."""
+    machines = _draws({"scale": {"bristles.static_fwd": [0.5, 1.0], "bristles.kinetic_fwd": [1.0, 2.5]}})
+    fs = np.array([m.fs_f for m in machines])
+    fk = np.array([m.fk_f for m in machines])
+    assert np.all(fk <= fs)
+    crossed = np.isclose(fk, fs)
+    assert crossed.any() and not crossed.all()  # both kinds of draw happened: the test can tell
+
+
+def test_a_randomised_bristle_count_is_whole():
+    nominal = core.make_env_params(machine="round").machine
+    machines = _draws({"scale": {"bristles.count": [0.73, 1.37]}})
+    per_bristle = float(nominal.fs_f[0]) / core.machine_config("round").flat["bristles.count"]
+    counts = np.array([m.fs_f for m in machines]) / per_bristle
+    np.testing.assert_allclose(counts, np.round(counts), rtol=1e-5)
+    assert len(np.unique(np.round(counts))) > 2
