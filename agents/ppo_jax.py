@@ -32,6 +32,7 @@ from jax.flatten_util import ravel_pytree
 from worm_env import core
 from worm_env.errors import InputError
 from worm_env.registration import ENV_ID
+from worm_pipe.agents.ranges import RANGES, number_error
 from worm_pipe.agents.schedules import LinearSchedule, parse_schedule
 
 
@@ -85,6 +86,8 @@ def load_config(path: str | Path | None = None) -> PPOConfig:
             raise InputError(f"{path}: {key} must be a number, got {v!r}")
         elif isinstance(names[key].default, int) and (v != int(v) or v < 1):
             raise InputError(f"{path}: {key} must be a whole number >= 1, got {v!r}")
+        elif key in RANGES and number_error(v, *RANGES[key]):
+            raise InputError(f"{path}: {key}: {number_error(v, *RANGES[key])}")
         else:
             out[key] = int(v) if isinstance(names[key].default, int) else float(v)
     return PPOConfig(**out)

@@ -22,6 +22,7 @@ from worm_env.errors import InputError
 from worm_env.files import load_yaml
 from worm_env.registration import ENV_ID
 from worm_env.resources import config_dir, shipped_file
+from worm_pipe.agents.ranges import RANGES, SPECIAL, number_error
 from worm_pipe.agents.schedules import parse_schedule
 
 ALGOS = ("ppo", "sac", "td3")
@@ -106,8 +107,27 @@ def normalize_kwargs(hp: dict[str, Any]) -> dict | None:
     return _normalize("hyperparams", hp.get("normalize"))
 
 
+def _check_ranges(hp: dict[str, Any], where: str) -> None:
+    for key, (low, high, whole) in RANGES.items():  # ent_coef has string values, the scheduled ones their own check
+        if key in hp and key != "ent_coef" and key not in _SCHEDULED and hp[key] not in SPECIAL.get(key, ()):
+            why = number_error(hp[key], low, high, whole)
+            if why:
+                raise TrainConfigError(f"{where}: {key}: {why}")
+    freq = hp.get("train_freq", 1)
+    count, unit = (freq[0], freq[1]) if isinstance(freq, list | tuple) and len(freq) == 2 else (freq, "step")
+    if unit not in ("step", "episode") or number_error(count, 1, None, True):
+        raise TrainConfigError(f"{where}: train_freq: expected a whole number >= 1 or [n, 'step' | 'episode'], "
+                               f"got {freq!r}")
+    ent = hp.get("ent_coef", 0.0)
+    if not (isinstance(ent, str) and (ent == "auto" or ent.startswith("auto_"))):
+        why = number_error(ent, *RANGES["ent_coef"])
+        if why:
+            raise TrainConfigError(f"{where}: ent_coef: {why} (or 'auto', 'auto_<initial value>')")
+
+
 def check_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparams") -> None:
-    """Every key known to rl_zoo3 or to the SB3 constructor, and the zoo's special values readable."""
+    """Every key known to rl_zoo3 or to the SB3 constructor, the zoo's special values readable, and the
+    numeric ones in the ranges SB3 defines (`RANGES`)."""
     params = inspect.signature(algo_class(algo).__init__).parameters
     for key in hp:
         if key not in _META and key not in params:
@@ -125,6 +145,7 @@ def check_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparams")
         elif key in hp and not isinstance(hp[key], dict):
             raise TrainConfigError(f"{where}: {key}: expected a mapping or a dict(...) string")
     _normalize(where, hp.get("normalize"))
+    _check_ranges(hp, where)
     if hp.get("noise_type") not in (None, "normal"):
         raise TrainConfigError(f"{where}: noise_type: only 'normal' is supported, got {hp['noise_type']!r}")
 

@@ -61,6 +61,8 @@ def test_shipped_config_poses_the_sb3_problem():
     ("net_arch: [64, -1]", "net_arch"),
     ("learning_rate: lin_fast", "lin_<number>"),
     ("learning_rate: -0.1", ">= 0"),
+    ("gamma: 1.5", "gamma: 1.5 is outside"), ("gae_lambda: -0.1", "outside"), ("ent_coef: -1.0", "outside"),
+    ("clip_range: -0.2", "outside"), ("reward_scale: -1.0", "outside"),
 ])
 def test_bad_config_is_one_input_error(tmp_path, line, words):
     from worm_env.errors import InputError

@@ -85,10 +85,23 @@ def test_project_files_are_in_the_zoo_layout(algo):
     ("n_envs", 0, "positive whole"), ("learnin_rate", 0.1, "not a hyperparameter"),
     ("noise_type", "ornstein", "only 'normal'"), ("n_timesteps", 4.5e4 + 0.5, "positive whole"),
     ("n_timesteps", float("nan"), "positive whole"),
+    ("gamma", 1.5, r"outside \[0.0, 1.0\]"), ("gamma", "0.9x", "expected a number"), ("tau", -0.1, "outside"),
+    ("batch_size", 0, "outside"), ("batch_size", 64.5, "whole number"), ("buffer_size", True, "expected a whole"),
+    ("gradient_steps", -2, "outside"), ("ent_coef", "automatic", "'auto'"), ("ent_coef", -0.01, "outside"),
+    ("train_freq", [4, "steps"], "train_freq"), ("train_freq", 0, "train_freq"),
+    ("learning_starts", float("inf"), "expected a whole"),
 ])
 def test_bad_hyperparameters_name_the_key(key, value, needle):
     with pytest.raises(TrainConfigError, match=needle):
         check_hyperparams("sac", {key: value})
+
+
+@pytest.mark.parametrize("hp", [
+    {"gamma": 0.0}, {"gamma": 1.0}, {"gradient_steps": -1}, {"ent_coef": "auto"}, {"ent_coef": "auto_0.1"},
+    {"ent_coef": 0.01}, {"train_freq": [1, "episode"]}, {"train_freq": 4}, {"batch_size": 256.0},
+])
+def test_sb3_s_own_special_values_are_accepted(hp):
+    check_hyperparams("sac", hp)
 
 
 def test_zoo_float_timesteps_are_accepted(tmp_path):
