@@ -106,6 +106,10 @@ def load_env_config(path: str | Path) -> dict[str, Any]:
     unknown = sorted(set(raw) - set(DEFAULTS))
     if unknown:
         raise EnvOptionError(f"{path}: unknown env option(s) {unknown}; valid: {sorted(DEFAULTS)}")
+    try:  # each value's own range, now, so that the error names the file
+        resolve_options(**raw)
+    except EnvOptionError as exc:
+        raise EnvOptionError(f"{path}: {exc}") from None
     return dict(raw)
 
 

@@ -119,6 +119,9 @@ def test_env_config_files(tmp_path):
     bad.write_text("n_knotz: 8\n")
     with pytest.raises(EnvOptionError, match="n_knotz"):
         load_env_config(bad)
+    bad.write_text("n_knots: 1\n")  # a value out of range: the error names the file too
+    with pytest.raises(EnvOptionError, match=r"bad\.yaml: n_knots must be a whole number"):
+        load_env_config(bad)
 
 
 def test_frequency_action_and_energy():
