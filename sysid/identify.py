@@ -278,8 +278,9 @@ def held_out_check(start: FitResult, start_rmse: float, searched: FitResult, pro
     value's interval reaches the searched value (`worm_pipe.sysid.uncertainty.profiled`).
 
     Applied to the accepted effect's and the accepted correction's searches, not the base model's. On
-    the base model's it was tried and undone: on the 3 x 2000 sensor-crosstalk twin it refused the base
-    search (validation 4.18e-7 against the start's 1.92e-7 m), and from that better base the unmodelled
+    the base model's it was tried twice and not kept (session 32: better no-effect cells, but the noisy
+    tether twin down 2.72x, under 3x; docs/sysid.md). Session 12: on the 3 x 2000 sensor-crosstalk twin it
+    refused the base search (validation 4.18e-7 against the start's 1.92e-7 m), and from that better base the unmodelled
     correction, which finds the crosstalk exactly either way (3.08 and 1.77 nm/V, true 3 and 2), took
     21 nm of RMS off, under the selection's margin (one 28 nm floor); the twin was named ``none``. A
     margin in quadrature would accept it (87 nm explained) but took 4 of 5 no-effect twins too
