@@ -355,17 +355,52 @@ def _sensor(path: Path, sensor) -> dict[str, float]:
         if key not in SENSOR_KEYS:
             raise DatasetError(f"{path}: sensor.{key}: unknown key; expected one of {', '.join(SENSOR_KEYS)}")
         lo, hi, unit = SENSOR_RANGES[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not lo <= value <= hi:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise DatasetError(f"{path}: sensor.{key} = {value!r}: a {type(value).__name__}; expected a JSON "
+                               f"number in [{lo:g}, {hi:g}] {unit}")
+        if not math.isfinite(value):
+            raise DatasetError(f"{path}: sensor.{key} = {value!r}: expected a finite number in [{lo:g}, {hi:g}] {unit}")
+        if not lo <= value <= hi:
             raise DatasetError(
                 f"{path}: sensor.{key} = {value!r}: expected a number in [{lo:g}, {hi:g}] {unit} (wrong units?)"
             )
     return {k: float(v) for k, v in sensor.items()}
 
 
+def _quoted_number(obj, where: str = "") -> tuple[str, str] | None:
+    """The first (dotted key, value) in a JSON tree whose value is a string that spells a number.
+
+    Why: the machine schema reads a YAML file's quoted ``"3"`` as the number (PyYAML's ``5.0e7`` is a
+    string), but a JSON sidecar has numbers of its own; a quoted one there is a writer's slip that
+    would otherwise pass unseen (docs/formats.md: the sidecar's numbers must be numbers)."""
+    if isinstance(obj, dict):
+        items = obj.items()
+    elif isinstance(obj, list):
+        items = ((str(i), v) for i, v in enumerate(obj))
+    else:
+        return None
+    for key, value in items:
+        name = f"{where}.{key}" if where else str(key)
+        if isinstance(value, str):
+            try:
+                float(value)
+            except ValueError:
+                continue
+            return name, value
+        found = _quoted_number(value, name)
+        if found:
+            return found
+    return None
+
+
 def _read_meta(path: Path) -> tuple[MachineConfig, tuple[str, ...], dict[str, float], str]:
     meta = _json_object(path)
     if "machine" not in meta:
         raise DatasetError(f"{path}: machine: missing; expected the nominal machine (docs/formats.md, machine config)")
+    quoted = _quoted_number(meta["machine"])
+    if quoted:
+        raise DatasetError(f"{path}: machine.{quoted[0]} = {quoted[1]!r}: a string; expected a JSON number "
+                           f"(write {quoted[1]} without the quotes)")
     try:
         cfg = from_dict(meta["machine"], source=f"{path}: machine")
     except ConfigError as exc:

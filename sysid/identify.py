@@ -876,7 +876,7 @@ def _evidence(st: _State) -> str:
     structure = st.structure
     if effect != "none" and structure["holds"]:
         evidence += (
-            f"; the residual still holds structure ({structure['rms_over_floor']:.1f}x the noise floor, "
+            f"; the residual still holds structure ({structure['rms_over_floor']:.1f}x the effective floor, "
             f"depends most on {structure['strongest']}, binned R^2 {structure['r2']:.2f}): "
             f"another effect may be present ({structure['second_effect']} added to {effect} passes the "
             "same selection rule)"
@@ -994,7 +994,8 @@ def _write(st: _State, out: Path, pr: _Products) -> dict:
         "error_before: the fitted base model; error_after: the accepted model; both open-loop on the "
         "validation runs, both blocks, offsets removed. params_before: nominal values (the fit's start). "
         "Held at nominal (not visible or not fittable): see held_at_nominal in report.json. "
-        f"Runs: every third run validates. Selection: {st.sel.reason}. {_voltage_note(st)}"
+        "Runs: every third run (sorted by name) validates; with two runs, the second. "
+        f"{_stack_note(rep['stack_profile'])}Selection: {st.sel.reason}. {_voltage_note(st)}"
     )
     write_report(out, rep, plots, title="Worm-robot identification report", notes=notes)
     return rep
@@ -1035,6 +1036,22 @@ def input_floor(base: FitResult, val_rd: list[RunData], vest: dict, seed: int = 
         m = rd.mask > 0
         diffs.append((np.asarray(demean(a, rd.mask)) - np.asarray(demean(b, rd.mask)))[m])
     return float(np.sqrt(np.mean(np.square(np.concatenate(diffs))))) if diffs else 0.0
+
+
+def _stack_note(profile: dict) -> str:
+    """report.md's line on the actuator's stiffness and damping: a value left at its start looks unfitted."""
+    if not profile:
+        return ""
+    recs = list(profile.values())
+    factors = ", ".join(f"x{r['factor_on_start']:.3g}" for r in recs)
+    line = f"Stack ({', '.join(profile)}), searched on the {recs[0]['model']} model: {factors} on its start"
+    if recs[0].get("kept") == "start":
+        err = recs[0]["held_out_rmse_m"]
+        searched = ", ".join(f"{r['searched_value']:.4g}" for r in recs)
+        line += (f"; the search's values ({searched}) predicted the "
+                 f"validation runs worse ({err['searched']:.3g} against {err['start']:.3g} m), so the start's are "
+                 "kept and their intervals reach the searched ones")
+    return line + ". "
 
 
 def residual_structure(val_rd, preds, floor: float, rmse: float, second: Selection | None) -> dict:

@@ -104,6 +104,7 @@ def summary_lines(s: dict) -> list[str]:
         noise = f"{r['voltage_noise_std_v']:.3g} V noise ({'declared' if r['voltage_noise_declared'] else 'estimated'})"
         lines.append(f"{r['name']:<32} {r['role']:<10} {r['samples']:>7} {r['dt_s'] * 1e6:>8.3g} "
                      f"{r['missing_samples']:>7} {r['filled_voltage_samples']:>8}  {r['voltage_source']}, {noise}")
-    lines.append(f"identify would fit {len(s['fit_runs'])} runs and validate on {len(s['validation_runs'])}; "
+    n_fit = len(s["fit_runs"])
+    lines.append(f"identify would fit {n_fit} run{'s' * (n_fit != 1)} and validate on {len(s['validation_runs'])}; "
                  "nothing was fitted or written (--check)")
     return lines

@@ -22,8 +22,8 @@ def add_identify_parser(sub) -> None:
         "identify",
         help="fit the worm model to measured runs, trace the residual to a missing effect, report",
         description="Identify the worm-robot model from a dataset folder (docs/formats.md, measured runs); writes "
-        "report.json (docs/formats.md), report.md with plots, calibrated.yaml and "
-        "calibrated_uncertainty.yaml into OUT_DIR.",
+        "report.json (docs/formats.md), report.md with plots, calibrated.yaml, "
+        "calibrated_uncertainty.yaml and calibrated_draws.yaml into OUT_DIR.",
     )
     p.add_argument("dataset", type=Path, metavar="DATASET_DIR", help="folder of <stem>.csv + <stem>.json runs")
     p.add_argument("--out", type=path_arg, metavar="OUT_DIR", help="output folder (required unless --check)")

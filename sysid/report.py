@@ -161,7 +161,10 @@ def render_markdown(
         f"- fit runs: {', '.join(rep['fit_runs'])}",
         f"- validation runs: {', '.join(rep['validation_runs'])}",
     ]
-    lines += [f"- noise floor: {_fmt(rep['noise_floor_m'])} m", f"- accepted effect: **{rep['effect']}**"]
+    floor = f"- noise floor: {_fmt(rep['noise_floor_m'])} m"
+    if rep.get("effective_floor_m") is not None:  # identify's; EMPS has no voltage noise in it
+        floor += f" (positions); effective floor {_fmt(rep['effective_floor_m'])} m (with the voltage noise)"
+    lines += [floor, f"- accepted effect: **{rep['effect']}**"]
     lines += [f"- evidence: {rep['evidence']}"]
     for key, what in (("missing_samples", "missing position samples (masked in the loss)"),
                       ("filled_voltage_samples", "empty voltage cells filled by interpolation")):

@@ -181,6 +181,32 @@ def test_sensor_noise_in_nanometres(ds):
     assert "sensor.noise_std_m" in msg and "wrong units" in msg
 
 
+@pytest.mark.parametrize("where,value", [(("m1",), "0.006"), (("actuator", "stiffness"), "5.0e7"),
+                                         (("bristles", "count"), "3")])
+def test_a_quoted_number_in_the_sidecar_machine_is_refused(ds, where, value):
+    """A JSON sidecar has numbers of its own: a quoted one is a slip, not read as the number it spells."""
+    j = _csv(ds).with_suffix(".json")
+
+    def quote(meta):
+        block = meta["machine"]
+        for key in where[:-1]:
+            block = block[key]
+        block[where[-1]] = value
+
+    _edit_json(j, quote)
+    msg = _error(ds)
+    assert j.name in msg and f"machine.{'.'.join(where)} = {value!r}" in msg and "a string" in msg
+    assert "wrong units" not in msg
+
+
+@pytest.mark.parametrize("value,says", [("1e-8", "a str"), (float("nan"), "finite"), (None, "a NoneType")])
+def test_a_sensor_value_that_is_not_a_number_says_so(ds, value, says):
+    j = _csv(ds).with_suffix(".json")
+    _edit_json(j, lambda m: m.update({"sensor": {"noise_std_m": value}}))
+    msg = _error(ds)
+    assert "sensor.noise_std_m" in msg and says in msg and "wrong units" not in msg
+
+
 def test_unknown_json_key_and_bad_json(ds):
     j = _csv(ds).with_suffix(".json")
     _edit_json(j, lambda m: m.update({"machina": {}}))

@@ -579,3 +579,21 @@ def test_overwrite_keeps_the_old_results_when_the_data_are_refused(small, tmp_pa
     assert main(["identify", str(d), "--out", str(out), "--overwrite", "--no-progress"]) == 2
     assert "too short to fit" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == ["my_notes.txt", "report.json"]
+
+
+def test_report_md_says_when_the_stack_search_was_refused():
+    """A stack value refused on the held-out runs reads 'x1 on its start' and looked unfitted (a new-user
+    pass): report.md's notes say the search's values and why the start's stayed."""
+    from worm_pipe.sysid.identify import _stack_note
+
+    err = {"start": 4.36e-8, "searched": 1.45e-7}
+    refused = {"actuator.stiffness": {"factor_on_start": 1.0, "searched_value": 4.767e7, "held_out_rmse_m": err,
+                                      "kept": "start", "model": "bristle_compliance"},
+               "actuator.damping": {"factor_on_start": 1.0, "searched_value": 56.37, "held_out_rmse_m": err,
+                                    "kept": "start", "model": "bristle_compliance"}}
+    note = _stack_note(refused)
+    assert note.startswith("Stack (actuator.stiffness, actuator.damping), searched on the bristle_compliance model")
+    assert "(4.767e+07, 56.37)" in note and "1.45e-07 against 4.36e-08 m" in note
+    base = {"actuator.stiffness": {"factor_on_start": 1.15, "model": "base"}}  # the base search: no check
+    assert _stack_note(base) == "Stack (actuator.stiffness), searched on the base model: x1.15 on its start. "
+    assert _stack_note({}) == ""

@@ -49,6 +49,7 @@ def test_check_prints_a_table_a_person_reads(clean, capsys):
     for name in (p.stem for p in clean.glob("*.csv")):
         assert name in out
     assert "nothing was fitted or written (--check)" in out
+    assert "identify would fit 1 run and validate on 1;" in out  # two runs: one fits, one validates
 
 
 def test_check_refuses_bad_data_in_one_line(ds, capsys):

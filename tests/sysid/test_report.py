@@ -99,3 +99,16 @@ def test_markdown_counts_filled_voltage_and_missing_samples():
     text = render_markdown(rep)
     assert "empty voltage cells filled by interpolation: 2 (a: 2)" in text
     assert "missing position samples (masked in the loss): 4 (b: 4)" in text
+
+
+def test_markdown_names_the_floor_selection_uses_beside_the_position_noise():
+    """report.md gave the position noise alone, ten times under the floor the selection and
+    `rms_over_floor` divide by (a new-user pass): both are printed where identify has both."""
+    from worm_pipe.sysid.report import render_markdown
+
+    rep = {"dataset": "d", "fit_runs": ["a"], "validation_runs": ["b"], "noise_floor_m": 1e-8,
+           "effect": "none", "evidence": "e", "error_before": {"rmse_m": 1.0}, "error_after": {"rmse_m": 1.0},
+           "candidates": [], "params_before": {}, "params_after": {}}
+    assert "effective floor" not in render_markdown(rep)  # EMPS: no voltage noise, one floor
+    text = render_markdown({**rep, "effective_floor_m": 1.2e-7})
+    assert "- noise floor: 1e-08 m (positions); effective floor 1.2e-07 m (with the voltage noise)" in text
