@@ -206,7 +206,7 @@ def select(
     lowest = "lowest BIC" if best.bic == min(r.bic for r in eligible) else "fewest parameters that validation supports"
     reason = (
         f"{best.effect}: {lowest} among {len(eligible)} eligible candidate(s) "
-        f"(BIC {best.bic - base_bic:+.1f}, validation nrmse {base_nrmse:.4g} -> {best.nrmse:.4g}, "
+        f"(BIC {best.bic - base_bic:+.1f} on the base model's, validation nrmse {base_nrmse:.4g} -> {best.nrmse:.4g}, "
         f"margin {margin:.3g})"
     )
     return Selection(best.effect, results, base_nrmse, base_bic, floor, margin, reason)
