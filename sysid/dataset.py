@@ -143,7 +143,10 @@ def _read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray], dict[str, l
         seen.add(c)
     for c in REQUIRED_COLUMNS:
         if c not in header:
-            raise DatasetError(f"{path}: row 1 (header): missing column {c!r}; expected t,voltage,x1,x2")
+            one_field = len(header) == 1 and any(sep in header[0] for sep in ";\t")
+            hint = " (the header is one field: is the delimiter ';' or a tab?)" if one_field else ""
+            raise DatasetError(f"{path}: row 1 (header): missing column {c!r}{hint}; expected t,voltage,x1,x2, "
+                               "comma-separated")
     if not any(c in header for c in POSITION_COLUMNS):
         raise DatasetError(f"{path}: row 1 (header): no position column; expected x1 and/or x2")
     body = [(i + 2, r) for i, r in enumerate(rows[1:]) if any(c.strip() for c in r)]
@@ -197,6 +200,11 @@ def _check_time(path: Path, t: np.ndarray) -> None:
     off = np.flatnonzero(np.abs(d - step) > UNIFORM_TOL * step)
     if off.size:
         i = off[0]
+        change = np.flatnonzero(np.abs(d - d[0]) > UNIFORM_TOL * d[0])
+        if i == 0 and change.size:  # most of the run is at another step than its start: say where it changes
+            j = change[0]
+            raise DatasetError(f"{path}: row {j + 3}, column t: the step changes from {d[0]:.6g} s (rows 2-{j + 2}) "
+                               f"to {d[j]:.6g} s; expected uniform sampling")
         raise DatasetError(
             f"{path}: row {i + 3}, column t: step {d[i]:.6g} s differs from the median step {step:.6g} s "
             f"by more than {UNIFORM_TOL:.0%}; expected uniform sampling"
@@ -476,8 +484,10 @@ def load_dataset(path: str | Path) -> Dataset:
                 for k in set(r.machine.flat) | set(first.machine.flat)
                 if r.machine.flat.get(k) != first.machine.flat.get(k)
             )
+            shown = ", ".join(f"{k} ({r.machine.flat.get(k)!r} here, {first.machine.flat.get(k)!r} there)"
+                              for k in diff[:3]) + (f" and {len(diff) - 3} more" if len(diff) > 3 else "")
             raise DatasetError(
-                f"{r.json_path}: machine: differs from {first.json_path.name} in {', '.join(diff) or 'kind'}; "
+                f"{r.json_path}: machine: differs from {first.json_path.name} in {shown or 'kind'}; "
                 "expected every run of a dataset to give the same nominal machine"
             )
         if set(r.known) != set(first.known):

@@ -108,6 +108,26 @@ def test_non_uniform_time(ds):
     assert p.name in msg and "row 51, column t" in msg and "uniform" in msg
 
 
+def test_a_step_that_changes_halfway_is_named_where_it_changes(ds):
+    """The median step is the later one: the first step 'differs from the median' at row 3, which is
+    not where the user has to look (a new-user pass)."""
+    def edit(rows):
+        t0, dt = float(rows[1][0]), float(rows[2][0]) - float(rows[1][0])
+        for i, r in enumerate(rows[1:]):
+            r[0] = f"{t0 + dt * i if i < 100 else t0 + dt * 100 + 0.5 * dt * (i - 100):.10e}"
+
+    p = _edit_csv(ds, edit)
+    msg = _error(ds)
+    assert p.name in msg and "row 103, column t: the step changes from 1e-05 s (rows 2-102) to 5e-06 s" in msg
+
+
+def test_a_semicolon_file_is_told_its_delimiter(ds):
+    p = _csv(ds)
+    p.write_text(p.read_text().replace(",", ";"))
+    msg = _error(ds)
+    assert p.name in msg and "missing column 't'" in msg and "delimiter" in msg
+
+
 def test_time_in_milliseconds(ds):
     _edit_csv(ds, lambda rows: _scale_column(rows, 0, 1e6))  # 10 ms steps: far too slow / wrong unit
     msg = _error(ds)
@@ -230,7 +250,7 @@ def test_runs_must_share_the_machine(ds):
     j = sorted(ds.glob("*.json"))[1]
     _edit_json(j, lambda m: m["machine"]["actuator"].update({"gain": 1.2e-7}))
     msg = _error(ds)
-    assert j.name in msg and "actuator.gain" in msg
+    assert j.name in msg and "actuator.gain (1.2e-07 here" in msg  # both values: which file is wrong
 
 
 def test_not_a_folder_and_empty_folder(tmp_path):
