@@ -375,6 +375,9 @@ def _sensor(path: Path, sensor) -> dict[str, float]:
     return {k: float(v) for k, v in sensor.items()}
 
 
+TEXT_KEYS = ("name", "notes")  # a machine's text: a machine file named 2.yaml is called "2"
+
+
 def _quoted_number(obj, where: str = "") -> tuple[str, str] | None:
     """The first (dotted key, value) in a JSON tree whose value is a string that spells a number.
 
@@ -389,6 +392,8 @@ def _quoted_number(obj, where: str = "") -> tuple[str, str] | None:
         return None
     for key, value in items:
         name = f"{where}.{key}" if where else str(key)
+        if key in TEXT_KEYS:
+            continue
         if isinstance(value, str):
             try:
                 float(value)

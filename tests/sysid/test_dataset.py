@@ -219,6 +219,12 @@ def test_a_quoted_number_in_the_sidecar_machine_is_refused(ds, where, value):
     assert "wrong units" not in msg
 
 
+def test_a_machine_named_by_a_number_is_not_a_quoted_number(ds):
+    for j in ds.glob("*.json"):
+        _edit_json(j, lambda m: m["machine"].update({"name": "2", "notes": "3"}))
+    assert load_dataset(ds).machine.name == "2"
+
+
 @pytest.mark.parametrize("value,says", [("1e-8", "a str"), (float("nan"), "finite"), (None, "a NoneType")])
 def test_a_sensor_value_that_is_not_a_number_says_so(ds, value, says):
     j = _csv(ds).with_suffix(".json")
