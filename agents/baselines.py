@@ -3,7 +3,8 @@
 `reward_speed_m_s` is the reward rate: (advance - regress_weight * regress) per cycle times the
 frequency, i.e. `worm_env.metrics.reward_um` per cycle in m, per second. The same function scores
 the policy's waveform, the sines and the trajectory optimum, on the same machine, from rest, over a
-window in time after the machine has settled (SETTLE_S, WINDOW_S).
+window in time after the machine has settled (SETTLE_S, WINDOW_S), of whole periods
+(`worm_env.core.settled_rates`).
 """
 
 from __future__ import annotations

@@ -8,7 +8,8 @@ the stack elongation and the newest measured position increments (10 nm sensor n
 machine's parameters. On each test machine of the family (the nominal friction, bristle stiffness
 from soft to stiff) its deterministic drive is run from rest with the sensor noise on and measured
 as the evaluator measures every drive (`worm_pipe.agents.baselines`: 50 ms settling, the next
-50 ms); beside it, on THAT machine, the full-swing sine tuned in the machine's trusted band and the
+50 ms; a closed-loop drive has no period, so all of them, where the open-loop drives are measured over
+their whole periods in it); beside it, on THAT machine, the full-swing sine tuned in the machine's trusted band and the
 trajectory optimum (CMA-ES over 16 knots and the frequency, every candidate cut to the band in all
 its harmonics, started from the tuned sine); and the same two through the policy's own command filter
 (`sine_filtered`, `optimum_filtered`: the voltage mode's `band_limit`, a causal low-pass at the band's

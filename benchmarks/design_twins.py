@@ -112,6 +112,7 @@ def oracle_rates(truth, table, freq: float, pi=None) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
+    from worm_env.core import whole_period_step
     from worm_env.metrics import MICRO, reward_um
     from worm_env.waveforms import sample_table
     from worm_pipe.agents.baselines import EVAL_DT, SETTLE_S, WINDOW_S
@@ -119,11 +120,12 @@ def oracle_rates(truth, table, freq: float, pi=None) -> dict:
     from worm_pipe.sysid.synth import MAX_DT
 
     n_settle, n_window = round(SETTLE_S / EVAL_DT), round(WINDOW_S / EVAL_DT)
-    cmd = np.asarray(sample_table(jnp.asarray(np.asarray(table, float)), freq, EVAL_DT, n_settle + n_window))
-    ref = simulate_event_driven(truth.flat, cmd, EVAL_DT, max_dt=MAX_DT, pi_hysteresis=pi)
+    step = float(whole_period_step(freq, EVAL_DT, n_window))  # whole periods, as the evaluator measures
+    cmd = np.asarray(sample_table(jnp.asarray(np.asarray(table, float)), freq, step, n_settle + n_window))
+    ref = simulate_event_driven(truth.flat, cmd, step, max_dt=MAX_DT, pi_hysteresis=pi)
     advance = float(np.mean(ref.x[-1] - ref.x[n_settle]))
     regress = float(np.sum(ref.back[-1] - ref.back[n_settle]))
-    t = n_window * EVAL_DT
+    t = n_window * step
     return {"frequency_hz": float(freq), "speed_m_s": advance / t,
             "reward_speed_m_s": float(reward_um(advance, regress)) / MICRO / t}
 

@@ -705,13 +705,26 @@ def drive(p: MachineParams, s: MachineState, cmd, dt_sample, n_sub: int, *, reco
     return s1, tr, jnp.mean(position(s1) - position(s)), jnp.sum(backward_travel(s1) - backward_travel(s))
 
 
+def whole_period_step(freq, dt, n_window: int):
+    """The sample step, at most `dt`, at which `n_window` samples are whole periods of `freq` (as many as
+    fit in `n_window * dt`, at least one); jnp. The evaluator's window (`settled_rates`)."""
+    periods = jnp.maximum(jnp.floor(n_window * dt * freq + 1e-6), 1.0)  # 1e-6: a window of exactly k periods
+    return jnp.minimum(periods / (freq * n_window), dt)
+
+
 def settled_rates(p: MachineParams, table, freq, dt, n_settle: int, n_window: int, n_sub: int):
     """Advance and regress per second of a periodic drive (one period `table` at `freq`), from rest.
 
-    The first `n_settle` samples (step `dt`) are skipped, the next `n_window` measured: a window in
-    time, not in cycles, keeps every frequency on equal terms (a window of N cycles after two skipped
-    measures fast drives before they have settled). jnp, vmappable over (table, freq).
+    `n_settle` samples are skipped, the next `n_window` measured. A window in time, not in cycles,
+    keeps every frequency on equal terms (a window of N cycles after two skipped measures fast drives
+    before they have settled); but it holds whole periods: the sample step is `dt` shortened so that
+    the window is the whole periods that fit in `n_window * dt` (at least one), the settling time
+    shortened with it. Why: a crawl advances in bursts within a period, and a window of 14.34 periods
+    (a 287 Hz drive in 50 ms) read 0.5 % high, twice the width of the interval worm-design predicted;
+    the score rippled +-0.6 % with the frequency (a new-user pass). The shorter step keeps the
+    integrator's sub-step under its limit and costs nothing. jnp, vmappable over (table, freq).
     """
+    dt = whole_period_step(freq, dt, n_window)
     cmd = sample_table(table, freq, dt, n_settle + n_window)
     s1, _, _, _ = drive(p, initial_state(p, cmd[0]), cmd[: n_settle + 1], dt, n_sub)
     _, _, advance, regress = drive(p, s1, cmd[n_settle:], dt, n_sub)

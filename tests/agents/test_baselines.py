@@ -31,6 +31,16 @@ def test_regress_weight_enters_reward(machine):
     assert r3["speed_m_s"] == r1["speed_m_s"]
 
 
+def test_the_score_is_over_whole_periods(machine):
+    """A crawl advances in bursts within a period: a 50 ms window of a 287 Hz sine (14.35 periods) and
+    one 0.6 period longer read 0.16 % apart while measuring the partial period; over the 14 whole
+    periods both hold they agree (a new-user pass found the bias twice worm-design's interval)."""
+    sine = shape_table("sine", 0.0, 150.0)
+    a = evaluate_table(machine, sine, 287.0)["reward_speed_m_s"]
+    b = evaluate_table(machine, sine, 287.0, window_s=0.05 + 0.6 / 287.0)["reward_speed_m_s"]
+    assert b == pytest.approx(a, rel=1e-4)
+
+
 def test_batch_equals_single(machine):
     tabs = np.stack([shape_table(s, 0.0, 150.0) for s in ("sine", "sawtooth")])
     batch = evaluate_tables(machine, tabs, [700.0, 900.0])
