@@ -76,9 +76,12 @@ def sb3_hyperparam_names(algo: str) -> tuple[str, ...]:
 def check_env_options(opts: Mapping[str, Any], cfg: MachineConfig | None = None) -> dict[str, Any]:
     """The resolved env options (defaults filled in); a bad option is an InputError.
 
-    With `cfg`, frequency-action bounds outside that machine's trusted band are refused too (the env's
-    rule, `worm_env.core.freq_range`), so a SPEC fails before Ray starts rather than in every trial.
+    With `cfg`, every rule the env checks against that machine is applied too (its spec built as
+    `worm_env.core.env_params` builds it: frequency-action bounds outside the trusted band, a command
+    filter above the control rate's Nyquist frequency, randomise ranges), so a SPEC fails before Ray
+    starts rather than in every trial (a new-user pass: `band_limit` above Nyquist was a Ray traceback).
     """
+    from worm_env.core import check_randomise, make_spec
     from worm_env.env import freq_range, resolve_options
 
     try:
@@ -87,6 +90,7 @@ def check_env_options(opts: Mapping[str, Any], cfg: MachineConfig | None = None)
         raise InputError(one_line(exc)) from None
     if cfg is not None:
         freq_range(resolved, cfg)
+        make_spec(resolved, cfg, check_randomise(resolved["randomise"], cfg))
     return resolved
 
 

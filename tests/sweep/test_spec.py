@@ -41,6 +41,8 @@ BAD = [
     ("unknown env name", _with(grid={"env.frequency": [400.0]}), "grid.env.frequency: unknown parameter"),
     ("frequency action outside the band", _with(env={"freq_action": True, "freq_bounds": [250.0, 1500.0]}),
      "env: freq_bounds [250, 1500] Hz leave machine round's trusted band"),
+    ("a command filter above the control rate's Nyquist", _with(env={"action_mode": "voltage", "band_limit": 5e4}),
+     "env: band_limit 50000 Hz: the command filter's corner is at or above the control rate's Nyquist"),
     ("repeated seed", _with(seeds=[1, 1]), "seeds: repeated seed"),
     ("negative seed", _with(seeds=[-1]), "seeds: expected a whole number >= 0"),
     ("seed too large", _with(seeds=[2**32]), "seeds: 4294967296 is above 2**32 - 1"),
