@@ -316,8 +316,28 @@ def speed_drivers(drive: Drive, machines: list[MachineConfig], top: int = 3) -> 
             continue
         rho, p = spearmanr(vals, drive.draws)
         if np.isfinite(rho):
+            p = _exact_rank_p(vals, drive.draws) if len(vals) <= EXACT_RANK_MAX_N else p
             out.append({"parameter": name, "spearman_rho": float(rho), "p_value": float(p)})
     return sorted(out, key=lambda d: -abs(d["spearman_rho"]))[:top]
+
+
+EXACT_RANK_MAX_N = 8  # up to 8! = 40 320 orderings (0.14 s a parameter); above it spearmanr's t approximation
+
+
+def _exact_rank_p(x, y) -> float:
+    """Spearman's two-sided p over every ordering of `x` (`scipy.stats.permutation_test`). Why: with a
+    few draws spearmanr's t approximation says p = 0 for rho = +-1, where six draws give 2 / 720."""
+    from scipy.stats import permutation_test, rankdata
+
+    ry = rankdata(y) - (len(y) + 1) / 2.0
+
+    def rho(xs, axis):
+        rx = rankdata(xs, axis=axis)
+        rx = rx - rx.mean(axis=axis, keepdims=True)
+        return (rx * ry).sum(axis=axis) / np.sqrt((rx**2).sum(axis=axis) * (ry**2).sum())
+
+    return float(permutation_test((np.asarray(x, float),), rho, permutation_type="pairings", n_resamples=np.inf,
+                                  vectorized=True).pvalue)
 
 
 def _line(label: str, d: Drive) -> str:

@@ -58,5 +58,7 @@ def test_speed_drivers_rank_the_parameter_the_speed_follows():
     got = pipeline.speed_drivers(drive, machines)
     assert got[0]["parameter"] == "actuator.damping" and got[0]["spearman_rho"] == pytest.approx(-1.0)
     assert {d["parameter"] for d in got} == {"actuator.damping", "m1"}  # only what varies
+    # eight draws in perfect order: exactly 2 of the 8! orderings are as extreme (spearmanr's t said 0)
+    assert got[0]["p_value"] == pytest.approx(2 / 40320)
     few = pipeline.Drive("trajopt", np.zeros(8), 500.0, draws=drive.draws[:4])
     assert pipeline.speed_drivers(few, machines[:4]) == []  # too few draws to rank anything
