@@ -86,8 +86,8 @@ def load_config(path: str | Path | None = None) -> PPOConfig:
             raise InputError(f"{path}: {key} must be a number, got {v!r}")
         elif isinstance(names[key].default, int) and (v != int(v) or v < 1):
             raise InputError(f"{path}: {key} must be a whole number >= 1, got {v!r}")
-        elif key in RANGES and number_error(v, *RANGES[key]):
-            raise InputError(f"{path}: {key}: {number_error(v, *RANGES[key])}")
+        elif key in RANGES and (why := number_error(v, *RANGES[key])):
+            raise InputError(f"{path}: {key}: {why}")
         else:
             out[key] = int(v) if isinstance(names[key].default, int) else float(v)
     return PPOConfig(**out)

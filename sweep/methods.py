@@ -76,21 +76,20 @@ def sb3_hyperparam_names(algo: str) -> tuple[str, ...]:
 def check_env_options(opts: Mapping[str, Any], cfg: MachineConfig | None = None) -> dict[str, Any]:
     """The resolved env options (defaults filled in); a bad option is an InputError.
 
-    With `cfg`, every rule the env checks against that machine is applied too (its spec built as
-    `worm_env.core.env_params` builds it: frequency-action bounds outside the trusted band, a command
+    With `cfg`, every rule the env checks against that machine is applied too (the env's params built
+    on it, `worm_env.core.env_params`: frequency-action bounds outside the trusted band, a command
     filter above the control rate's Nyquist frequency, randomise ranges), so a SPEC fails before Ray
     starts rather than in every trial (a new-user pass: `band_limit` above Nyquist was a Ray traceback).
     """
-    from worm_env.core import check_randomise, make_spec
-    from worm_env.env import freq_range, resolve_options
+    from worm_env.core import env_params
+    from worm_env.env import resolve_options
 
     try:
         resolved = resolve_options(**opts)
     except TypeError as exc:
         raise InputError(one_line(exc)) from None
     if cfg is not None:
-        freq_range(resolved, cfg)
-        make_spec(resolved, cfg, check_randomise(resolved["randomise"], cfg))
+        env_params(resolved, cfg)
     return resolved
 
 
