@@ -63,6 +63,8 @@ QUANTUM_TOL = 0.05  # of a step: how far a gap between levels may be from a whol
 # off by up to half a step, so thousands of them never all pass)
 MIN_LEVELS = 16  # a record with fewer levels is not taken for a converter's grid
 MAX_SKIP = 8  # codes a record's closest levels may lie apart
+MIN_ROUNDING = 0.2  # of the samples that move a step or more: the least share whose second difference a
+# converter's rounding makes nonzero (a converter: 0.45-0.97; a drive on its own grid: 0.01; quantum)
 
 
 def quantum(v: np.ndarray) -> float:
@@ -72,8 +74,16 @@ def quantum(v: np.ndarray) -> float:
     The step is the largest ``smallest gap / m`` (m up to ``MAX_SKIP``) of which every gap between the
     record's distinct values is a whole number, to ``QUANTUM_TOL`` of it: a fast ramp may skip codes
     (the 12-bit sawtooth's smallest gap is three steps).
+
+    A grid is a converter's only where the record shows its rounding (:func:`rounds`): a drive whose
+    samples lie on a grid of their own (a table drive sampled at its knots: the standard trapezoid's
+    clean record is on 0.3 V, the sawtooth's on 0.104 V) is not quantised, and taking its grid for a
+    converter's set the noise floor to step / sqrt(12) = 87 mV on a clean trapezoid, whose estimate
+    then rounded the corners by 24 mV: the true machine left 21.7x the position noise on it, 1.2x
+    driven by the record as it is (a 6 x 6000 clean no-effect twin, seed 0).
     """
-    levels = np.unique(np.asarray(v, float))
+    v = np.asarray(v, float)
+    levels = np.unique(v)
     if levels.size < MIN_LEVELS:
         return 0.0
     gaps = np.diff(levels)
@@ -81,8 +91,25 @@ def quantum(v: np.ndarray) -> float:
         step = float(gaps.min()) / m
         k = gaps / step
         if np.abs(k - np.round(k)).max() <= QUANTUM_TOL:
-            return step
+            return step if rounds(v, step) else 0.0
     return 0.0
+
+
+def rounds(v: np.ndarray, step: float) -> bool:
+    """Whether a record on a grid of ``step`` shows a converter's rounding.
+
+    A converter reading a line whose slope is no whole number of steps a sample moves by one step more
+    or less from sample to sample, so where the record moves a step or more a sample its second
+    difference is often nonzero; a line on its own grid keeps it zero but at its corners. Measured on
+    the six standard drives, 2000 and 6000 samples: 10-, 12- (with and without noise) and 16-bit
+    converters 0.45-0.97 of the moving samples, the clean trapezoid and sawtooth (and their 16-bit
+    records, whose levels are the drive's) 0.01; ``MIN_ROUNDING`` is between. What it cannot tell: a
+    noise-free converter reading ramps whose slope is a whole number of steps a sample.
+    """
+    moving = np.abs(np.diff(v)[1:]) >= (1.0 - QUANTUM_TOL) * step
+    if not moving.any():
+        return True  # no ramp to tell by: a grid is taken for a converter's (the floor is the safe side)
+    return bool(np.mean(np.abs(np.diff(v, 2)[moving]) > 0.5 * step) >= MIN_ROUNDING)
 
 
 def _grouped_median(x: np.ndarray, q: float) -> float:

@@ -203,6 +203,26 @@ def test_a_converters_step_is_found_and_a_floating_point_record_has_none():
     assert voltage.quantum(rec) == 0.0 and voltage.quantum(np.round(rec, 6)) == 0.0
 
 
+@pytest.mark.parametrize("n", [2000, 6000])
+def test_a_drive_on_its_own_grid_is_no_converter(n):
+    """The clean records of the table drives (trapezoid, sawtooth) lie on grids of their own (0.3 V,
+    0.104 V): taken for a converter's, the noise floor was step / sqrt(12) and the estimate rounded the
+    trapezoid's corners by 24 mV. Clean, they are used as they are; on a 12-bit card the step is found."""
+    from worm_pipe.sysid.synth import DRIVES, record_voltage
+
+    for spec in (DRIVES[3], DRIVES[4]):
+        truth, _ = _oracle_record(spec, n=n)
+        rec = record_voltage(truth, 0.0, 150.0, np.random.default_rng(0), 0.0, 0)
+        gaps = np.diff(np.unique(rec))
+        k = gaps / gaps.min()
+        assert np.abs(k - np.round(k)).max() < 0.01, spec[0]  # on a grid indeed: the case this test is about
+        assert voltage.quantum(rec) == 0.0 and voltage.noise_std(rec) < voltage.CLEAN_V, spec[0]
+        est = voltage.estimate(rec)
+        assert est.lam == 0.0 and np.array_equal(est.volt, rec), spec[0]
+        _, quantised = _converter_record(spec, n=n)
+        assert voltage.quantum(quantised) == pytest.approx(LSB12, abs=2e-6), spec[0]
+
+
 @pytest.mark.parametrize("noise", [0.0, 3e-5, 1.2e-4, 3e-4])
 def test_noise_std_on_a_converter_grid_follows_the_error_and_never_falls_below_the_step(noise):
     """The plain median of third differences moves in whole steps on a converter's grid (45 mV of noise
