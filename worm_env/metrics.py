@@ -44,6 +44,8 @@ def cycle_metrics(
         "regress_per_cycle_m": regress,
         "speed_m_s": float(advance * freq),
         "reward_per_cycle_um": float(reward_um(advance, regress)),
+        # the unit worm-design predicts in (drive.json's predicted_reward_speed_m_s), regress weight 1
+        "reward_speed_m_s": float(reward_um(advance, regress) / MICRO * freq),
         "cycles_measured": int(n),
     }
 

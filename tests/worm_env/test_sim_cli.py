@@ -25,6 +25,20 @@ def test_json_summary_contract(capsys):
     assert out["advance_per_cycle_m"] > 1e-5
 
 
+def test_json_reward_speed_is_the_evaluators(capsys):
+    """`reward_speed_m_s` is what worm-design predicts in (drive.json): the same sine scored by the
+    project's evaluator (`agents.baselines.evaluate_table`, its own settling and window) agrees."""
+    from agents.baselines import evaluate_table
+    from worm_env.config import load_machine
+
+    out = _json(capsys, "--machine", "round", "--waveform", "sine", "--freq", "400", "--cycles", "30", "--json")
+    assert out["reward_speed_m_s"] == pytest.approx(
+        (out["advance_per_cycle_m"] - out["regress_per_cycle_m"]) * 400.0, rel=1e-9)
+    ref = evaluate_table(load_machine("round"), shape_table("sine", 0.0, 150.0), 400.0)
+    assert out["reward_speed_m_s"] == pytest.approx(ref["reward_speed_m_s"], rel=0.01)
+    assert out["regress_per_cycle_m"] > 0.01 * out["advance_per_cycle_m"]  # the regress term is felt
+
+
 def test_json_reports_the_trusted_band_and_flags_a_drive_outside_it(capsys):
     from worm_env.config import load_machine
     from worm_env.trusted import trusted_band_hz
