@@ -40,6 +40,7 @@ from worm_env.physics.actuator import effective_actuator
 from worm_env.simulate import substeps_for
 from worm_pipe.sysid.dataset import Run
 from worm_pipe.sysid.effects import HELD_NAMES, ParamSpec
+from worm_pipe.sysid.threads import unwinding
 from worm_pipe.sysid.voltage import substeps
 
 # s, integrator step of the fit: twice worm_env.simulate.DEFAULT_MAX_DT, for speed. At 100 kHz samples that
@@ -318,7 +319,7 @@ class Objective:
     def _eval(self, theta):
         key = np.asarray(theta).tobytes()
         if key != self._key:
-            if self.stop is not None and self.stop.is_set():
+            if (self.stop is not None and self.stop.is_set()) or unwinding():
                 raise _Stopped
             rb, jb = self.model.res_jac(theta, self.batch, self.sigma)
             rs = [rb[i, :rows] for i, rows in enumerate(self.batch.rows)]
@@ -521,6 +522,8 @@ def predictions(model: Model, theta, runs: Sequence[RunData]) -> list[np.ndarray
     """Model positions (n, 2) per run, from 0, with the model's output correction if it has one."""
     if not runs:
         return []
+    if unwinding():  # a worker's products and checks stop too (threads.parallel_map)
+        raise _Stopped
     batch = Batch.of(runs, model.n_sub)
     xs = np.asarray(model._sim(jnp.asarray(theta, jnp.float64), model.held, batch.volt, batch.drive,
                                batch.n_active))

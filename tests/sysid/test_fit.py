@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -234,3 +235,34 @@ def test_a_start_side_by_side_that_is_not_needed_is_stopped(model, monkeypatch):
     assert stopped.is_set()
     assert (res.starts, res.nfev, res.cost) == (1, 3, 0.5 * n_data)
     np.testing.assert_array_equal(res.theta, np.clip(th, model.lo + 1e-12, model.hi - 1e-12))
+
+
+def test_a_fit_in_a_worker_stops_when_its_map_unwinds(model):
+    """Ctrl-C (here: an error in another item) while fits run side by side: the fit still running
+    stops at its next model evaluation instead of running to its end (the pool's exit waits for it;
+    a Ctrl-C among identify's candidates took 7.6-11.9 s to answer on a 6 x 6000 twin)."""
+    from worm_pipe.sysid.fit import _Stopped
+    from worm_pipe.sysid.threads import parallel_map, unwinding
+
+    runs, th = _runs(), model.theta_of({})
+    Objective(model, runs, 1e-8)._eval(th)  # compiled before the race
+    stopped: list[int] = []
+
+    def item(which: int):
+        if which == 0:
+            time.sleep(0.05)
+            raise ValueError("a bad item")
+        obj = Objective(model, runs, 1e-8)
+        for k in range(400):
+            try:
+                obj._eval(th + 1e-4 * k)
+            except _Stopped:
+                stopped.append(k)
+                raise
+        return "ran to its end"
+
+    with pytest.raises(ValueError, match="a bad item"):
+        parallel_map(item, [0, 1], 2)
+    assert stopped and stopped[0] < 400
+    assert not unwinding()  # cleared once the map is down: the next identify runs
+    assert parallel_map(lambda x: x + 1, [1, 2], 2) == [2, 3]
