@@ -34,7 +34,7 @@ def parallel_map(fn: Callable[[T], R], items: Iterable[T], workers: int) -> list
 
     On Ctrl-C (or an error in one item) the fits still running stop at their next model evaluation
     (:func:`unwinding`) instead of running to their end: the pool's exit waits for its threads, and on
-    the 6 x 6000 clean no-effect twin a Ctrl-C among the candidates took 7.6-11.9 s to answer.
+    the 6 x 6000 clean no-effect twin a Ctrl-C among the candidates took 8.5-13 s to exit.
     """
     items = list(items)
     if workers <= 1 or len(items) <= 1:

@@ -240,7 +240,7 @@ def test_a_start_side_by_side_that_is_not_needed_is_stopped(model, monkeypatch):
 def test_a_fit_in_a_worker_stops_when_its_map_unwinds(model):
     """Ctrl-C (here: an error in another item) while fits run side by side: the fit still running
     stops at its next model evaluation instead of running to its end (the pool's exit waits for it;
-    a Ctrl-C among identify's candidates took 7.6-11.9 s to answer on a 6 x 6000 twin)."""
+    a Ctrl-C among identify's candidates took 8.5-13 s to exit on a 6 x 6000 twin)."""
     from worm_pipe.sysid.fit import _Stopped
     from worm_pipe.sysid.threads import parallel_map, unwinding
 
