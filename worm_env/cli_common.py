@@ -177,8 +177,34 @@ def cli_main(prog: str, parser: argparse.ArgumentParser, body: Callable[[argpars
     return run_main(prog_of(args) if prog_of else prog, lambda: body(args))
 
 
+REDELIVER_S = 0.01  # how soon an interrupt that landed where Python ignores exceptions is sent again
+
+
 def _raise_interrupt(signum, frame):
+    """Raise KeyboardInterrupt where the signal lands, unless Python would ignore it there.
+
+    An exception raised in a garbage-collector callback or a ``__del__`` is printed ("Exception ignored
+    in: <function _xla_gc_callback ...>") and dropped: the worm-sweep Ctrl-C test saw it once (CI,
+    session 33), and the sweep ran on to exit 0. There the signal is sent again a moment later, when
+    the interpreter is back in ordinary code."""
+    if _exceptions_ignored(frame):
+        import threading
+
+        threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signum)).start()
+        return
     raise KeyboardInterrupt
+
+
+def _exceptions_ignored(frame) -> bool:
+    """Whether ``frame`` runs inside a gc callback or a ``__del__``, where a raised exception is dropped."""
+    import gc
+
+    codes = {getattr(cb, "__code__", None) for cb in gc.callbacks}
+    while frame is not None:
+        if frame.f_code in codes or frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
 
 
 def reclaim_interrupts() -> None:
