@@ -144,6 +144,7 @@ def run_main(prog: str, fn: Callable[[], int]) -> int:
     # Ctrl-C and SIGTERM raise KeyboardInterrupt even where SIGINT was inherited as ignored (a shell's
     # background job, a test runner's worker): a long command must always be stoppable.
     old = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old_hook, sys.unraisablehook = sys.unraisablehook, _redeliver_dropped(sys.unraisablehook)
     try:
         return fn()
     except InputError as exc:
@@ -156,6 +157,7 @@ def run_main(prog: str, fn: Callable[[], int]) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     finally:
+        sys.unraisablehook = old_hook
         for sig, handler in old.items():
             signal.signal(sig, handler)
 
@@ -177,34 +179,32 @@ def cli_main(prog: str, parser: argparse.ArgumentParser, body: Callable[[argpars
     return run_main(prog_of(args) if prog_of else prog, lambda: body(args))
 
 
-REDELIVER_S = 0.01  # how soon an interrupt that landed where Python ignores exceptions is sent again
+REDELIVER_S = 0.01  # how soon an interrupt that Python dropped is sent again
 
 
 def _raise_interrupt(signum, frame):
-    """Raise KeyboardInterrupt where the signal lands, unless Python would ignore it there.
-
-    An exception raised in a garbage-collector callback or a ``__del__`` is printed ("Exception ignored
-    in: <function _xla_gc_callback ...>") and dropped: the worm-sweep Ctrl-C test saw it once (CI,
-    session 33), and the sweep ran on to exit 0. There the signal is sent again a moment later, when
-    the interpreter is back in ordinary code."""
-    if _exceptions_ignored(frame):
-        import threading
-
-        threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signum)).start()
-        return
-    raise KeyboardInterrupt
+    raise KeyboardInterrupt(signum)
 
 
-def _exceptions_ignored(frame) -> bool:
-    """Whether ``frame`` runs inside a gc callback or a ``__del__``, where a raised exception is dropped."""
-    import gc
+def _redeliver_dropped(hook):
+    """``sys.unraisablehook`` that sends a dropped interrupt again instead of printing it.
 
-    codes = {getattr(cb, "__code__", None) for cb in gc.callbacks}
-    while frame is not None:
-        if frame.f_code in codes or frame.f_code.co_name == "__del__":
-            return True
-        frame = frame.f_back
-    return False
+    An exception raised in a garbage-collector callback, a ``__del__`` or a weakref callback is printed
+    ("Exception ignored in: <function _xla_gc_callback ...>") and dropped. The worm-sweep Ctrl-C test
+    saw it once (CI, session 33), and the sweep ran on to exit 0. Sent again a moment later, the signal
+    lands where it is raised."""
+
+    def handle(unraisable) -> None:
+        exc = unraisable.exc_value
+        if isinstance(exc, KeyboardInterrupt):
+            import threading
+
+            signum = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
+            threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signum)).start()
+            return
+        hook(unraisable)
+
+    return handle
 
 
 def reclaim_interrupts() -> None:

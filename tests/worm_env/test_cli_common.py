@@ -36,40 +36,46 @@ def test_an_empty_output_path_is_refused_and_nothing_is_written_here(command, tm
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("where", ["gc_callback", "__del__"])
-def test_an_interrupt_where_python_ignores_exceptions_is_delivered_again(where, capsys):
-    """A SIGINT whose handler ran inside a gc callback (or a ``__del__``) raised KeyboardInterrupt there,
-    Python printed "Exception ignored" and dropped it, and the command ran on to exit 0 (the worm-sweep
-    Ctrl-C test, CI session 33). The handler now sends the signal again once outside."""
+@pytest.mark.parametrize("where", ["gc_callback", "__del__", "weakref_callback"])
+def test_an_interrupt_where_python_drops_exceptions_is_delivered_again(where, capsys):
+    """A SIGINT whose handler ran inside a gc callback (a ``__del__``, a weakref callback) raised
+    KeyboardInterrupt there; Python printed "Exception ignored" and dropped it, and the command ran on
+    to exit 0 (the worm-sweep Ctrl-C test, CI session 33). run_main's unraisable hook sends it again."""
     import gc
     import signal
-    import sys
     import time
+    import weakref
 
     from worm_env import cli_common
 
     fired: list[int] = []
 
-    def cb(phase, info):  # the signal arrives while the collector runs this callback
-        if phase == "start" and not fired:
+    def interrupt_here(*_):  # as if the signal arrived while this ran
+        if not fired:
             fired.append(1)
-            cli_common._raise_interrupt(signal.SIGINT, sys._getframe())
+            cli_common._raise_interrupt(signal.SIGINT, None)
 
     class Dying:
-        def __del__(self):  # ... or while an object is finalised
-            if not fired:
-                fired.append(1)
-                cli_common._raise_interrupt(signal.SIGINT, sys._getframe())
+        def __del__(self):
+            interrupt_here()
+
+    class Referent:
+        pass
 
     def body() -> int:
         if where == "gc_callback":
-            gc.callbacks.append(cb)
+            gc.callbacks.append(interrupt_here)
             try:
                 gc.collect()
             finally:
-                gc.callbacks.remove(cb)
+                gc.callbacks.remove(interrupt_here)
+        elif where == "__del__":
+            Dying()  # finalised at once (CPython's reference count)
         else:
-            Dying()  # finalised at once: CPython's reference count
+            obj = Referent()
+            ref = weakref.ref(obj, interrupt_here)
+            del obj
+            assert ref() is None
         for _ in range(300):  # 3 s: the interrupt comes back long before
             time.sleep(0.01)
         return 0
