@@ -106,10 +106,11 @@ def rounds(v: np.ndarray, step: float) -> bool:
     records, whose levels are the drive's) 0.01; ``MIN_ROUNDING`` is between. What it cannot tell: a
     noise-free converter reading ramps whose slope is a whole number of steps a sample.
     """
-    moving = np.abs(np.diff(v)[1:]) >= (1.0 - QUANTUM_TOL) * step
+    d1 = np.diff(v)
+    moving = np.abs(d1[1:]) >= (1.0 - QUANTUM_TOL) * step
     if not moving.any():
         return True  # no ramp to tell by: a grid is taken for a converter's (the floor is the safe side)
-    return bool(np.mean(np.abs(np.diff(v, 2)[moving]) > 0.5 * step) >= MIN_ROUNDING)
+    return bool(np.mean(np.abs(np.diff(d1)[moving]) > 0.5 * step) >= MIN_ROUNDING)
 
 
 def _grouped_median(x: np.ndarray, q: float) -> float:

@@ -141,12 +141,9 @@ machine_spec.__name__ = "machine"
 
 def run_main(prog: str, fn: Callable[[], int]) -> int:
     """Run a command body: InputError -> one line + exit 2; Ctrl-C / SIGTERM -> one line + exit 130."""
-    # Ctrl-C and SIGTERM raise KeyboardInterrupt even where SIGINT was inherited as ignored (a shell's
-    # background job, a test runner's worker): a long command must always be stoppable.
-    old = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
-    old_hook, sys.unraisablehook = sys.unraisablehook, _redeliver_dropped(sys.unraisablehook)
     try:
-        return fn()
+        with interruptible():
+            return fn()
     except InputError as exc:
         print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
@@ -156,10 +153,6 @@ def run_main(prog: str, fn: Callable[[], int]) -> int:
     except BrokenPipeError:  # `... --json | head`: the reader left; not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    finally:
-        sys.unraisablehook = old_hook
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
 
 
 def cli_main(prog: str, parser: argparse.ArgumentParser, body: Callable[[argparse.Namespace], int],
@@ -217,11 +210,15 @@ def reclaim_interrupts() -> None:
 
 @contextmanager
 def interruptible() -> Iterator[None]:
-    """SIGINT raises KeyboardInterrupt inside the block even if the shell started us with it ignored."""
+    """Ctrl-C and SIGTERM raise KeyboardInterrupt inside the block, even where SIGINT was inherited as
+    ignored (a shell's background job, a test runner's worker): a long command must always be
+    stoppable. One that Python drops (raised in a gc callback) is sent again (:func:`_redeliver_dropped`)."""
     old = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old_hook, sys.unraisablehook = sys.unraisablehook, _redeliver_dropped(sys.unraisablehook)
     try:
         yield
     finally:
+        sys.unraisablehook = old_hook
         for sig, h in old.items():
             signal.signal(sig, h)
 
