@@ -49,7 +49,7 @@ def _batched_runner(batch: int, dtype, cycles: int):
 
     def one(freq):
         v = sample_table(table, freq, dt_sample, n)
-        s, _ = rollout(p, initial_state(p, v[0]), v, dt_sample, n_sub=n_sub, record=False)
+        s, _ = rollout(p, initial_state(p, v[0]), v, dt_sample, n_sub=n_sub, record=False, centred=False)  # the env's
         return s.pos - s.pos_c
 
     freqs = np.linspace(0.75, 1.25, batch) * FREQ_HZ

@@ -700,8 +700,11 @@ def drive(p: MachineParams, s: MachineState, cmd, dt_sample, n_sub: int, *, reco
 
     `step` wraps it with an action, a reward and an observation; `settled_rates` (the evaluator of
     every drive: baselines, policies, the trajectory optimum) runs it twice, to settle and to measure.
+    The sub-step is the uncentred one (`rollout`'s ``centred=False``): the centred step's carried damper
+    velocity costs the batched rollouts 0.6-0.7x their throughput (float32, 1024 machines; session 34),
+    and at the env's 0.5 us step the two differ by 0.1 % in a drive's speed (``best_known --rescore``).
     """
-    s1, tr = rollout(p, s, cmd, dt_sample, n_sub=n_sub, record=record)
+    s1, tr = rollout(p, s, cmd, dt_sample, n_sub=n_sub, record=record, centred=False)
     return s1, tr, jnp.mean(position(s1) - position(s)), jnp.sum(backward_travel(s1) - backward_travel(s))
 
 

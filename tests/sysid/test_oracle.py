@@ -184,6 +184,31 @@ def test_every_term_matches_jax(term):
     assert diff < 1e-7 and diff < 0.05 * effect, msg
 
 
+# Max RMS (nm) of x_jax - x_oracle at the fit's step (1 us) on synth's sines, unequal masses. Measured
+# (session 34): 0.18, 2.86, 1.84 nm; the step before, which took the damper's velocity half a step late
+# and the voltage half a step early: 2.23, 11.58, 6.69 nm (first order in the step).
+SINE_TOL_NM = {"sine_100Hz": 0.5, "sine_500Hz_20-130V": 4.0, "sine_350Hz": 3.0}
+
+
+@pytest.mark.parametrize("label", list(SINE_TOL_NM))
+def test_the_step_takes_the_stack_force_at_its_start(label):
+    """The positions advance as in leapfrog (the velocity is the step's midpoint one), so the force of a
+    step belongs at its start: the voltage and the hysteresis there (the mean of the sub-step's ends) and
+    the damper's relative velocity extrapolated from the last two. On sines where both blocks slide most
+    of the time, that removes the first-order error the 1 us fit step left against the oracle."""
+    from worm_env.simulate import simulate_samples
+    from worm_pipe.sysid.synth import DRIVES, drive
+
+    cfg = machine("seed").with_values({"m1": 0.006, "m2": 0.004})
+    cmd = drive(next(d for d in DRIVES if d[0] == label), 2000, 0.0, 150.0)
+    ref = simulate_event_driven(cfg.flat, cmd, 1e-5, max_dt=1e-6).x
+    rms = {h: 1e9 * np.sqrt(np.mean((np.asarray(simulate_samples(cfg, cmd, 1e-5, max_dt=h).x) - ref) ** 2))
+           for h in (1e-6, 5e-7)}
+    msg = f"{label}: RMS x_jax - x_oracle {rms[1e-6]:.2f} nm at 1 us, {rms[5e-7]:.2f} nm at 0.5 us"
+    assert rms[1e-6] < SINE_TOL_NM[label], msg
+    assert rms[5e-7] < rms[1e-6], msg
+
+
 def test_prandtl_ishlinskii_loop_width_is_exact():
     """On 0 -> 150 -> 0 V, a play of radius r has V - p = r at 75 V going up and max(r - 75, -r) coming
     down (it needs a 2r reversal to flip), so the stroke's loop width there is g sum(w min(2r, 75))."""

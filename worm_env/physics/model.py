@@ -7,9 +7,18 @@
 V is the voltage at the stack after the amplifier's slew limit, h the optional Bouc-Wen hysteresis
 of the stack, F_t the friction of `worm_env.physics.friction`. Time stepping is semi-implicit
 (symplectic) Euler with the friction solved at the new velocity, so a stuck block stays exactly
-still. Three details keep float32 honest at micrometre steps: the elongation d is its own state
-(never the difference of two large positions), positions are accumulated per sample with Kahan
-compensation, and within a sample displacements are summed from zero.
+still. The positions advance as in leapfrog: the velocity a step ends with is its midpoint velocity,
+so the stack's force belongs at the step's start, where the elongation is. The voltage and the
+hysteresis there are the mean of the sub-step's two ends, and the damper's relative velocity is
+extrapolated to it from the last two (1.5 v - 0.5 v_before; the state keeps v_before as ``vr``). Why:
+taken half a step late (the damper) and half a step early (the voltage), they left a first-order error
+against the independent integrator (`worm_pipe.sysid.oracle`): on synth's 500 Hz sine at the fit's 1 us
+step 11.6 nm RMS, now 2.9 nm (session 34; `tests/sysid/test_oracle.py`), and the sub-noise error that
+had moved a fit's stack damping to 1.58x its true value (docs/sysid.md).
+
+Three details keep float32 honest at micrometre steps: the elongation d is its own state (never the
+difference of two large positions), positions are accumulated per sample with Kahan compensation, and
+within a sample displacements are summed from zero.
 """
 
 from __future__ import annotations
@@ -48,6 +57,7 @@ class MachineState:
     pos_c: jax.Array  # (2,) Kahan compensation of pos
     back: jax.Array  # (2,) backward travel of each block so far, m (Kahan sum)
     back_c: jax.Array  # (2,) Kahan compensation of back
+    vr: jax.Array  # v1 - v2 one sub-step earlier, m/s (the stack damper's velocity at the step's start)
 
 
 jax.tree_util.register_dataclass(
@@ -76,8 +86,9 @@ def initial_state(p: MachineParams, volt0: jax.Array | float | None = None) -> M
     dt = p.dtype
     v0 = p.v_min if volt0 is None else jnp.clip(jnp.asarray(volt0, dt), p.v_min, p.v_max)
     z2 = jnp.zeros(p.m.shape, dt)  # every per-block quantity starts at zero
-    return MachineState(d=p.g * v0, v=z2, volt=jnp.asarray(v0, dt), h=jnp.zeros((), dt), z=z2, slip=z2,
-                        pos=z2, pos_c=z2, back=z2, back_c=z2)
+    d = p.g * v0
+    return MachineState(d=d, v=z2, volt=jnp.asarray(v0, dt), h=jnp.zeros((), dt), z=z2, slip=z2,
+                        pos=z2, pos_c=z2, back=z2, back_c=z2, vr=jnp.zeros_like(d))
 
 
 def _kahan_add(total: jax.Array, comp: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -123,22 +134,34 @@ class _Carry(NamedTuple):
     dx: jax.Array
     bk: jax.Array
     imp: jax.Array
+    vr: jax.Array
 
 
 def _stack_force(p: MachineParams, volt, h, d, v) -> jax.Array:
     """The stack's force on the front block (the rear feels its negative): spring and damper."""
-    return p.k * (p.g * volt - h - d) - p.c * (v[..., 0] - v[..., 1])
+    return _stack_force_rel(p, volt, h, d, v[..., 0] - v[..., 1])
 
 
-def _substep(p: MachineParams, b: Block, c: _Carry, v_cmd, dt, integrator, eps, origin2, record):
-    """One sub-step of length dt; `origin2` is the rear block's position at the sample start."""
+def _stack_force_rel(p: MachineParams, volt, h, d, vrel) -> jax.Array:
+    """`_stack_force` from the blocks' relative velocity v1 - v2."""
+    return p.k * (p.g * volt - h - d) - p.c * vrel
+
+
+def _substep(p: MachineParams, b: Block, c: _Carry, v_cmd, dt, integrator, eps, origin2, record, centred):
+    """One sub-step of length dt; `origin2` is the rear block's position at the sample start. `centred`:
+    the stack force at the step's start (module docstring); else the voltage and hysteresis at its end
+    and the damper at the velocity it starts with (and ``vr`` passes through untouched)."""
     vc = jnp.clip(v_cmd, p.v_min, p.v_max)
     dv = jnp.clip(vc - c.volt, -p.slew * dt, p.slew * dt)
     volt = c.volt + dv
     h = c.h
     if p.hysteresis:  # Bouc-Wen: dh = alpha g dV - beta |dV| h - gamma dV |h|
         h = h + p.hyst_alpha * p.g * dv - p.hyst_beta * jnp.abs(dv) * h - p.hyst_gamma * dv * jnp.abs(h)
-    fa = _stack_force(p, volt, h, c.d, c.v)
+    vrel = c.v[..., 0] - c.v[..., 1]
+    if centred:
+        fa = _stack_force_rel(p, 0.5 * (c.volt + volt), 0.5 * (c.h + h), c.d, 1.5 * vrel - 0.5 * c.vr)
+    else:
+        fa = _stack_force_rel(p, volt, h, c.d, vrel)
     f2 = -fa + b.f_ext[..., 1]
     if p.tether:  # the cable pays out behind the rear block and pulls it back
         f2 = f2 - (p.tether_force + p.tether_per_metre * jnp.maximum(origin2 + c.dx[..., 1], 0.0))
@@ -158,10 +181,10 @@ def _substep(p: MachineParams, b: Block, c: _Carry, v_cmd, dt, integrator, eps, 
         imp = imp + f - b.m * (v - c.v) / dt
     e = v * dt
     return _Carry(d=c.d + (e[..., 0] - e[..., 1]), v=v, volt=volt, h=h, z=z, s=s, dx=c.dx + e,
-                  bk=c.bk + jnp.maximum(-e, 0.0), imp=imp)
+                  bk=c.bk + jnp.maximum(-e, 0.0), imp=imp, vr=vrel if centred else c.vr)
 
 
-@partial(jax.jit, static_argnames=("n_sub", "integrator", "record"))
+@partial(jax.jit, static_argnames=("n_sub", "integrator", "record", "centred"))
 def rollout(
     p: MachineParams,
     s: MachineState,
@@ -172,6 +195,7 @@ def rollout(
     eps: tuple[float, float] = (1e-5, 1e-5),
     record: bool = True,
     n_active: jax.Array | int | None = None,
+    centred: bool = True,
 ) -> tuple[MachineState, Trace | None]:
     """Drive the machine with the command samples `v_cmd` (n + 1,), linearly interpolated.
 
@@ -181,7 +205,10 @@ def rollout(
     samples). Returns the final state and, if `record`, a `Trace` of n samples. `eps` is the seed's
     (eps1, eps2) interval, used by `integrator="regularised"`. `n_active` (traced): samples from
     there on are not integrated (the state holds; the trace repeats it), so a short horizon of a
-    long run costs what its samples cost with the compiled shape of the whole run.
+    long run costs what its samples cost with the compiled shape of the whole run. `centred` (static):
+    the stack force at each sub-step's start (the module docstring; the simulator and the
+    identification fit); False gives the step as it was before session 34, which the env's batched
+    rollouts keep for their throughput (`worm_env.core.drive`).
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
@@ -196,12 +223,12 @@ def rollout(
 
     def sample(s: MachineState, cmd):
         zero2 = jnp.zeros_like(s.v)
-        carry = _Carry(s.d, s.v, s.volt, s.h, s.z, s.slip, zero2, zero2, zero2)
+        carry = _Carry(s.d, s.v, s.volt, s.h, s.z, s.slip, zero2, zero2, zero2, s.vr)
         origin2 = s.pos[..., 1] - s.pos_c[..., 1]
 
         def body(i, c: _Carry) -> _Carry:
             vi = cmd[i] if per_substep else cmd[0] + (cmd[1] - cmd[0]) * fracs[i]
-            return _substep(p, b, c, vi, dt, integrator, eps, origin2, record)
+            return _substep(p, b, c, vi, dt, integrator, eps, origin2, record, centred)
 
         # unroll=1 on purpose: unrolled sub-steps make XLA duplicate work inside one fusion (measured
         # 3x-1000x slower on CPU)
@@ -209,7 +236,7 @@ def rollout(
         pos, pos_c = _kahan_add(s.pos, s.pos_c, c.dx)
         back, back_c = _kahan_add(s.back, s.back_c, c.bk)
         out = MachineState(d=c.d, v=c.v, volt=c.volt, h=c.h, z=c.z, slip=c.s, pos=pos, pos_c=pos_c, back=back,
-                           back_c=back_c)
+                           back_c=back_c, vr=c.vr)
         if not record:
             return out, None
         fa = _stack_force(p, c.volt, c.h, c.d, c.v)
