@@ -23,6 +23,10 @@ may hold harmonics above it.
     python -m worm_pipe.benchmarks.design_twins --out DIR --quick --condition noisy_command
     python -m worm_pipe.benchmarks.best_known --twins DIR              # search; update the store
     python -m worm_pipe.benchmarks.design_twins --out DIR --quick --condition noisy_command --collect
+
+After a change to the model (its physics or its integrator), the stored speeds are the old model's:
+``--rescore`` scores every stored drive again on its true machine, rebuilt from the entry's cell and seed
+(`rescore`), and keeps the drive.
 """
 
 from __future__ import annotations
@@ -177,12 +181,42 @@ def improve(cell: str, data: Path, store: dict, evals: int, seed: int, knots: tu
             "known": {k.source: k.reward_speed_m_s for k in known}, "searched": [f.reward_speed_m_s for f in found]}
 
 
+def rescore(store: dict, progress=print) -> list[dict]:
+    """Every stored drive scored again by the evaluator as it is now, on its twin's true machine rebuilt
+    from the entry (``synth.true_machine`` of its cell's effect and its seed; the key must match, so a
+    drive is never scored on another machine). The drive and its provenance stay; the speed is replaced
+    and the entry gains ``rescored`` (the date). Returns one row per entry: the speed before and now."""
+    import numpy as np
+
+    from worm_env.errors import InputError
+    from worm_pipe.agents.baselines import evaluate_table
+    from worm_pipe.sysid.matrix import EFFECT_CELLS
+    from worm_pipe.sysid.synth import true_machine
+
+    rows = []
+    for key, entry in sorted(store.items()):
+        effect, extra, _ = EFFECT_CELLS[entry["cell"]]
+        seed = int(re.search(r"__s(\d+)$", entry["twin"]).group(1))
+        true = true_machine(effect, friction_known="--friction-known" in extra, seed=seed)
+        if machine_key(true.flat) != key:
+            raise InputError(f"store entry {key} ({entry['twin']}): synth's true machine of that cell and seed "
+                             "has another key; its truth changed, so the drive cannot be scored again")
+        now = evaluate_table(true, np.asarray(entry["table"], float), entry["frequency_hz"])["reward_speed_m_s"]
+        rows.append({"twin": entry["twin"], "key": key, "before_m_s": entry["reward_speed_m_s"], "now_m_s": now})
+        progress(f"best_known: {entry['twin']}: {1e3 * entry['reward_speed_m_s']:.4f} -> {1e3 * now:.4f} mm/s")
+        entry.update(reward_speed_m_s=now, rescored=datetime.now(UTC).strftime("%Y-%m-%d"))
+    return rows
+
+
 def build_parser() -> argparse.ArgumentParser:
     from worm_env.cli_common import Parser, positive
 
     ap = Parser(prog="python -m worm_pipe.benchmarks.best_known", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--twins", type=Path, required=True,
+    ap.add_argument("--twins", type=Path, default=None,
                     help="a `design_twins --out` folder (or one of twins synthesized by its commands)")
+    ap.add_argument("--rescore", action="store_true",
+                    help="only score every stored drive again on its true machine (after a change to the model); "
+                         "needs no --twins")
     ap.add_argument("--evals", type=positive(int, allow_zero=True), default=6400,
                     help="CMA-ES evaluations per knot count (default 6400, the default design's; 0: only score "
                          "the drives the folder holds)")
@@ -196,6 +230,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    if args.rescore:
+        return _rescore_main(args)
+    if args.twins is None:
+        ap.error("--twins is required (or --rescore)")
     if not args.twins.is_dir():
         ap.error(f"--twins: {args.twins} is not a folder")
     twins = twin_folders(args.twins)
@@ -214,6 +252,28 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         before = "" if r["stored_before_m_s"] is None else f"{1e3 * r['stored_before_m_s']:.2f}"
         print(f"| {r['twin']} | {before} | {1e3 * r['best_m_s']:.2f} | {r['frequency_hz']:.0f} | {r['found_by']} |")
+    return 0
+
+
+def _rescore_main(args) -> int:
+    store = load_store(args.store)
+    if not store:
+        print(f"best_known: error: the store {args.store or STORE} holds no drive", file=sys.stderr)
+        return 2
+    from worm_env.errors import InputError
+
+    try:
+        rows = rescore(store, progress=lambda m: print(m, file=sys.stderr, flush=True))
+    except InputError as exc:
+        print(f"best_known: error: {exc}", file=sys.stderr)
+        return 2
+    save_store(store, args.store)
+    if args.json:
+        print(json.dumps({"rescored": rows, "store": str(args.store or STORE)}))
+        return 0
+    print("| twin | stored (mm/s) | now (mm/s) |\n|---|---|---|")
+    for r in rows:
+        print(f"| {r['twin']} | {1e3 * r['before_m_s']:.4f} | {1e3 * r['now_m_s']:.4f} |")
     return 0
 
 

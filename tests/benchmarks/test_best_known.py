@@ -136,3 +136,31 @@ def test_the_committed_store_still_fits_the_twins_synth_makes(cell):
     assert out_of_band_fraction(table, entry["frequency_hz"], trusted_band_hz(true)[1]) < 1e-12
     speed = evaluate_table(true, table, entry["frequency_hz"])["reward_speed_m_s"]
     assert speed == pytest.approx(entry["reward_speed_m_s"], rel=1e-6)
+
+
+def test_rescore_replaces_a_stored_speed_by_the_evaluators_and_refuses_another_machine(tmp_path, capsys):
+    """After a change to the model the stored speeds are the old model's: --rescore scores each drive again
+    on its true machine (rebuilt from the entry's cell and seed) and keeps the drive; an entry whose key is
+    not that machine's is refused (exit 2), the store left as it was."""
+    from worm_env.config import load_machine
+    from worm_pipe.agents.baselines import evaluate_table
+    from worm_pipe.sysid.synth import true_machine
+
+    true = true_machine("none", seed=2)
+    drive = _sine(true, 500.0)
+    entry = {"cell": "none", "twin": "none__noisy__s2", **drive, "reward_speed_m_s": 1.0, "found_by": "a test",
+             "found": "today"}
+    path = tmp_path / "store.json"
+    bk.save_store({bk.machine_key(true.flat): entry}, path)
+    assert bk.main(["--rescore", "--store", str(path)]) == 0
+    got = bk.load_store(path)[bk.machine_key(true.flat)]
+    want = evaluate_table(true, np.asarray(drive["table"]), 500.0)["reward_speed_m_s"]
+    assert got["reward_speed_m_s"] == pytest.approx(want, rel=1e-12) and want < 0.1
+    assert got["table"] == drive["table"] and got["found_by"] == "a test" and "rescored" in got
+    capsys.readouterr()
+
+    other = bk.machine_key(load_machine("seed").flat)  # a key that is not this cell's and seed's truth
+    bk.save_store({other: entry}, path)
+    before = path.read_text()
+    assert bk.main(["--rescore", "--store", str(path)]) == 2
+    assert "cannot be scored again" in capsys.readouterr().err and path.read_text() == before
