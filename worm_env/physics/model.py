@@ -14,7 +14,9 @@ extrapolated to it from the last two (1.5 v - 0.5 v_before; the state keeps v_be
 taken half a step late (the damper) and half a step early (the voltage), they left a first-order error
 against the independent integrator (`worm_pipe.sysid.oracle`): on synth's 500 Hz sine at the fit's 1 us
 step 11.6 nm RMS, now 2.9 nm (session 34; `tests/sysid/test_oracle.py`), and the sub-noise error that
-had moved a fit's stack damping to 1.58x its true value (docs/sysid.md).
+had moved a fit's stack damping to 1.58x its true value (docs/sysid.md). This centred step is
+`rollout`'s default (the fit, the simulator); the env's core runs the uncentred one, for the batched
+throughput (`worm_env.core.drive`).
 
 Three details keep float32 honest at micrometre steps: the elongation d is its own state (never the
 difference of two large positions), positions are accumulated per sample with Kahan compensation, and
