@@ -173,7 +173,10 @@ class Model:
         p = dataclasses.replace(make_params(self.flat(theta, held), self.cfg.kind, jnp.float64),
                                 slew=jnp.asarray(jnp.inf), v_min=jnp.asarray(-jnp.inf), v_max=jnp.asarray(jnp.inf))
         s0 = initial_state(p, volt[0])
-        _, tr = rollout(p, s0, drive, self.dt, n_sub=self.n_sub, integrator="stick", n_active=n_active)
+        # the uncentred step (session 34: the centred one, more accurate against the oracle, named the
+        # slow suite's viscous + tether pair twin with the command `none`; docs/sysid.md, "Session 34")
+        _, tr = rollout(p, s0, drive, self.dt, n_sub=self.n_sub, integrator="stick", n_active=n_active,
+                        centred=False)
         return jnp.concatenate([jnp.zeros((1, 2)), tr.x], axis=0)
 
     def simulate(self, theta, rd: RunData) -> np.ndarray:

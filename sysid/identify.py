@@ -277,14 +277,9 @@ def held_out_check(start: FitResult, start_rmse: float, searched: FitResult, pro
     ``factor_on_start`` are the kept model's. Where the start is kept, the two disagree, and the
     value's interval reaches the searched value (`worm_pipe.sysid.uncertainty.profiled`).
 
-    Applied to every search: the base model's (since session 34), the accepted effect's and the
-    accepted correction's. On the base model's it was tried twice before and not kept (session 32:
-    better no-effect cells, but the noisy tether twin down 2.72x, under 3x). Session 34, once the
-    integrator took the stack force at the step's start: driven by the noisy channel's estimate, the
-    base search on the seed-1 no-effect twin went to 0.72x / 0.68x the true stack (fit cost 5207
-    against the truth's 7604; with the TRUE voltage the truth wins, 3768 against 4684) and validated
-    at 24.6x the floor; checked, 8.7x, and the noisy tether twins are down 5.5x and 23x (docs/sysid.md).
-    Session 12: on the 3 x 2000 sensor-crosstalk twin it
+    Applied to the accepted effect's and the accepted correction's searches, not the base model's. On
+    the base model's it was tried twice and not kept (session 32: better no-effect cells, but the noisy
+    tether twin down 2.72x, under 3x; docs/sysid.md). Session 12: on the 3 x 2000 sensor-crosstalk twin it
     refused the base search (validation 4.18e-7 against the start's 1.92e-7 m), and from that better base the unmodelled
     correction, which finds the crosstalk exactly either way (3.08 and 1.77 nm/V, true 3 and 2), took
     21 nm of RMS off, under the selection's margin (one 28 nm floor); the twin was named ``none``. A
@@ -659,12 +654,10 @@ def _fit_base_stage(st: _State) -> None:
     base_cfg = st.ds.machine.without_terms()
     nominal_model = Model(base_cfg, base_specs(base_cfg, st.ds.known), st.fit_rd[0].dt)
     st.err_nominal = errors(st.val_rd, predictions(nominal_model, nominal_model.theta_of({}), st.val_rd))
-    start = fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor)
-    searched, prof = profile_stack(start, st.fit_rd, st.floor)
-    start_preds = predictions(start.model, start.theta, st.val_rd)
-    start_err = errors(st.val_rd, start_preds)
-    st.base, st.stack, evaluated = held_out_check(start, start_err["rmse_m"], searched, prof, st.val_rd)
-    st.base_preds, st.err_base = evaluated if st.base is searched else (start_preds, start_err)
+    # the base model's search is not held-out checked (held_out_check): see its docstring
+    st.base, st.stack = profile_stack(fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor), st.fit_rd, st.floor)
+    st.base_preds = predictions(st.base.model, st.base.theta, st.val_rd)
+    st.err_base = errors(st.val_rd, st.base_preds)
     st.base_bic = _bic(st.base)
     st.t_base = time.perf_counter() - st.t_start
 

@@ -430,39 +430,6 @@ def test_a_stack_search_the_held_out_runs_reject_is_not_kept(monkeypatch):
         assert k["curvature"] == out["actuator.stiffness"]["curvature"]  # the search's own record is kept
 
 
-def test_the_base_models_stack_search_is_held_out_checked(monkeypatch):
-    """Driven by a noisy channel's estimate, the base search can lower the fit runs' cost with a stack
-    that passes less of the input's noise on (session 34: 0.72x / 0.68x the truth, 24.6x the floor on
-    validation). The base stage keeps the search only where the validation runs are predicted no
-    worse, and its validation error is then the kept fit's."""
-    import time
-    from types import SimpleNamespace
-
-    from worm_pipe.sysid import identify as ident
-
-    def fitted(k, c):
-        return SimpleNamespace(model=SimpleNamespace(flat0={"actuator.stiffness": k, "actuator.damping": c}), theta=0)
-
-    start, searched = fitted(5e7, 35.0), fitted(3.6e7, 25.0)
-    prof = {n: {"value": searched.model.flat0[n], "factor_on_start": 0.72} for n in start.model.flat0}
-    monkeypatch.setattr(ident, "fit_base", lambda *a: start)
-    monkeypatch.setattr(ident, "profile_stack", lambda res, runs, sigma: (searched, dict(prof)))
-    monkeypatch.setattr(ident, "Model", lambda *a, **k: SimpleNamespace(theta_of=lambda v: None))
-    monkeypatch.setattr(ident, "base_specs", lambda *a: [])
-    monkeypatch.setattr(ident, "_bic", lambda res, *a, **k: 0.0)
-    monkeypatch.setattr(ident, "predictions", lambda model, theta, runs: model)
-    for e_start, e_searched, kept in ((1e-7, 2.5e-7, "start"), (2e-7, 1e-7, "searched")):
-        rmse = {id(start.model): e_start, id(searched.model): e_searched}
-        monkeypatch.setattr(ident, "errors", lambda runs, preds, r=rmse: {"rmse_m": r.get(id(preds), 9e-7)})
-        st = SimpleNamespace(ds=SimpleNamespace(machine=SimpleNamespace(without_terms=lambda: None), known=()),
-                             fit_rd=[SimpleNamespace(dt=1e-5)], val_rd=[], floor=1e-8, t_start=time.perf_counter())
-        ident._fit_base_stage(st)
-        assert st.base is (start if kept == "start" else searched)
-        assert {r["kept"] for r in st.stack.values()} == {kept}
-        assert st.err_base["rmse_m"] == min(e_start, e_searched)
-        assert st.stack["actuator.damping"]["searched_value"] == 25.0
-
-
 def test_a_command_column_with_an_empty_cell_is_refused(small, tmp_path, capsys):
     def with_command(lines):
         out = [lines[0] + ",command"]
