@@ -256,25 +256,24 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _rescore_main(args) -> int:
-    store = load_store(args.store)
-    if not store:
-        print(f"best_known: error: the store {args.store or STORE} holds no drive", file=sys.stderr)
-        return 2
+    from worm_env.cli_common import run_main
     from worm_env.errors import InputError
 
-    try:
+    def body() -> int:
+        store = load_store(args.store)
+        if not store:
+            raise InputError(f"the store {args.store or STORE} holds no drive")
         rows = rescore(store, progress=lambda m: print(m, file=sys.stderr, flush=True))
-    except InputError as exc:
-        print(f"best_known: error: {exc}", file=sys.stderr)
-        return 2
-    save_store(store, args.store)
-    if args.json:
-        print(json.dumps({"rescored": rows, "store": str(args.store or STORE)}))
+        save_store(store, args.store)
+        if args.json:
+            print(json.dumps({"rescored": rows, "store": str(args.store or STORE)}))
+            return 0
+        print("| twin | stored (mm/s) | now (mm/s) |\n|---|---|---|")
+        for r in rows:
+            print(f"| {r['twin']} | {1e3 * r['before_m_s']:.4f} | {1e3 * r['now_m_s']:.4f} |")
         return 0
-    print("| twin | stored (mm/s) | now (mm/s) |\n|---|---|---|")
-    for r in rows:
-        print(f"| {r['twin']} | {1e3 * r['before_m_s']:.4f} | {1e3 * r['now_m_s']:.4f} |")
-    return 0
+
+    return run_main("best_known", body)
 
 
 if __name__ == "__main__":
