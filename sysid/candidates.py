@@ -33,6 +33,10 @@ Selection rule (documented contract, used by every report):
       3 x 2000 matrix's no-effect twins (seed 0, noisy and 12-bit) piezo_hysteresis passed a and b
       (validation error 1.7x and 1.5x lower) with its largest ratio 0.09 and 0.30: a term the data
       do not see, bending to absorb base-fit error; the true effects' candidates measured 27-114.
+      A second effect left in the candidate's residual inflates those standard errors too, so the
+      worm identification judges the lowest-BIC candidate that this rule alone refused once more in
+      the model that holds the next-lowest-BIC candidate beside it (`worm_pipe.sysid.identify`,
+      ``_beside_the_next``; measured there) and calls :func:`select` again with that value.
 
 2. Among the eligible candidates the one with the lowest BIC is taken (ties: fewer extra
    parameters, then lower nrmse). If none is eligible the effect is ``"none"``.
@@ -154,6 +158,7 @@ def selection_margin(ref_nrmse: float, floor_nrmse: float, rel_margin: float = 0
 
 
 UNSEEN_REASON = "its parameters are within"  # how rule 1c's refusal reads (the report's evidence quotes it)
+MARGIN_REASON = "validation nrmse"  # how rule 1b's refusal reads (quoted too)
 
 
 def significance_z(k: int, level: float = 0.95) -> float:
@@ -187,7 +192,7 @@ def select(
             res.reason = f"BIC {res.bic:.1f} does not beat base {base_bic:.1f} by {min_bic_drop:g}"
         elif base_nrmse - res.nrmse < margin:
             res.reason = (
-                f"validation nrmse {res.nrmse:.4g} does not beat base {base_nrmse:.4g} by margin {margin:.3g}"
+                f"{MARGIN_REASON} {res.nrmse:.4g} does not beat base {base_nrmse:.4g} by margin {margin:.3g}"
             )
         elif f.significance is not None and not f.significance >= significance_z(res.n_extra):
             res.reason = (f"{UNSEEN_REASON} {f.significance:.2g} standard errors of the effect's absence "

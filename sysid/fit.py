@@ -173,10 +173,11 @@ class Model:
         p = dataclasses.replace(make_params(self.flat(theta, held), self.cfg.kind, jnp.float64),
                                 slew=jnp.asarray(jnp.inf), v_min=jnp.asarray(-jnp.inf), v_max=jnp.asarray(jnp.inf))
         s0 = initial_state(p, volt[0])
-        # the uncentred step (session 34: the centred one, more accurate against the oracle, named the
-        # slow suite's viscous + tether pair twin with the command `none`; docs/sysid.md, "Session 34")
+        # the centred step (the stack force at the sub-step's start; session 35): the old one took the
+        # damper half a step late, and the fit paid for it with a stack damping 1.58x the truth on the
+        # 12-bit no-effect twin (docs/sysid.md, "Session 34"); the env keeps the old one for throughput
         _, tr = rollout(p, s0, drive, self.dt, n_sub=self.n_sub, integrator="stick", n_active=n_active,
-                        centred=False)
+                        centred=True)
         return jnp.concatenate([jnp.zeros((1, 2)), tr.x], axis=0)
 
     def simulate(self, theta, rd: RunData) -> np.ndarray:

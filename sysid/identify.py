@@ -52,6 +52,7 @@ from worm_env.errors import InputError
 from worm_env.simulate import substeps_for
 from worm_pipe.sysid import metrics, residuals, uncertainty, voltage
 from worm_pipe.sysid.candidates import (
+    MARGIN_REASON,
     UNSEEN_REASON,
     Candidate,
     CandidateFit,
@@ -89,7 +90,8 @@ UNMODELLED_FACTOR = 2.0  # best named model rmse above this x noise floor = stru
 LIBRARY = ("voltage", "voltage^2", "voltage_rate", "time")
 CANDIDATE_WORKERS = 2  # candidates fitted at once (threads): the 2-core machine of the speed target
 STACK_STEP = math.log(1.1)  # first search step of the stack's stiffness and damping (log units, 10 %)
-STACK_NFEV = 8  # evaluations of each warm refit of the stack search
+STACK_NFEV = 20  # evaluations of each warm refit of the stack search on its short horizons
+STACK_FULL_MOVE_NFEV = 8  # the same on the whole runs (the last compass), but for the base model's search
 STACK_HORIZONS = (600, 1200)  # samples: the stack search's horizons (halving the step at each)
 STACK_MOVES = 4  # compass moves at most per horizon
 STACK_FULL_NFEV = 40  # evaluations of the whole-run refit at the values found
@@ -179,13 +181,15 @@ def _refit_at(res: FitResult, values: dict[str, float], fit_rd, sigma, max_nfev:
     return fit(model, fit_rd, sigma, [Start(res.theta)], max_nfev=max_nfev)
 
 
-def _stack_at(res: FitResult, u: tuple[float, float], ref: dict[str, float], runs, sigma) -> FitResult:
+def _stack_at(res: FitResult, u: tuple[float, float], ref: dict[str, float], runs, sigma,
+              nfev: int = STACK_NFEV) -> FitResult:
     """``res`` refitted with the stack at log factors ``u`` on ``ref`` (stiffness, damping)."""
-    return _refit_at(res, {n: ref[n] * math.exp(x) for n, x in zip(HELD_NAMES, u, strict=True)}, runs, sigma)
+    return _refit_at(res, {n: ref[n] * math.exp(x) for n, x in zip(HELD_NAMES, u, strict=True)}, runs, sigma,
+                     max_nfev=nfev)
 
 
 def _pattern_search(center: FitResult, u0: tuple[float, float], step: float, ref, runs, sigma,
-                    moves: int = STACK_MOVES):
+                    moves: int = STACK_MOVES, nfev: int = STACK_NFEV):
     """Compass search on the stack's log factors: the four neighbours at +-``step``, move to the best
     while it beats the centre (at most ``moves`` moves). Returns the centre, its u and every cost tried."""
     u, costs = u0, {u0: center}
@@ -194,7 +198,7 @@ def _pattern_search(center: FitResult, u0: tuple[float, float], step: float, ref
                   for d in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step))]
         todo = [v for v in around if v not in costs]
         # the neighbours are independent refits from the same centre: side by side, in this order
-        costs.update(zip(todo, parallel_map(lambda v, c=costs[u]: _stack_at(c, v, ref, runs, sigma), todo,
+        costs.update(zip(todo, parallel_map(lambda v, c=costs[u]: _stack_at(c, v, ref, runs, sigma, nfev), todo,
                                             CANDIDATE_WORKERS), strict=True))
         best = min(costs, key=lambda k: costs[k].cost)
         if best == u:
@@ -215,7 +219,7 @@ def _curvature(costs: dict, u: tuple[float, float], step: float, axis: int) -> f
     return (pts[0] + pts[2] - 2.0 * pts[1]) / (step * step)
 
 
-def profile_stack(base: FitResult, fit_rd, sigma) -> tuple[FitResult, dict]:
+def profile_stack(base: FitResult, fit_rd, sigma, full_nfev: int = STACK_FULL_MOVE_NFEV) -> tuple[FitResult, dict]:
     """Actuator stiffness and damping by a search of the refitted cost over growing horizons.
 
     Why not in the gradient fit: the positions show them only through the stack's ringing, and over a
@@ -227,7 +231,8 @@ def profile_stack(base: FitResult, fit_rd, sigma) -> tuple[FitResult, dict]:
     ``STACK_STEP``, halved at each longer horizon), every point the base model refitted warm
     (``STACK_NFEV`` evaluations) on that horizon; then the whole runs refitted at the values found
     (``search_cost``). From the better of that and the base fit, a last compass on the whole runs at
-    the last step (at most ``STACK_FULL_MOVES`` moves) moves only where the fit's own cost falls, so the
+    the last step (at most ``STACK_FULL_MOVES`` moves, ``full_nfev`` evaluations a refit) moves only where
+    the fit's own cost falls, so the
     search never ends worse than the base fit. Per parameter: the value, its factor on the start, the
     costs tried on the last short horizon, that horizon's curvature (d2 cost / d(log value)^2; fewer
     samples than the fit, so the interval it gives is on the wide side) and its step.
@@ -245,7 +250,8 @@ def profile_stack(base: FitResult, fit_rd, sigma) -> tuple[FitResult, dict]:
     full = _refit_at(center, values, fit_rd, sigma, max_nfev=STACK_FULL_NFEV)
     start, u_start = (full, u) if full.cost < base.cost else (base, (0.0, 0.0))
     # a last compass on the whole runs from the better of the two: it only lowers the fit's own cost
-    best, u_best, _ = _pattern_search(start, u_start, step, ref, fit_rd, sigma, moves=STACK_FULL_MOVES)
+    best, u_best, _ = _pattern_search(start, u_start, step, ref, fit_rd, sigma, moves=STACK_FULL_MOVES,
+                                      nfev=full_nfev)
     out = {}
     for axis, name in enumerate(HELD_NAMES):
         value = float(best.model.flat0[name])
@@ -277,9 +283,14 @@ def held_out_check(start: FitResult, start_rmse: float, searched: FitResult, pro
     ``factor_on_start`` are the kept model's. Where the start is kept, the two disagree, and the
     value's interval reaches the searched value (`worm_pipe.sysid.uncertainty.profiled`).
 
-    Applied to the accepted effect's and the accepted correction's searches, not the base model's. On
-    the base model's it was tried twice and not kept (session 32: better no-effect cells, but the noisy
-    tether twin down 2.72x, under 3x; docs/sysid.md). Session 12: on the 3 x 2000 sensor-crosstalk twin it
+    Applied to every search: the base model's (since session 35, measured in session 34), the accepted effect's and the
+    accepted correction's. On the base model's it was tried twice before and not kept (session 32:
+    better no-effect cells, but the noisy tether twin down 2.72x, under 3x). Session 34, once the
+    integrator took the stack force at the step's start: driven by the noisy channel's estimate, the
+    base search on the seed-1 no-effect twin went to 0.72x / 0.68x the true stack (fit cost 5207
+    against the truth's 7604; with the TRUE voltage the truth wins, 3768 against 4684) and validated
+    at 24.6x the floor; checked, 8.7x, and the noisy tether twins are down 5.5x and 23x (docs/sysid.md).
+    Session 12: on the 3 x 2000 sensor-crosstalk twin it
     refused the base search (validation 4.18e-7 against the start's 1.92e-7 m), and from that better base the unmodelled
     correction, which finds the crosstalk exactly either way (3.08 and 1.77 nm/V, true 3 and 2), took
     21 nm of RMS off, under the selection's margin (one 28 nm floor); the twin was named ``none``. A
@@ -651,13 +662,26 @@ def _command_fit(run) -> voltage.CommandFit:
 
 
 def _fit_base_stage(st: _State) -> None:
+    """The base fit, its stack search (held-out checked: :func:`held_out_check`) and its validation error.
+
+    Every warm refit of the search gets ``STACK_NFEV`` (20) evaluations, the last compass on the whole
+    runs too; the later searches give that compass ``STACK_FULL_MOVE_NFEV`` (8). Why 20 (was 8 everywhere;
+    on the centred step with the held-out check): with 8, the clean seed-0 tether twin's base stack stayed
+    at the nominal 0.90x / 0.89x of the truth, where the chirp scores 12-14x the floor whatever the
+    friction, and the tether candidate took the error down only 2.87x; with 20 on the base search, 20.4x,
+    but on the accepted model's search too, or it fell back to 2.86x (session 35's matrices). Why 8 on the
+    later whole-run compass: with 20 there the 6 x 6000 Bouc-Wen twin (noisy, seed 0) took 128 s (its
+    accepted model's search 39.3 s), over the 2-minute target; with 8, 113.7 s (30.2 s), the same 7.8x
+    down, and the tether twin 20.4x again."""
     base_cfg = st.ds.machine.without_terms()
     nominal_model = Model(base_cfg, base_specs(base_cfg, st.ds.known), st.fit_rd[0].dt)
     st.err_nominal = errors(st.val_rd, predictions(nominal_model, nominal_model.theta_of({}), st.val_rd))
-    # the base model's search is not held-out checked (held_out_check): see its docstring
-    st.base, st.stack = profile_stack(fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor), st.fit_rd, st.floor)
-    st.base_preds = predictions(st.base.model, st.base.theta, st.val_rd)
-    st.err_base = errors(st.val_rd, st.base_preds)
+    start = fit_base(base_cfg, st.ds.known, st.fit_rd, st.floor)
+    searched, prof = profile_stack(start, st.fit_rd, st.floor, full_nfev=STACK_NFEV)
+    start_preds = predictions(start.model, start.theta, st.val_rd)
+    start_err = errors(st.val_rd, start_preds)
+    st.base, st.stack, evaluated = held_out_check(start, start_err["rmse_m"], searched, prof, st.val_rd)
+    st.base_preds, st.err_base = evaluated if st.base is searched else (start_preds, start_err)
     st.base_bic = _bic(st.base)
     st.t_base = time.perf_counter() - st.t_start
 
@@ -680,7 +704,8 @@ def _candidates_stage(st: _State, progress: bool) -> None:
     st.fitted = _fit_effects(st, st.base, VOCABULARY, progress, "candidates")
     meas_val, _ = pooled(st.val_rd, st.base_preds)
     st.floor_nrmse = st.eff_floor / float(np.std(meas_val))
-    st.sel = sel = select(st.err_base["nrmse"], st.base_bic, st.fitted, floor_nrmse=st.floor_nrmse)
+    st.sel = sel = _beside_the_next(st, select(st.err_base["nrmse"], st.base_bic, st.fitted,
+                                               floor_nrmse=st.floor_nrmse), progress)
     st.indist = [{"effect": c.effect, "like": f.extra["absorbers"], "outside_span": f.extra["outside_span"]}
                  for c, f in st.fitted if f.extra["outside_span"] < INDISTINGUISHABLE_TOL]
     acc = sel.accepted
@@ -691,6 +716,42 @@ def _candidates_stage(st: _State, progress: bool) -> None:
         st.final_res, st.final_preds, st.err_after = st.base, st.base_preds, st.err_base
     st.rows = sel.rows()
     st.effect = sel.effect
+
+
+def _beside_the_next(st: _State, sel: Selection, progress: bool) -> Selection:
+    """Rule 1c (`worm_pipe.sysid.candidates`) judged again for the candidate with the lowest BIC, where rule
+    1c alone refused it: its significance is taken in the model that holds the candidate with the next
+    lowest BIC beside it (one warm fit), and the selection is made again with that value.
+
+    Why: the test's standard errors scale with the candidate's own residual, and a second effect of the
+    vocabulary left in that residual inflates them. Measured (session 35) on the slow suite's viscous +
+    tether twins (noisy, seed 0, 3 x 2000, the fit on the centred step): viscous friction lowered the
+    validation nrmse 0.35 -> 0.022 and BIC by 9700, and its likelihood ratio on the test's own scale was
+    100, yet it lay 1.4 standard errors from its absence: its residual, 5.7x the noise RMS with an
+    autocorrelation time of 187 samples, still held the tether, and the viscous term trades locally
+    against the kinetic level and the Stribeck velocity (correlations -0.96 and +0.94; with those held,
+    its standard error is 600x smaller). Beside the tether, the residual is the noise's. A term the data
+    do not see stays refused: the no-effect twins' Bouc-Wen candidates, the case rule 1c was made for,
+    bend to absorb base-fit error that is no effect of the vocabulary, and a second term does not take
+    that error away.
+    Only the lowest-BIC candidate is judged again: a refused candidate with a higher BIC than another
+    that passes would not be taken anyway (rule 2)."""
+    passed = [r for r in sel.results if r.eligible or r.reason.startswith(UNSEEN_REASON)]
+    if not passed or min(passed, key=lambda r: r.bic).eligible:
+        return sel
+    top = min(passed, key=lambda r: r.bic)
+    others = [r for r in sel.results if r is not top and np.isfinite(r.bic)]
+    if not others:
+        return sel
+    nxt = min(others, key=lambda r: r.bic)
+    t0 = time.perf_counter()
+    [(_, joint)] = _fit_effects(st, top.fit.extra["result"], [nxt.effect], progress, "beside", cold_start=False)
+    st.timing[f"beside.{top.effect}+{nxt.effect}"] = time.perf_counter() - t0
+    z = significance(joint.extra["result"], TERMS[top.effect])
+    judged = dataclasses.replace(top.fit, significance=z,
+                                 extra={**top.fit.extra, "alone": top.fit.significance, "beside": nxt.effect})
+    st.fitted = [(c, judged if c.effect == top.effect else f) for c, f in st.fitted]
+    return select(sel.base_nrmse, sel.base_bic, st.fitted, floor_nrmse=sel.floor_nrmse)
 
 
 def _stack_effect_stage(st: _State) -> None:
@@ -843,6 +904,18 @@ def _second_effect_stage(st: _State, progress: bool) -> Selection | None:
     return select(acc.nrmse, acc.bic, fitted, floor_nrmse=st.floor_nrmse)
 
 
+def _refusal(r, base_bic: float) -> str:
+    """Why a candidate that lowers BIC was refused (the `none` evidence): the validation margin (rule 1b)
+    or rule 1c, with the value beside another effect where it was judged there too; '' for the rest."""
+    if r.reason.startswith(UNSEEN_REASON):
+        beside = r.fit.extra.get("beside") if r.fit is not None else None
+        where = f" beside {beside} (alone {r.fit.extra['alone']:.2g})" if beside else ""
+        return f" ({r.effect} does, but {r.reason}{where})"
+    if r.reason.startswith(MARGIN_REASON):
+        return f" ({r.effect} lowers BIC by {base_bic - r.bic:.0f}, but its {r.reason})"
+    return ""
+
+
 def _evidence(st: _State) -> str:
     """One sentence: what in the residual pointed to the answer (plus what is left and what is not
     identifiable)."""
@@ -864,9 +937,8 @@ def _evidence(st: _State) -> str:
             f"{acc.nrmse:.3g} and BIC by {st.base_bic - acc.bic:.0f}; before it, {an_base.summary()}"
         )
     else:
-        unseen = [r for r in st.sel.results if r.reason.startswith(UNSEEN_REASON)]
-        evidence = "no candidate lowers BIC and validation nrmse beyond the noise floor" + "".join(
-            f" ({r.effect} does, but {r.reason})" for r in unseen) + f"; {an_base.summary()}"
+        evidence = ("no candidate lowers BIC and validation nrmse beyond the noise floor"
+                    + "".join(_refusal(r, st.base_bic) for r in st.sel.results) + f"; {an_base.summary()}")
     if st.err_nominal and st.err_nominal["rmse_m"] < st.err_base["rmse_m"]:
         evidence += (
             f"; WARNING: the base fit predicts the validation runs worse than the nominal machine it "

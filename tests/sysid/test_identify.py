@@ -104,8 +104,10 @@ def test_identify_names_the_effect(tmp_path, effect, opts, expected):
     if expected == "none":
         assert not any(c["accepted"] for c in rep["candidates"])
         assert after == before
-        if rep["confidence"]["bic_margin"] <= 0:  # a candidate BIC prefers, refused by rule 1c: said so
-            assert "standard errors of the effect's absence" in rep["evidence"], rep["evidence"]
+        if rep["confidence"]["bic_margin"] < -2.0:  # a candidate BIC prefers (rule 1a), refused by 1b or 1c: said so
+            runner = min(rep["candidates"], key=lambda c: c["bic"])["effect"]
+            assert f"({runner} does, but" in rep["evidence"] or f"({runner} lowers BIC by" in rep["evidence"], \
+                rep["evidence"]
         assert before["nrmse"] < rep["error_nominal"]["nrmse"] / 10
     else:
         assert after["rmse_m"] <= before["rmse_m"] / 3, (before, after)
@@ -430,6 +432,39 @@ def test_a_stack_search_the_held_out_runs_reject_is_not_kept(monkeypatch):
         assert k["curvature"] == out["actuator.stiffness"]["curvature"]  # the search's own record is kept
 
 
+def test_the_base_models_stack_search_is_held_out_checked(monkeypatch):
+    """Driven by a noisy channel's estimate, the base search can lower the fit runs' cost with a stack
+    that passes less of the input's noise on (session 34: 0.72x / 0.68x the truth, 24.6x the floor on
+    validation). The base stage keeps the search only where the validation runs are predicted no
+    worse, and its validation error is then the kept fit's."""
+    import time
+    from types import SimpleNamespace
+
+    from worm_pipe.sysid import identify as ident
+
+    def fitted(k, c):
+        return SimpleNamespace(model=SimpleNamespace(flat0={"actuator.stiffness": k, "actuator.damping": c}), theta=0)
+
+    start, searched = fitted(5e7, 35.0), fitted(3.6e7, 25.0)
+    prof = {n: {"value": searched.model.flat0[n], "factor_on_start": 0.72} for n in start.model.flat0}
+    monkeypatch.setattr(ident, "fit_base", lambda *a: start)
+    monkeypatch.setattr(ident, "profile_stack", lambda res, runs, sigma, full_nfev: (searched, dict(prof)))
+    monkeypatch.setattr(ident, "Model", lambda *a, **k: SimpleNamespace(theta_of=lambda v: None))
+    monkeypatch.setattr(ident, "base_specs", lambda *a: [])
+    monkeypatch.setattr(ident, "_bic", lambda res, *a, **k: 0.0)
+    monkeypatch.setattr(ident, "predictions", lambda model, theta, runs: model)
+    for e_start, e_searched, kept in ((1e-7, 2.5e-7, "start"), (2e-7, 1e-7, "searched")):
+        rmse = {id(start.model): e_start, id(searched.model): e_searched}
+        monkeypatch.setattr(ident, "errors", lambda runs, preds, r=rmse: {"rmse_m": r.get(id(preds), 9e-7)})
+        st = SimpleNamespace(ds=SimpleNamespace(machine=SimpleNamespace(without_terms=lambda: None), known=()),
+                             fit_rd=[SimpleNamespace(dt=1e-5)], val_rd=[], floor=1e-8, t_start=time.perf_counter())
+        ident._fit_base_stage(st)
+        assert st.base is (start if kept == "start" else searched)
+        assert {r["kept"] for r in st.stack.values()} == {kept}
+        assert st.err_base["rmse_m"] == min(e_start, e_searched)
+        assert st.stack["actuator.damping"]["searched_value"] == 25.0
+
+
 def test_a_command_column_with_an_empty_cell_is_refused(small, tmp_path, capsys):
     def with_command(lines):
         out = [lines[0] + ",command"]
@@ -478,6 +513,65 @@ def test_a_none_that_rule_1c_chose_says_which_candidate_it_refused():
     assert sel.effect == "none"
     assert ("piezo_hysteresis does, but its parameters are within 0.09 standard errors of the effect's absence "
             "(needs 2.39)") in text and "incline does" not in text
+
+
+def test_a_none_says_which_candidate_the_validation_margin_refused():
+    """A candidate that lowers BIC but not the validation error by the margin (rule 1b) is named in the
+    evidence of a `none` too, with its BIC drop: a BIC-preferred candidate is never refused silently."""
+    from types import SimpleNamespace
+
+    from worm_pipe.sysid.candidates import Candidate, CandidateFit, select
+    from worm_pipe.sysid.identify import _evidence
+
+    fitted = [(Candidate("piezo_hysteresis", ("a", "b", "c"), lambda: None),
+               CandidateFit(nrmse=0.0015, bic=-120.0, significance=9.0)),
+              (Candidate("incline", ("a",), lambda: None), CandidateFit(nrmse=0.0016, bic=1.0, significance=9.0))]
+    sel = select(0.0016, 0.0, fitted, floor_nrmse=0.0002)
+    st = SimpleNamespace(sel=sel, an_base=SimpleNamespace(summary=lambda: "flat"), effect=sel.effect,
+                         err_base={"rmse_m": 8e-8, "nrmse": 0.0016}, structure={"holds": False}, indist=[],
+                         err_nominal={"rmse_m": 8e-6, "nrmse": 0.16}, base_bic=0.0)
+    text = _evidence(st)
+    assert sel.effect == "none"
+    assert "piezo_hysteresis lowers BIC by 120, but its validation nrmse 0.0015 does not beat base" in text
+    assert "incline" not in text.split(";")[0]
+
+
+@pytest.mark.parametrize("beside_z,named", [(40.0, "viscous_friction"), (1.2, "none")])
+def test_rule_1c_is_judged_again_beside_the_next_candidate(monkeypatch, beside_z, named):
+    """The lowest-BIC candidate, refused by rule 1c alone, is judged again in the model that holds the
+    next-lowest-BIC candidate beside it (`identify._beside_the_next`): taken where its parameters stand
+    out there, refused still where they do not; candidates that pass on their own are not refitted."""
+    from types import SimpleNamespace
+
+    from worm_pipe.sysid import identify as ident
+    from worm_pipe.sysid.candidates import Candidate, CandidateFit, select
+
+    def cand(effect, nrmse, bic, z):
+        return (Candidate(effect, ident.TERMS[effect], lambda: None),
+                CandidateFit(nrmse=nrmse, bic=bic, significance=z, extra={"result": effect}))
+
+    fitted = [cand("viscous_friction", 0.022, -9000.0, 1.4), cand("tether_drag", 0.338, -3000.0, 2.5),
+              cand("piezo_hysteresis", 0.32, -2500.0, 2.1)]
+    calls = []
+
+    def fit_effects(st, on, effects, progress, desc, cold_start=True):
+        calls.append((on, tuple(effects), cold_start))
+        return [(None, CandidateFit(nrmse=0.01, bic=-1e4, extra={"result": "joint"}))]
+
+    monkeypatch.setattr(ident, "_fit_effects", fit_effects)
+    monkeypatch.setattr(ident, "significance", lambda res, names: beside_z if res == "joint" else 0.0)
+    st = SimpleNamespace(fitted=fitted, timing={})
+    sel = ident._beside_the_next(st, select(0.35, 0.0, fitted, floor_nrmse=0.001), progress=False)
+    assert calls == [("viscous_friction", ("tether_drag",), False)]
+    assert sel.effect == named
+    visc = next(r for r in sel.results if r.effect == "viscous_friction")
+    assert visc.fit.extra["alone"] == 1.4 and visc.fit.extra["beside"] == "tether_drag"
+    assert visc.fit.significance == beside_z
+    calls.clear()  # a lowest-BIC candidate that passes on its own: nothing refitted, the same selection
+    passing = [cand("viscous_friction", 0.022, -9000.0, 9.0), *fitted[1:]]
+    first = select(0.35, 0.0, passing, floor_nrmse=0.001)
+    assert ident._beside_the_next(SimpleNamespace(fitted=passing, timing={}), first, False) is first
+    assert calls == []
 
 
 def test_the_cold_start_of_a_candidate_runs_at_the_nominal_stack():
