@@ -494,16 +494,23 @@ def test_a_fit_worse_than_its_nominal_start_is_flagged():
     assert "WARNING" not in _evidence(st)
 
 
-def test_a_none_that_rule_1c_chose_says_which_candidate_it_refused():
-    """A candidate that beat BIC and the validation margin but whose parameters the data do not see
-    (candidates.select, rule 1c) is named in the evidence of a `none`, with its ratio."""
+@pytest.mark.parametrize("nrmse,bic,z,said", [
+    (0.001, -100.0, 0.09, "piezo_hysteresis does, but its parameters are within 0.09 standard errors of the "
+                          "effect's absence (needs 2.39)"),
+    (0.0015, -120.0, 9.0, "piezo_hysteresis lowers BIC by 120, but its validation nrmse 0.0015 does not beat base"),
+], ids=["rule_1c", "rule_1b"])
+def test_a_none_says_which_candidate_it_refused_and_why(nrmse, bic, z, said):
+    """A candidate that beat BIC but not the rest of the rule is named in the evidence of a `none`, with
+    the reason: its parameters the data do not see (candidates.select, rule 1c) with their ratio, or a
+    validation error not lower by the margin (rule 1b) with its BIC drop. A BIC-preferred candidate is
+    never refused silently; one BIC does not prefer (incline here) is not named."""
     from types import SimpleNamespace
 
     from worm_pipe.sysid.candidates import Candidate, CandidateFit, select
     from worm_pipe.sysid.identify import _evidence
 
     fitted = [(Candidate("piezo_hysteresis", ("a", "b", "c"), lambda: None),
-               CandidateFit(nrmse=0.001, bic=-100.0, significance=0.09)),
+               CandidateFit(nrmse=nrmse, bic=bic, significance=z)),
               (Candidate("incline", ("a",), lambda: None), CandidateFit(nrmse=0.0016, bic=1.0, significance=9.0))]
     sel = select(0.0016, 0.0, fitted, floor_nrmse=0.0002)
     st = SimpleNamespace(sel=sel, an_base=SimpleNamespace(summary=lambda: "flat"), effect=sel.effect,
@@ -511,29 +518,7 @@ def test_a_none_that_rule_1c_chose_says_which_candidate_it_refused():
                          err_nominal={"rmse_m": 8e-6, "nrmse": 0.16}, base_bic=0.0)
     text = _evidence(st)
     assert sel.effect == "none"
-    assert ("piezo_hysteresis does, but its parameters are within 0.09 standard errors of the effect's absence "
-            "(needs 2.39)") in text and "incline does" not in text
-
-
-def test_a_none_says_which_candidate_the_validation_margin_refused():
-    """A candidate that lowers BIC but not the validation error by the margin (rule 1b) is named in the
-    evidence of a `none` too, with its BIC drop: a BIC-preferred candidate is never refused silently."""
-    from types import SimpleNamespace
-
-    from worm_pipe.sysid.candidates import Candidate, CandidateFit, select
-    from worm_pipe.sysid.identify import _evidence
-
-    fitted = [(Candidate("piezo_hysteresis", ("a", "b", "c"), lambda: None),
-               CandidateFit(nrmse=0.0015, bic=-120.0, significance=9.0)),
-              (Candidate("incline", ("a",), lambda: None), CandidateFit(nrmse=0.0016, bic=1.0, significance=9.0))]
-    sel = select(0.0016, 0.0, fitted, floor_nrmse=0.0002)
-    st = SimpleNamespace(sel=sel, an_base=SimpleNamespace(summary=lambda: "flat"), effect=sel.effect,
-                         err_base={"rmse_m": 8e-8, "nrmse": 0.0016}, structure={"holds": False}, indist=[],
-                         err_nominal={"rmse_m": 8e-6, "nrmse": 0.16}, base_bic=0.0)
-    text = _evidence(st)
-    assert sel.effect == "none"
-    assert "piezo_hysteresis lowers BIC by 120, but its validation nrmse 0.0015 does not beat base" in text
-    assert "incline" not in text.split(";")[0]
+    assert said in text and "incline" not in text.split(";")[0]
 
 
 @pytest.mark.parametrize("beside_z,named", [(40.0, "viscous_friction"), (1.2, "none")])
