@@ -737,9 +737,9 @@ def _beside_the_next(st: _State, sel: Selection, progress: bool) -> Selection:
     Only the lowest-BIC candidate is judged again: a refused candidate with a higher BIC than another
     that passes would not be taken anyway (rule 2)."""
     passed = [r for r in sel.results if r.eligible or r.reason.startswith(UNSEEN_REASON)]
-    if not passed or min(passed, key=lambda r: r.bic).eligible:
+    top = min(passed, key=lambda r: r.bic, default=None)
+    if top is None or top.eligible:
         return sel
-    top = min(passed, key=lambda r: r.bic)
     others = [r for r in sel.results if r is not top and np.isfinite(r.bic)]
     if not others:
         return sel

@@ -15,9 +15,9 @@ taken half a step late (the damper) and half a step early (the voltage), they le
 against the independent integrator (`worm_pipe.sysid.oracle`): on synth's 500 Hz sine at the fit's 1 us
 step 11.6 nm RMS, now 2.9 nm (session 34; `tests/sysid/test_oracle.py`), and the sub-noise error that
 had moved a fit's stack damping to 1.58x its true value (docs/sysid.md). This centred step is
-`rollout`'s default (the simulator: `worm-sim`, `simulate_samples`). The env's core runs the
-uncentred one for the batched throughput (`worm_env.core.drive`), and so does the identification fit
-for now (`worm_pipe.sysid.fit`: measured with it, the slow suite's pair twin was named `none`).
+`rollout`'s default (the simulator: `worm-sim`, `simulate_samples`; the identification fit,
+`worm_pipe.sysid.fit`, since session 35). The env's core runs the uncentred one for the batched
+throughput (`worm_env.core.drive`).
 
 Three details keep float32 honest at micrometre steps: the elongation d is its own state (never the
 difference of two large positions), positions are accumulated per sample with Kahan compensation, and
@@ -209,9 +209,9 @@ def rollout(
     (eps1, eps2) interval, used by `integrator="regularised"`. `n_active` (traced): samples from
     there on are not integrated (the state holds; the trace repeats it), so a short horizon of a
     long run costs what its samples cost with the compiled shape of the whole run. `centred` (static):
-    the stack force at each sub-step's start (the module docstring; the simulator); False gives the
-    step as it was before session 34, which the env's batched rollouts keep for their throughput
-    (`worm_env.core.drive`) and the identification fit for its selection (`worm_pipe.sysid.fit`).
+    the stack force at each sub-step's start (the module docstring; the simulator and the
+    identification fit); False gives the step as it was before session 34, which the env's batched
+    rollouts keep for their throughput (`worm_env.core.drive`).
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
